@@ -1,0 +1,48 @@
+//! `emtrack`: the command-line entry point of emtrack.
+//!
+//! `emtrack sim` runs the estimators on Monte Carlo runs of a scenario and scores them against
+//! the truth and the posterior Cramér–Rao bound.
+
+mod plot;
+mod sim;
+
+use std::io::IsTerminal;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// emtrack: tracking unknown energy emitters from bearing and strength.
+#[derive(Debug, Parser)]
+#[command(name = "emtrack", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Monte Carlo study of the estimators on a simulated scenario.
+    Sim(sim::SimArgs),
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sim(args) => sim::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("emtrack: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

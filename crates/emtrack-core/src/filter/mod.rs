@@ -1,0 +1,438 @@
+//! Estimators of the emitter state `[p_e, v_e, c = sqrt(n_e)]` from bearings and strengths,
+//! behind one trait, [`Estimator`].
+//!
+//! | name | what it is |
+//! |---|---|
+//! | `bearing-only` | pseudo-linear KF on the two tangent-plane bearing rows, 6 states: the baseline the paper beats |
+//! | `paper` | the paper's 6-row pseudo-linear measurement (§III-C, `E` typo fixed), gain by SVD pseudo-inverse |
+//! | `plkf` | the equivalent minimal 3-row pseudo-linear form, Cholesky + Joseph |
+//! | `bc-plkf` | `plkf` plus the first-order bias compensation of the pseudo-linear estimator |
+//! | `ekf` | EKF on the tangent-plane bearing (2 rows) and `sqrt(strength)` (1 row), Joseph: the **default** |
+//! | `iekf` | the same measurement with an iterated (Gauss–Newton) update |
+//!
+//! Why `ekf` is the default is measured, not argued (README, `emtrack sim`, and the tests):
+//! - every pseudo-linear form puts the noisy measured bearing and strength into `H`, which biases
+//!   it: range under-estimated, covariance over-confident, the bias growing with `P`. With the
+//!   paper's narrow prior that costs accuracy (NEES ~23 instead of 7); started from one frame
+//!   with a wide range prior, `paper` and `plkf` diverge in every run of the radial scenario;
+//! - the EKF linearizes at the prediction, so its `H` holds no measurement noise; it is
+//!   consistent (NEES in the 95 % band) and efficient (RMSE within 5 % of the Cramér–Rao bound),
+//!   and converges from a single-frame start in every run;
+//! - `bc-plkf` removes most of the pseudo-linear bias and comes close, but is not unbiased on
+//!   noise-free data by construction;
+//! - `iekf` recovers faster from the paper's far-off prior, but its Gauss–Newton iterate is the
+//!   posterior *mode*, pulled toward the sensor when the range is uncertain: over-confident in the
+//!   transient and lost in about half the single-frame starts.
+
+mod belief;
+mod ekf;
+mod init;
+mod pseudo_linear;
+
+pub use belief::{Belief, POS, POW, VEL};
+pub use ekf::TangentEkf;
+pub use init::{InitConfig, RangePrior, initial_belief};
+pub use pseudo_linear::{BearingOnlyPlkf, MinimalPlkf, PaperPlkf};
+
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result, ensure_finite};
+use crate::geometry::{Vec3, seconds_between, unit_bearing};
+use crate::stats::chi2_quantile;
+
+/// The 7-state vector `[p_e, v_e, c]` every estimator reports.
+pub type State = SVector<f64, 7>;
+/// Its 7×7 covariance (row and column 6 are zero for `bearing-only`, which has no `c`).
+pub type Covariance = SMatrix<f64, 7, 7>;
+
+/// Measurement and process noise, in the paper's parametrization.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseModel {
+    /// σg: bearing noise, radians, per tangent-plane axis (std of each component of the
+    /// additive noise `μ_g` on the unit bearing).
+    pub bearing_sigma: f64,
+    /// σn: noise on `sqrt(strength)`, in sqrt of the strength's unit (the paper's `μ_n`).
+    pub sqrt_strength_sigma: f64,
+    /// σa: emitter acceleration noise, m/s² (driving the double integrator through `B`).
+    pub accel_sigma: f64,
+    /// σc: random walk of `c = sqrt(n_e)` per prediction step (the paper's `B` maps it with 1).
+    pub power_sigma: f64,
+}
+
+impl NoiseModel {
+    /// The values of the paper's simulations (§VI, matching the authors' code): σg = σn = 0.01,
+    /// velocity noise 1e-3 m/s per 20 ms step (σa = 0.05 m/s²), σc = 1e-4 per step.
+    pub fn paper() -> Self {
+        Self {
+            bearing_sigma: 0.01,
+            sqrt_strength_sigma: 0.01,
+            accel_sigma: 0.05,
+            power_sigma: 1e-4,
+        }
+    }
+
+    /// Checks every σ is finite and positive (σa, σc may be zero).
+    pub fn validated(self) -> Result<Self> {
+        for (name, v, allow_zero) in [
+            ("bearing_sigma", self.bearing_sigma, false),
+            ("sqrt_strength_sigma", self.sqrt_strength_sigma, false),
+            ("accel_sigma", self.accel_sigma, true),
+            ("power_sigma", self.power_sigma, true),
+        ] {
+            if !(v.is_finite() && (v > 0.0 || (allow_zero && v == 0.0))) {
+                return Err(Error::InvalidParameter {
+                    name,
+                    reason: format!(
+                        "{v} must be finite and {}",
+                        if allow_zero { "≥ 0" } else { "> 0" }
+                    ),
+                });
+            }
+        }
+        Ok(self)
+    }
+}
+
+/// One bearing(-strength) observation of the emitter, in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    /// Stamp of the observation (mid-exposure), nanoseconds.
+    pub stamp_ns: u64,
+    /// Sensor position in the world frame, metres.
+    pub sensor_position: Vec3,
+    /// Unit bearing from the sensor to the emitter, world frame.
+    pub bearing: Vec3,
+    /// Received strength `ñ` (gray value, or any unit linear in received power), when the front
+    /// end trusts it; `None` when it is saturated, below the noise, or not measured.
+    pub strength: Option<f64>,
+}
+
+/// A measurement after its checks: unit bearing, finite sensor position, and the strength's
+/// square root if it is usable.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct CheckedMeasurement {
+    pub sensor: Vec3,
+    pub bearing: Vec3,
+    pub sqrt_strength: Option<f64>,
+    /// A strength was offered but refused (non-finite, zero or negative).
+    pub strength_refused: bool,
+}
+
+impl Measurement {
+    pub(crate) fn checked(&self) -> Result<CheckedMeasurement> {
+        ensure_finite("sensor position", self.sensor_position.as_slice())?;
+        let bearing = unit_bearing("bearing", &self.bearing)?;
+        let sqrt_strength = self
+            .strength
+            .filter(|n| n.is_finite() && *n > 0.0)
+            .map(f64::sqrt);
+        Ok(CheckedMeasurement {
+            sensor: self.sensor_position,
+            bearing,
+            sqrt_strength,
+            strength_refused: self.strength.is_some() && sqrt_strength.is_none(),
+        })
+    }
+}
+
+/// Which estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FilterKind {
+    /// Bearing-only pseudo-linear KF (6 states).
+    BearingOnly,
+    /// The paper's 6-row pseudo-linear KF with an SVD pseudo-inverse.
+    Paper,
+    /// Minimal 3-row pseudo-linear KF, Joseph update.
+    Plkf,
+    /// Minimal 3-row pseudo-linear KF with bias compensation.
+    BcPlkf,
+    /// EKF on tangent-plane bearing and sqrt strength (the default).
+    Ekf,
+    /// Iterated EKF on the same measurement.
+    Iekf,
+}
+
+impl FilterKind {
+    /// The estimator emtrack recommends and runs unless told otherwise.
+    pub const DEFAULT: FilterKind = FilterKind::Ekf;
+
+    /// Every estimator, in the order reports list them.
+    pub const ALL: [FilterKind; 6] = [
+        FilterKind::BearingOnly,
+        FilterKind::Paper,
+        FilterKind::Plkf,
+        FilterKind::BcPlkf,
+        FilterKind::Ekf,
+        FilterKind::Iekf,
+    ];
+
+    /// The name used on the command line, in configs and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            FilterKind::BearingOnly => "bearing-only",
+            FilterKind::Paper => "paper",
+            FilterKind::Plkf => "plkf",
+            FilterKind::BcPlkf => "bc-plkf",
+            FilterKind::Ekf => "ekf",
+            FilterKind::Iekf => "iekf",
+        }
+    }
+
+    /// Parses a name; `default` means [`FilterKind::DEFAULT`].
+    pub fn parse(name: &str) -> Result<Self> {
+        if name == "default" {
+            return Ok(Self::DEFAULT);
+        }
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == name)
+            .ok_or_else(|| Error::InvalidParameter {
+                name: "filter",
+                reason: format!(
+                    "unknown filter `{name}`; expected default or one of {}",
+                    Self::ALL.map(FilterKind::name).join(", ")
+                ),
+            })
+    }
+
+    /// Whether the estimator uses strength (and so carries `c`).
+    pub fn uses_strength(self) -> bool {
+        self != FilterKind::BearingOnly
+    }
+
+    /// Number of estimated states (degrees of freedom of its NEES).
+    pub fn dim(self) -> usize {
+        if self.uses_strength() { 7 } else { 6 }
+    }
+}
+
+impl std::fmt::Display for FilterKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Chi-square gates on the innovation, as thresholds on the NIS.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gate {
+    /// Threshold for the full 3-dof bearing-strength residual.
+    pub full: f64,
+    /// Threshold for the 2-dof bearing residual alone.
+    pub bearing: f64,
+    /// Threshold for the 1-dof strength residual alone.
+    pub strength: f64,
+}
+
+impl Gate {
+    /// Gates that a consistent filter passes with probability `p` (e.g. 0.999) per test.
+    pub fn with_probability(p: f64) -> Result<Self> {
+        if !(p > 0.0 && p < 1.0) {
+            return Err(Error::InvalidParameter {
+                name: "gate_probability",
+                reason: format!("{p} is not in (0, 1)"),
+            });
+        }
+        Ok(Self {
+            full: chi2_quantile(p, 3.0),
+            bearing: chi2_quantile(p, 2.0),
+            strength: chi2_quantile(p, 1.0),
+        })
+    }
+}
+
+/// What an update did with a measurement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum UpdateKind {
+    /// Bearing and strength were used.
+    Full,
+    /// Only the bearing was used (bearing-only filter, or the strength was not usable).
+    BearingOnly,
+    /// The measurement was not used; the filter stays at its prediction.
+    Rejected,
+}
+
+/// Why an update used less than the whole measurement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Degradation {
+    /// The front end flagged the strength as unusable (saturated, too faint) or sent none.
+    StrengthMissing,
+    /// The strength was non-finite, zero or negative.
+    StrengthInvalid,
+    /// The strength residual failed its chi-square gate.
+    StrengthGated,
+    /// The bearing residual failed its chi-square gate: the measurement was rejected.
+    BearingGated,
+}
+
+/// The outcome of one update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateReport {
+    /// What was used.
+    pub kind: UpdateKind,
+    /// Why not everything, if so.
+    pub degradation: Option<Degradation>,
+    /// NIS of the residual that was tested (3-dof full, 2-dof bearing), before the update.
+    pub nis: f64,
+    /// Degrees of freedom of `nis`.
+    pub nis_dof: u8,
+    /// Whether `c` had to be held at its floor after the update.
+    pub power_clamped: bool,
+}
+
+/// Knobs every estimator shares.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FilterOptions {
+    /// Noise model.
+    pub noise: NoiseModel,
+    /// Innovation gates; `None` accepts every finite measurement (as the paper does).
+    pub gate: Option<Gate>,
+    /// Floor for `c = sqrt(n_e)`, in sqrt strength units × metres.
+    pub min_sqrt_power: f64,
+}
+
+impl FilterOptions {
+    /// The paper's noise, no gating.
+    pub fn paper() -> Self {
+        Self {
+            noise: NoiseModel::paper(),
+            gate: None,
+            min_sqrt_power: 1e-6,
+        }
+    }
+}
+
+/// One estimator of the emitter state.
+///
+/// Contract for every implementation:
+/// - [`Estimator::predict`] moves the belief forward to a strictly later stamp;
+/// - [`Estimator::update`] takes a measurement at exactly the current stamp;
+/// - anything invalid (NaN, a non-unit bearing, stamps out of order, a numerical failure) is an
+///   `Err` and leaves the belief exactly as it was; an unusable strength is not an error but a
+///   bearing-only update, reported in [`UpdateReport::degradation`].
+pub trait Estimator: Send + std::fmt::Debug {
+    /// Which estimator this is.
+    fn kind(&self) -> FilterKind;
+    /// Stamp of the current belief.
+    fn stamp_ns(&self) -> u64;
+    /// Current mean, as 7 states (`c` is 0 for `bearing-only`).
+    fn state(&self) -> State;
+    /// Current covariance, 7×7 (row/column 6 zero for `bearing-only`).
+    fn covariance(&self) -> Covariance;
+    /// Predicts to `stamp_ns`, which must be later than [`Estimator::stamp_ns`].
+    fn predict(&mut self, stamp_ns: u64) -> Result<()>;
+    /// Fuses a measurement taken at the current stamp.
+    fn update(&mut self, measurement: &Measurement) -> Result<UpdateReport>;
+    /// A boxed copy (for what-if runs and benchmarks).
+    fn clone_box(&self) -> Box<dyn Estimator>;
+
+    /// Number of states (6 or 7).
+    fn dim(&self) -> usize {
+        self.kind().dim()
+    }
+}
+
+/// Builds an estimator of `kind` from a 7-state prior (its `c` entries are ignored by
+/// `bearing-only`).
+pub fn new_estimator(
+    kind: FilterKind,
+    prior: &Belief<7>,
+    options: FilterOptions,
+) -> Result<Box<dyn Estimator>> {
+    let options = FilterOptions {
+        noise: options.noise.validated()?,
+        ..options
+    };
+    let prior = prior.validated()?;
+    Ok(match kind {
+        FilterKind::BearingOnly => Box::new(BearingOnlyPlkf::new(&prior, options)),
+        FilterKind::Paper => Box::new(PaperPlkf::new(prior, options)),
+        FilterKind::Plkf => Box::new(MinimalPlkf::new(prior, options, false)),
+        FilterKind::BcPlkf => Box::new(MinimalPlkf::new(prior, options, true)),
+        FilterKind::Ekf => Box::new(TangentEkf::new(prior, options, 1)),
+        FilterKind::Iekf => Box::new(TangentEkf::new(prior, options, TangentEkf::ITERATIONS)),
+    })
+}
+
+/// Shared predict: stamp checks and the motion model.
+pub(crate) fn predict_belief<const N: usize>(
+    belief: &mut Belief<N>,
+    noise: &NoiseModel,
+    stamp_ns: u64,
+) -> Result<()> {
+    if stamp_ns <= belief.stamp_ns {
+        return Err(Error::StampNotIncreasing {
+            stamp_ns,
+            current_ns: belief.stamp_ns,
+        });
+    }
+    let next = belief.predicted(seconds_between(belief.stamp_ns, stamp_ns), noise, stamp_ns)?;
+    commit(belief, next)
+}
+
+/// Replaces `belief` by `candidate` only if the candidate is entirely finite.
+pub(crate) fn commit<const N: usize>(belief: &mut Belief<N>, candidate: Belief<N>) -> Result<()> {
+    if candidate.is_finite() {
+        *belief = candidate;
+        Ok(())
+    } else {
+        Err(Error::Numerical("update produced a non-finite state"))
+    }
+}
+
+/// Checks that a measurement is at the belief's stamp.
+pub(crate) fn check_stamp(belief_stamp: u64, m: &Measurement) -> Result<()> {
+    if m.stamp_ns != belief_stamp {
+        return Err(Error::StampMismatch {
+            stamp_ns: m.stamp_ns,
+            filter_ns: belief_stamp,
+        });
+    }
+    Ok(())
+}
+
+/// The gating decision shared by every bearing-strength estimator, from the full residual's NIS
+/// and its bearing and strength marginals. `None` NIS values mean "not available".
+pub(crate) fn gate_decision(
+    gate: Option<&Gate>,
+    m: &CheckedMeasurement,
+    nis_full: Option<f64>,
+    nis_bearing: f64,
+    nis_strength: Option<f64>,
+) -> (UpdateKind, Option<Degradation>) {
+    if gate.is_some_and(|g| nis_bearing > g.bearing) {
+        return (UpdateKind::Rejected, Some(Degradation::BearingGated));
+    }
+    if m.sqrt_strength.is_none() {
+        let why = if m.strength_refused {
+            Degradation::StrengthInvalid
+        } else {
+            Degradation::StrengthMissing
+        };
+        return (UpdateKind::BearingOnly, Some(why));
+    }
+    if let Some(g) = gate {
+        let full_fails = nis_full.is_some_and(|n| n > g.full);
+        let strength_fails = nis_strength.is_some_and(|n| n > g.strength);
+        if full_fails || strength_fails {
+            return (UpdateKind::BearingOnly, Some(Degradation::StrengthGated));
+        }
+    }
+    (UpdateKind::Full, None)
+}
+
+/// Pads a 6-state belief to the 7-state report layout.
+pub(crate) fn pad6(b: &Belief<6>) -> (State, Covariance) {
+    let mut x = State::zeros();
+    x.fixed_rows_mut::<6>(0).copy_from(&b.x);
+    let mut p = Covariance::zeros();
+    p.fixed_view_mut::<6, 6>(0, 0).copy_from(&b.p);
+    (x, p)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,376 @@
+//! A single-target track around an [`Estimator`]: initialization from the first detection,
+//! gating, coasting through missed frames, loss and re-initialization, counters, and the live
+//! observability figure.
+//!
+//! Lifecycle (`TrackStatus`):
+//! - no track → first usable detection → **initializing** (mean on the ray at the prior range);
+//! - **initializing** → **tracking** once the position std is below
+//!   `converged_sigma_ratio × range`;
+//! - a frame without a fused measurement (no detection, or gated out) → **coasting**
+//!   (prediction only, the covariance grows through `Q`);
+//! - no fused measurement for `max_coast_ns`, or the position std beyond
+//!   `max_position_sigma_m` → **lost**; the track is dropped and the next detection starts a new
+//!   one.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::filter::{
+    Covariance, Estimator, FilterKind, FilterOptions, Gate, InitConfig, Measurement, NoiseModel,
+    State, UpdateKind, UpdateReport, initial_belief, new_estimator,
+};
+use crate::geometry::Vec3;
+use crate::observability::{NOT_OBSERVABLE_BELOW, ObservabilityWindow};
+
+/// How a track is run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerConfig {
+    /// Estimator (`default` → [`FilterKind::DEFAULT`]).
+    pub filter: FilterKind,
+    /// Noise model.
+    pub noise: NoiseModel,
+    /// Initialization from the first detection.
+    pub init: InitConfig,
+    /// Probability with which a consistent filter passes each innovation gate; `None` gates
+    /// nothing.
+    pub gate_probability: Option<f64>,
+    /// A track with no fused measurement for this long is lost, ns.
+    pub max_coast_ns: u64,
+    /// A track whose position std (sqrt of the trace) exceeds this is lost, m.
+    pub max_position_sigma_m: f64,
+    /// Initializing → tracking when the position std is below this fraction of the range.
+    pub converged_sigma_ratio: f64,
+    /// Window of the live observability figure, ns.
+    pub observability_window_ns: u64,
+    /// Floor of `c = sqrt(n_e)`.
+    pub min_sqrt_power: f64,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            filter: FilterKind::DEFAULT,
+            noise: NoiseModel::paper(),
+            init: InitConfig::default(),
+            gate_probability: Some(0.999),
+            max_coast_ns: 1_000_000_000,
+            max_position_sigma_m: 100.0,
+            converged_sigma_ratio: 0.1,
+            observability_window_ns: 2_000_000_000,
+            min_sqrt_power: 1e-6,
+        }
+    }
+}
+
+impl TrackerConfig {
+    fn filter_options(&self) -> Result<FilterOptions> {
+        Ok(FilterOptions {
+            noise: self.noise.validated()?,
+            gate: self
+                .gate_probability
+                .map(Gate::with_probability)
+                .transpose()?,
+            min_sqrt_power: self.min_sqrt_power,
+        })
+    }
+}
+
+/// Where a track stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackStatus {
+    /// Started from one frame; range and power not yet resolved.
+    Initializing,
+    /// Converged and fusing measurements.
+    Tracking,
+    /// No measurement fused this frame; predicting.
+    Coasting,
+    /// No track (never started, or dropped).
+    Lost,
+}
+
+/// What a frame brought.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Observation {
+    /// The emitter was detected.
+    Detected(Measurement),
+    /// The frame was processed but nothing was found.
+    Missed {
+        /// Frame stamp, ns.
+        stamp_ns: u64,
+        /// Sensor position at that stamp.
+        sensor_position: Vec3,
+    },
+}
+
+impl Observation {
+    /// Stamp of the frame.
+    pub fn stamp_ns(&self) -> u64 {
+        match self {
+            Observation::Detected(m) => m.stamp_ns,
+            Observation::Missed { stamp_ns, .. } => *stamp_ns,
+        }
+    }
+
+    fn sensor_position(&self) -> Vec3 {
+        match self {
+            Observation::Detected(m) => m.sensor_position,
+            Observation::Missed {
+                sensor_position, ..
+            } => *sensor_position,
+        }
+    }
+}
+
+/// Counters of everything a tracker did, so no frame disappears silently.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TrackerCounters {
+    /// Observations offered.
+    pub frames: u64,
+    /// Updates with bearing and strength.
+    pub full_updates: u64,
+    /// Updates with the bearing only.
+    pub bearing_only_updates: u64,
+    /// Detections refused by the bearing gate.
+    pub gated: u64,
+    /// Frames without detection.
+    pub missed: u64,
+    /// Observations refused as invalid (NaN, non-unit bearing, stamps backwards, numerical
+    /// failure).
+    pub invalid: u64,
+    /// Strengths that were offered but unusable (non-finite, ≤ 0) or gated.
+    pub strength_rejected: u64,
+    /// Tracks started.
+    pub initializations: u64,
+    /// Tracks dropped.
+    pub losses: u64,
+    /// Updates after which `c` had to be held at its floor.
+    pub power_clamped: u64,
+}
+
+/// The result of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackOutput {
+    /// Frame stamp, ns.
+    pub stamp_ns: u64,
+    /// Status after the frame.
+    pub status: TrackStatus,
+    /// The estimate (also the last one when the track was just lost); `None` without a track.
+    pub state: Option<State>,
+    /// Its covariance.
+    pub covariance: Option<Covariance>,
+    /// What the update did, if one ran.
+    pub update: Option<UpdateReport>,
+    /// The live observability figure (see [`crate::observability`]).
+    pub observability: f64,
+    /// `observability >= NOT_OBSERVABLE_BELOW`.
+    pub observable: bool,
+    /// Whether this frame started a new track.
+    pub initialized: bool,
+}
+
+/// A single-target tracker.
+#[derive(Debug)]
+pub struct Tracker {
+    config: TrackerConfig,
+    options: FilterOptions,
+    filter: Option<Box<dyn Estimator>>,
+    last_fused_ns: u64,
+    window: ObservabilityWindow,
+    counters: TrackerCounters,
+    last_stamp_ns: Option<u64>,
+}
+
+impl Tracker {
+    /// A tracker without a track yet. Fails on an invalid configuration.
+    pub fn new(config: TrackerConfig) -> Result<Self> {
+        let options = config.filter_options()?;
+        for (name, v) in [
+            ("max_position_sigma_m", config.max_position_sigma_m),
+            ("converged_sigma_ratio", config.converged_sigma_ratio),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::InvalidParameter {
+                    name,
+                    reason: format!("{v} must be finite and > 0"),
+                });
+            }
+        }
+        Ok(Self {
+            window: ObservabilityWindow::new(config.observability_window_ns),
+            config,
+            options,
+            filter: None,
+            last_fused_ns: 0,
+            counters: TrackerCounters::default(),
+            last_stamp_ns: None,
+        })
+    }
+
+    /// Counters so far.
+    pub fn counters(&self) -> &TrackerCounters {
+        &self.counters
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrackerConfig {
+        &self.config
+    }
+
+    /// Drops the track (e.g. on an operator's reset); the next detection starts a new one.
+    pub fn reset(&mut self) {
+        if self.filter.take().is_some() {
+            self.counters.losses += 1;
+        }
+        self.window.clear();
+    }
+
+    /// Processes one frame. An `Err` means the observation was refused (and counted); the track
+    /// is as it was.
+    pub fn process(&mut self, obs: &Observation) -> Result<TrackOutput> {
+        self.counters.frames += 1;
+        let result = self.process_inner(obs);
+        if result.is_err() {
+            self.counters.invalid += 1;
+        }
+        result
+    }
+
+    fn process_inner(&mut self, obs: &Observation) -> Result<TrackOutput> {
+        let stamp = obs.stamp_ns();
+        if let Some(last) = self.last_stamp_ns
+            && stamp < last
+        {
+            return Err(Error::StampNotIncreasing {
+                stamp_ns: stamp,
+                current_ns: last,
+            });
+        }
+        if let Observation::Detected(m) = obs {
+            m.checked()?;
+        } else if !obs.sensor_position().iter().all(|v| v.is_finite()) {
+            return Err(Error::NotFinite {
+                what: "sensor position",
+                value: f64::NAN,
+            });
+        }
+        self.last_stamp_ns = Some(stamp);
+
+        let Some(filter) = self.filter.as_mut() else {
+            return self.start(obs);
+        };
+        if stamp > filter.stamp_ns() {
+            filter.predict(stamp)?;
+        }
+        let update = match obs {
+            Observation::Detected(m) => Some(filter.update(m)?),
+            Observation::Missed { .. } => {
+                self.counters.missed += 1;
+                None
+            }
+        };
+        let (x, p) = (filter.state(), filter.covariance());
+        let fused = update.is_some_and(|u| u.kind != UpdateKind::Rejected);
+        if let Some(u) = update {
+            self.count(&u);
+            if fused {
+                self.last_fused_ns = stamp;
+                self.window
+                    .push(stamp, obs.sensor_position(), u.kind == UpdateKind::Full);
+            }
+        }
+        Ok(self.output(obs, (x, p), update, fused, false))
+    }
+
+    fn count(&mut self, u: &UpdateReport) {
+        match u.kind {
+            UpdateKind::Full => self.counters.full_updates += 1,
+            UpdateKind::BearingOnly => self.counters.bearing_only_updates += 1,
+            UpdateKind::Rejected => self.counters.gated += 1,
+        }
+        if matches!(
+            u.degradation,
+            Some(
+                crate::filter::Degradation::StrengthInvalid
+                    | crate::filter::Degradation::StrengthGated
+            )
+        ) {
+            self.counters.strength_rejected += 1;
+        }
+        if u.power_clamped {
+            self.counters.power_clamped += 1;
+        }
+    }
+
+    fn start(&mut self, obs: &Observation) -> Result<TrackOutput> {
+        let Observation::Detected(m) = obs else {
+            self.counters.missed += 1;
+            return Ok(TrackOutput {
+                stamp_ns: obs.stamp_ns(),
+                status: TrackStatus::Lost,
+                state: None,
+                covariance: None,
+                update: None,
+                observability: 0.0,
+                observable: false,
+                initialized: false,
+            });
+        };
+        let prior = initial_belief(m, &self.config.init, &self.config.noise)?;
+        let filter = new_estimator(self.config.filter, &prior, self.options)?;
+        let belief = (filter.state(), filter.covariance());
+        self.filter = Some(filter);
+        self.counters.initializations += 1;
+        self.last_fused_ns = m.stamp_ns;
+        self.window.clear();
+        let with_strength =
+            self.config.filter.uses_strength() && m.checked()?.sqrt_strength.is_some();
+        self.window
+            .push(m.stamp_ns, m.sensor_position, with_strength);
+        Ok(self.output(obs, belief, None, true, true))
+    }
+
+    fn output(
+        &mut self,
+        obs: &Observation,
+        (x, p): (State, Covariance),
+        update: Option<UpdateReport>,
+        fused: bool,
+        initialized: bool,
+    ) -> TrackOutput {
+        let stamp = obs.stamp_ns();
+        let sensor = obs.sensor_position();
+        let pos_sigma = (p[(0, 0)] + p[(1, 1)] + p[(2, 2)]).sqrt();
+        let range = (x.fixed_rows::<3>(0) - sensor).norm();
+        let observability = self.window.figure(&x, &sensor, &self.config.noise);
+        let lost = stamp.saturating_sub(self.last_fused_ns) > self.config.max_coast_ns
+            || pos_sigma.is_nan()
+            || pos_sigma > self.config.max_position_sigma_m;
+        let status = if lost {
+            TrackStatus::Lost
+        } else if !fused {
+            TrackStatus::Coasting
+        } else if pos_sigma < self.config.converged_sigma_ratio * range {
+            TrackStatus::Tracking
+        } else {
+            TrackStatus::Initializing
+        };
+        if lost {
+            self.reset();
+        }
+        TrackOutput {
+            stamp_ns: stamp,
+            status,
+            state: Some(x),
+            covariance: Some(p),
+            update,
+            observability,
+            observable: observability >= NOT_OBSERVABLE_BELOW,
+            initialized,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,18 @@
+//! emtrack's simulator: the paper's scenarios (and a 3-D pursuit), truth drawn as the paper does
+//! or from the filters' own model, the paper's measurement noise, and a seeded Monte Carlo
+//! runner that scores every estimator against the truth and the posterior Cramér–Rao bound.
+//!
+//! Like `emtrack-core` it does no I/O and reads no clock; `emtrack sim` prints and plots what it
+//! computes.
+
+#![forbid(unsafe_code)]
+
+pub mod error;
+pub mod montecarlo;
+pub mod scenario;
+pub mod truth;
+
+pub use error::{Error, Result};
+pub use montecarlo::{FilterSeries, FilterSummary, MonteCarloConfig, MonteCarloReport, run};
+pub use scenario::{Scenario, ScenarioKind};
+pub use truth::TruthMode;

@@ -1,0 +1,168 @@
+//! `emtrack sim` end to end: the real binary, the acceptance figures of the estimation core, and
+//! every output it writes (table, JSON, CSV, PNG).
+
+use std::process::Command;
+
+use emtrack_tests::{TempDir, binary};
+use serde_json::Value;
+
+fn sim(args: &[&str], dir: &TempDir) -> (String, Value) {
+    let json = dir.path().join("out.json");
+    let out = Command::new(binary("emtrack"))
+        .arg("sim")
+        .args(args)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .expect("emtrack runs");
+    assert!(
+        out.status.success(),
+        "emtrack sim {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let doc = serde_json::from_str(&std::fs::read_to_string(&json).expect("json written"))
+        .expect("valid JSON");
+    (String::from_utf8_lossy(&out.stdout).into_owned(), doc)
+}
+
+fn num(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("`{key}` is not a number in {v}"))
+}
+
+#[test]
+fn radial_paper_truth_reproduces_the_paper() {
+    let dir = TempDir::new("sim-radial");
+    let (table, doc) = sim(
+        &[
+            "--scenario",
+            "radial",
+            "--runs",
+            "100",
+            "--seed",
+            "7",
+            "--truth",
+            "paper",
+            "--filters",
+            "bearing-only,paper,default",
+        ],
+        &dir,
+    );
+    for key in [
+        "scenario",
+        "runs",
+        "seed",
+        "truth",
+        "times_s",
+        "pcrlb_position_m",
+        "filters",
+    ] {
+        assert!(doc.get(key).is_some(), "JSON lacks `{key}`");
+    }
+    assert_eq!(doc["scenario"], "radial");
+    assert_eq!(doc["truth"], "paper");
+    assert_eq!(doc["runs"], 100);
+    assert_eq!(doc["seed"], 7);
+    let frames = doc["times_s"].as_array().expect("array").len();
+    assert_eq!(frames, 600);
+    assert_eq!(
+        doc["pcrlb_position_m"].as_array().expect("array").len(),
+        frames
+    );
+    let f = &doc["filters"];
+    for name in ["bearing-only", "paper", "default"] {
+        for key in [
+            "rmse_position_m",
+            "final_rmse_m",
+            "nees_mean_last_half",
+            "nees_dof",
+            "efficiency_last_half",
+        ] {
+            assert!(f[name].get(key).is_some(), "filters.{name} lacks `{key}`");
+        }
+        assert_eq!(
+            f[name]["rmse_position_m"].as_array().expect("array").len(),
+            frames
+        );
+    }
+    assert!(num(&f["bearing-only"], "final_rmse_m") > 1.0);
+    assert!(num(&f["paper"], "final_rmse_m") < 0.05);
+    assert!(num(&f["default"], "final_rmse_m") < 0.05);
+    assert_eq!(f["default"]["estimator"], "ekf");
+    assert_eq!(f["default"]["nees_dof"], 7);
+    assert_eq!(f["bearing-only"]["nees_dof"], 6);
+    assert!(
+        table.contains("default (ekf)") && table.contains("sqrt(PCRLB)"),
+        "{table}"
+    );
+}
+
+#[test]
+fn consistent_truth_default_is_in_the_nees_band_and_near_the_bound() {
+    for scenario in ["radial", "circle"] {
+        let dir = TempDir::new("sim-consistent");
+        let (_, doc) = sim(
+            &[
+                "--scenario",
+                scenario,
+                "--truth",
+                "consistent",
+                "--filters",
+                "paper,default",
+            ],
+            &dir,
+        );
+        let d = &doc["filters"]["default"];
+        let nees = num(d, "nees_mean_last_half");
+        assert!((6.286..=7.752).contains(&nees), "{scenario}: NEES {nees}");
+        let eff = num(d, "efficiency_last_half");
+        assert!(eff <= 1.10, "{scenario}: efficiency {eff}");
+        assert!(num(&doc["filters"]["paper"], "nees_mean_last_half") > 7.752);
+    }
+}
+
+#[test]
+fn plot_and_csv_are_written() {
+    let dir = TempDir::new("sim-outputs");
+    let png = dir.path().join("plot.png");
+    let csv = dir.path().join("csv");
+    let out = Command::new(binary("emtrack"))
+        .args([
+            "sim",
+            "--scenario",
+            "circle",
+            "--runs",
+            "10",
+            "--filters",
+            "bearing-only,default",
+        ])
+        .arg("--plot")
+        .arg(&png)
+        .arg("--csv")
+        .arg(&csv)
+        .output()
+        .expect("emtrack runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&png).expect("png written");
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "not a PNG");
+    assert!(
+        bytes.len() > 20_000,
+        "suspiciously small plot: {} bytes",
+        bytes.len()
+    );
+    for name in ["bearing-only", "default"] {
+        let text = std::fs::read_to_string(csv.join(format!("circle_paper_{name}.csv")))
+            .expect("csv written");
+        let mut lines = text.lines();
+        assert_eq!(
+            lines.next(),
+            Some("time_s,rmse_position_m,mean_error_position_m,nees_mean,pcrlb_position_m")
+        );
+        assert_eq!(lines.count(), 500);
+    }
+}
