@@ -8,6 +8,7 @@ use std::sync::Once;
 use anyhow::{Result, anyhow};
 use emtrack_core::stats::mean_chi2_band;
 use emtrack_sim::MonteCarloReport;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 
 const PALETTE: [RGBColor; 7] = [
@@ -19,6 +20,7 @@ const PALETTE: [RGBColor; 7] = [
     RGBColor(140, 86, 75),
     RGBColor(23, 190, 207),
 ];
+const GREY: RGBColor = RGBColor(128, 128, 128);
 
 fn register_font() -> Result<()> {
     static ONCE: Once = Once::new();
@@ -34,28 +36,91 @@ fn register_font() -> Result<()> {
     result
 }
 
-/// Positive, finite values only: the axes are logarithmic.
-fn log_range<'a>(values: impl Iterator<Item = &'a f64>) -> (f64, f64) {
-    let (lo, hi) = values
-        .filter(|v| v.is_finite() && **v > 0.0)
-        .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
-    if lo > hi {
-        (1e-3, 1.0)
-    } else {
-        (lo * 0.8, hi * 1.25)
-    }
-}
-
 fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("{e:?}")
+}
+
+/// One line of a panel. Unlabelled curves stay out of the legend.
+struct Curve {
+    label: Option<String>,
+    points: Vec<(f64, f64)>,
+    color: RGBColor,
+    dashed: bool,
+}
+
+/// A panel with a logarithmic y axis: its curves, a legend, and text notes at `(x, y)`.
+struct Panel<'a> {
+    caption: String,
+    y_desc: &'a str,
+    curves: Vec<Curve>,
+    notes: Vec<(String, (f64, f64))>,
+}
+
+impl Panel<'_> {
+    fn draw(&self, area: &DrawingArea<BitMapBackend<'_>, Shift>, t_end: f64) -> Result<()> {
+        let (lo, hi) = self
+            .curves
+            .iter()
+            .flat_map(|c| c.points.iter().map(|p| p.1))
+            .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
+        let (lo, hi) = if lo > hi {
+            (1e-3, 1.0)
+        } else {
+            (lo * 0.8, hi * 1.25)
+        };
+        let mut chart = ChartBuilder::on(area)
+            .caption(&self.caption, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0f64..t_end, (lo..hi).log_scale())
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc(self.y_desc)
+            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(err)?;
+        for curve in &self.curves {
+            let style = curve.color.stroke_width(2);
+            let drawn = if curve.dashed {
+                chart.draw_series(DashedLineSeries::new(curve.points.clone(), 8, 5, style))
+            } else {
+                chart.draw_series(LineSeries::new(curve.points.clone(), style))
+            }
+            .map_err(err)?;
+            if let Some(label) = &curve.label {
+                drawn
+                    .label(label)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], style));
+            }
+        }
+        for (text, at) in &self.notes {
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    text.clone(),
+                    *at,
+                    ("sans-serif", 14),
+                )))
+                .map_err(err)?;
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 15))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(err)?;
+        Ok(())
+    }
 }
 
 /// Writes the two-panel PNG for `report`, labelling series with `labels`.
 pub fn write(path: &Path, report: &MonteCarloReport, labels: &[&str]) -> Result<()> {
     register_font()?;
-    let root = BitMapBackend::new(path, (1200, 950)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let (upper, lower) = root.split_vertically(500);
     let t_end = report.times_s.last().copied().unwrap_or(1.0);
     let points = |v: &[f64]| -> Vec<(f64, f64)> {
         report
@@ -66,161 +131,82 @@ pub fn write(path: &Path, report: &MonteCarloReport, labels: &[&str]) -> Result<
             .map(|(t, y)| (*t, *y))
             .collect()
     };
-    let any_bearing_only = report.filters.iter().any(|f| !f.kind.uses_strength());
-
-    // RMSE with the bound.
-    let (lo, hi) = log_range(
+    let per_filter = |value: &dyn Fn(&emtrack_sim::FilterSeries) -> &[f64], dof: bool| {
         report
             .filters
             .iter()
-            .flat_map(|f| f.rmse_position_m.iter())
-            .chain(report.pcrlb_position_m.iter()),
-    );
-    let title = format!(
-        "{} — truth {} — {} runs — position RMSE",
-        report.scenario, report.truth, report.runs
-    );
-    let mut chart = ChartBuilder::on(&upper)
-        .caption(title, ("sans-serif", 24))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(70)
-        .build_cartesian_2d(0f64..t_end, (lo..hi).log_scale())
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
-        .y_desc("position RMSE (m)")
-        .y_label_formatter(&|v| format!("{v:.0e}"))
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(err)?;
-    for ((f, label), color) in report
-        .filters
-        .iter()
-        .zip(labels)
-        .zip(PALETTE.iter().cycle())
-    {
-        chart
-            .draw_series(LineSeries::new(
-                points(&f.rmse_position_m),
-                color.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label(*label)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
-    }
-    chart
-        .draw_series(DashedLineSeries::new(
-            points(&report.pcrlb_position_m),
-            8,
-            5,
-            BLACK.stroke_width(2),
-        ))
-        .map_err(err)?
-        .label("sqrt(PCRLB) bearing-strength")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
-    if any_bearing_only {
-        let grey = RGBColor(128, 128, 128);
-        chart
-            .draw_series(DashedLineSeries::new(
-                points(&report.pcrlb_bearing_only_position_m),
-                4,
-                4,
-                grey.stroke_width(2),
-            ))
-            .map_err(err)?
-            .label("sqrt(PCRLB) bearing-only")
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], grey.stroke_width(2))
-            });
-    }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(err)?;
-
-    // NEES with its band.
-    let bands: Vec<(usize, (f64, f64))> = {
-        let mut dofs: Vec<usize> = report.filters.iter().map(|f| f.nees_dof).collect();
-        dofs.sort_unstable();
-        dofs.dedup();
-        dofs.into_iter()
-            .map(|d| (d, mean_chi2_band(d, report.runs, 0.95)))
-            .collect()
+            .zip(labels)
+            .zip(PALETTE.iter().cycle())
+            .map(|((f, label), color)| Curve {
+                label: Some(if dof {
+                    format!("{label} (dof {})", f.nees_dof)
+                } else {
+                    (*label).to_owned()
+                }),
+                points: points(value(f)),
+                color: *color,
+                dashed: false,
+            })
+            .collect::<Vec<_>>()
     };
-    let (lo, hi) = log_range(
-        report
-            .filters
-            .iter()
-            .flat_map(|f| f.nees_mean.iter())
-            .chain(bands.iter().flat_map(|(_, (a, b))| [a, b])),
-    );
-    let mut chart = ChartBuilder::on(&lower)
-        .caption(
-            "mean NEES (not divided by dof) with the 95 % band",
-            ("sans-serif", 22),
-        )
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(70)
-        .build_cartesian_2d(0f64..t_end, (lo..hi).log_scale())
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
-        .y_desc("NEES")
-        .y_label_formatter(&|v| format!("{v:.0e}"))
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(err)?;
-    for ((f, label), color) in report
-        .filters
-        .iter()
-        .zip(labels)
-        .zip(PALETTE.iter().cycle())
-    {
-        chart
-            .draw_series(LineSeries::new(points(&f.nees_mean), color.stroke_width(2)))
-            .map_err(err)?
-            .label(format!("{label} (dof {})", f.nees_dof))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+
+    let mut rmse = per_filter(&|f| &f.rmse_position_m, false);
+    rmse.push(Curve {
+        label: Some("sqrt(PCRLB) bearing-strength".into()),
+        points: points(&report.pcrlb_position_m),
+        color: BLACK,
+        dashed: true,
+    });
+    if report.filters.iter().any(|f| !f.kind.uses_strength()) {
+        rmse.push(Curve {
+            label: Some("sqrt(PCRLB) bearing-only".into()),
+            points: points(&report.pcrlb_bearing_only_position_m),
+            color: GREY,
+            dashed: true,
+        });
+    }
+
+    let mut dofs: Vec<usize> = report.filters.iter().map(|f| f.nees_dof).collect();
+    dofs.sort_unstable();
+    dofs.dedup();
+    let mut nees = per_filter(&|f| &f.nees_mean, true);
+    let mut notes = Vec::new();
+    for (i, dof) in dofs.iter().enumerate() {
+        let (a, b) = mean_chi2_band(*dof, report.runs, 0.95);
+        for level in [a, b] {
+            nees.push(Curve {
+                label: None,
+                points: vec![(0.0, level), (t_end, level)],
+                color: BLACK,
+                dashed: true,
             });
-    }
-    for (i, (dof, (a, b))) in bands.iter().enumerate() {
-        for level in [*a, *b] {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    vec![(0.0, level), (t_end, level)],
-                    6,
-                    4,
-                    BLACK.stroke_width(1),
-                ))
-                .map_err(err)?;
         }
-        chart
-            .draw_series(std::iter::once(Text::new(
-                format!("dof {dof}: [{a:.2}, {b:.2}]"),
-                (t_end * (0.01 + 0.25 * i as f64), *b * 1.08),
-                ("sans-serif", 14),
-            )))
-            .map_err(err)?;
+        notes.push((
+            format!("dof {dof}: [{a:.2}, {b:.2}]"),
+            (t_end * (0.01 + 0.25 * i as f64), b * 1.08),
+        ));
     }
-    chart
-        .configure_series_labels()
-        .label_font(("sans-serif", 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(err)?;
+
+    let root = BitMapBackend::new(path, (1200, 950)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (upper, lower) = root.split_vertically(500);
+    Panel {
+        caption: format!(
+            "{} — truth {} — {} runs — position RMSE",
+            report.scenario, report.truth, report.runs
+        ),
+        y_desc: "position RMSE (m)",
+        curves: rmse,
+        notes: Vec::new(),
+    }
+    .draw(&upper, t_end)?;
+    Panel {
+        caption: "mean NEES (not divided by dof) with the 95 % band".into(),
+        y_desc: "NEES",
+        curves: nees,
+        notes,
+    }
+    .draw(&lower, t_end)?;
     root.present().map_err(err)?;
     Ok(())
 }

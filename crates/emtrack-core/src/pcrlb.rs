@@ -137,6 +137,47 @@ mod tests {
         assert_eq!(big, 3);
     }
 
+    /// Along the paper's radial trajectory the summed bearing-only information is singular
+    /// exactly along the line of sight, while the bearing-strength information on `(p, c)` has
+    /// full rank: the strength row, seen from changing ranges, fills the missing direction.
+    #[test]
+    fn radial_information_is_singular_along_the_line_of_sight_only_without_strength() {
+        let noise = NoiseModel::paper();
+        let x = State::from_column_slice(&[0.0, 10.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        let (mut bo, mut bs) = (Covariance::zeros(), Covariance::zeros());
+        for k in 1..=400 {
+            let tau = (k as f64 * 0.02) % 8.0;
+            let y = if tau < 4.0 {
+                5.0 + 4.0 * tau - tau * tau
+            } else {
+                5.0 - 4.0 * (tau - 4.0) + (tau - 4.0).powi(2)
+            };
+            let sensor = Vec3::new(0.0, y, 0.0);
+            bo += measurement_information(&x, &sensor, &noise, false);
+            bs += measurement_information(&x, &sensor, &noise, true);
+        }
+        let pos = bo.fixed_view::<3, 3>(0, 0).into_owned();
+        let eig = pos.symmetric_eigen();
+        let i = eig.eigenvalues.imin();
+        assert!(
+            eig.eigenvalues[i] < 1e-9 * eig.eigenvalues.max(),
+            "{}",
+            eig.eigenvalues
+        );
+        assert!(
+            eig.eigenvectors.column(i).y.abs() > 1.0 - 1e-12,
+            "null direction is the line of sight"
+        );
+        let idx = [0, 1, 2, POW];
+        let pc = nalgebra::Matrix4::from_fn(|a, b| bs[(idx[a], idx[b])]);
+        let ev = pc.symmetric_eigen().eigenvalues;
+        assert!(
+            ev.min() > 1e-6 * ev.max(),
+            "bearing-strength information {ev}"
+        );
+        assert!(ev.min() > 1e3, "and not marginally: λ_min = {}", ev.min());
+    }
+
     #[test]
     fn with_no_process_noise_and_a_static_sensor_the_bound_only_shrinks_across_the_ray() {
         let noise = NoiseModel {

@@ -16,12 +16,12 @@
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use super::belief::{Belief, LinearStep, POS, POW, bearing_nis, joseph, kalman_gain, strength_nis};
+use super::belief::{Belief, LinearStep, POS, POW, joseph, kalman_gain};
 use super::{
-    CheckedMeasurement, Covariance, Estimator, FilterKind, FilterOptions, Measurement, State,
-    UpdateKind, UpdateReport, check_stamp, commit, gate_decision, predict_belief,
+    CheckedMeasurement, FilterKind, FilterOptions, State, UpdateKind, UpdateReport, UpdateRule,
+    gate_three_rows,
 };
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::geometry::tangent_basis;
 
 /// Closest an iterate may come to the sensor when linearizing, metres.
@@ -30,10 +30,8 @@ const MIN_RANGE: f64 = 1e-3;
 const STEP_TOLERANCE: f64 = 1e-3;
 
 /// EKF (`iterations == 1`) or iterated EKF on tangent bearing + sqrt strength.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Copy)]
 pub struct TangentEkf {
-    belief: Belief<7>,
-    options: FilterOptions,
     iterations: usize,
 }
 
@@ -74,12 +72,15 @@ impl TangentEkf {
     /// Iterations the `iekf` runs at most (it usually stops after two or three).
     pub const ITERATIONS: usize = 6;
 
-    /// An EKF (`iterations = 1`) or an iterated EKF.
-    pub fn new(prior: Belief<7>, options: FilterOptions, iterations: usize) -> Self {
+    /// The EKF: one linearization, at the prediction.
+    pub fn ekf() -> Self {
+        Self { iterations: 1 }
+    }
+
+    /// The iterated EKF.
+    pub fn iekf() -> Self {
         Self {
-            belief: prior,
-            options,
-            iterations: iterations.max(1),
+            iterations: Self::ITERATIONS,
         }
     }
 
@@ -87,12 +88,12 @@ impl TangentEkf {
     /// the step already computed at the prior (which is the whole EKF update).
     fn iterate<const M: usize>(
         &self,
+        prior: &Belief<7>,
         m: &CheckedMeasurement,
         r: &SMatrix<f64, M, M>,
         first: &LinearStep<7, M>,
         y0: &SVector<f64, M>,
     ) -> Belief<7> {
-        let prior = &self.belief;
         let mut x = prior.x + first.gain * y0;
         let mut step = *first;
         if self.iterations > 1 {
@@ -122,7 +123,7 @@ impl TangentEkf {
     }
 }
 
-impl Estimator for TangentEkf {
+impl UpdateRule<7> for TangentEkf {
     fn kind(&self) -> FilterKind {
         if self.iterations > 1 {
             FilterKind::Iekf
@@ -130,72 +131,35 @@ impl Estimator for TangentEkf {
             FilterKind::Ekf
         }
     }
-    fn stamp_ns(&self) -> u64 {
-        self.belief.stamp_ns
-    }
-    fn state(&self) -> State {
-        self.belief.x
-    }
-    fn covariance(&self) -> Covariance {
-        self.belief.p
-    }
-    fn clone_box(&self) -> Box<dyn Estimator> {
-        Box::new(self.clone())
-    }
-    fn predict(&mut self, stamp_ns: u64) -> Result<()> {
-        predict_belief(&mut self.belief, &self.options.noise, stamp_ns)
-    }
 
-    fn update(&mut self, measurement: &Measurement) -> Result<UpdateReport> {
-        check_stamp(self.belief.stamp_ns, measurement)?;
-        let m = measurement.checked()?;
-        let noise = &self.options.noise;
-        let sg2 = noise.bearing_sigma.powi(2);
+    fn update(
+        &self,
+        b: &Belief<7>,
+        m: &CheckedMeasurement,
+        options: &FilterOptions,
+    ) -> Result<(Option<Belief<7>>, UpdateReport)> {
+        let sg2 = options.noise.bearing_sigma.powi(2);
         let r3 = SMatrix::<f64, 3, 3>::from_diagonal(&Vector3::new(
             sg2,
             sg2,
-            noise.sqrt_strength_sigma.powi(2),
+            options.noise.sqrt_strength_sigma.powi(2),
         ));
         // The EKF step at the prior; its NIS gates the measurement.
-        let lin = linearize(&self.belief.x, &m);
-        let full = kalman_gain(&self.belief.p, &lin.h, &r3, &lin.y)?;
-        let nis_bearing = bearing_nis(&full.s, &lin.y)
-            .ok_or(Error::Numerical("bearing innovation covariance"))?;
-        let strength_usable = m.sqrt_strength.is_some();
-        let (kind, degradation) = gate_decision(
-            self.options.gate.as_ref(),
-            &m,
-            strength_usable.then_some(full.nis),
-            nis_bearing,
-            strength_usable
-                .then(|| strength_nis(&full.s, &lin.y))
-                .flatten(),
-        );
-        let mut report = UpdateReport {
-            kind,
-            degradation,
-            nis: if kind == UpdateKind::Full {
-                full.nis
-            } else {
-                nis_bearing
-            },
-            nis_dof: if kind == UpdateKind::Full { 3 } else { 2 },
-            power_clamped: false,
-        };
-        let mut candidate = match kind {
-            UpdateKind::Rejected => return Ok(report),
-            UpdateKind::Full => self.iterate::<3>(&m, &r3, &full, &lin.y),
+        let lin = linearize(&b.x, m);
+        let full = kalman_gain(&b.p, &lin.h, &r3, &lin.y)?;
+        let report = gate_three_rows(options.gate.as_ref(), m, &full, &lin.y)?;
+        let candidate = match report.kind {
+            UpdateKind::Rejected => return Ok((None, report)),
+            UpdateKind::Full => self.iterate::<3>(b, m, &r3, &full, &lin.y),
             UpdateKind::BearingOnly => {
                 let h = lin.h.fixed_rows::<2>(0).into_owned();
                 let y = lin.y.fixed_rows::<2>(0).into_owned();
                 let r2 = r3.fixed_view::<2, 2>(0, 0).into_owned();
-                let first = kalman_gain(&self.belief.p, &h, &r2, &y)?;
-                self.iterate::<2>(&m, &r2, &first, &y)
+                let first = kalman_gain(&b.p, &h, &r2, &y)?;
+                self.iterate::<2>(b, m, &r2, &first, &y)
             }
         };
-        report.power_clamped = candidate.clamp_power(self.options.min_sqrt_power);
-        commit(&mut self.belief, candidate)?;
-        Ok(report)
+        Ok((Some(candidate), report))
     }
 }
 
@@ -215,23 +179,19 @@ mod tests {
             strength_refused: false,
         };
         let lin = linearize(&x, &m);
-        // y(x_l + δ) ≈ y(x_l) − H δ when the chart is held at x_l; here the bearing equals the
-        // prediction, so y_b(x) is the chart coordinate of g(x_l) seen from g(x): compare
-        // against the strength row and the bearing row numerically.
+        // y = z − h(x), so dy/dx = −H. The basis T moves with x, but at y_b = 0 (the bearing
+        // equals the prediction here) its motion only rotates a zero vector.
         for j in 0..7 {
             let mut xp = x;
             xp[j] += 1e-6;
             let mut xm = x;
             xm[j] -= 1e-6;
-            let dn = (linearize(&xp, &m).y[2] - linearize(&xm, &m).y[2]) / 2e-6;
-            assert!((dn + lin.h[(2, j)]).abs() < 1e-6, "strength column {j}");
-            let db = (linearize(&xp, &m).y.fixed_rows::<2>(0)
-                - linearize(&xm, &m).y.fixed_rows::<2>(0))
-                / 2e-6;
-            // The basis T moves with x, but at y_b = 0 its motion only rotates a zero vector.
+            let (yp, ym) = (linearize(&xp, &m).y, linearize(&xm, &m).y);
+            let dy = (yp - ym) / 2e-6;
             assert!(
-                (db + lin.h.fixed_view::<2, 1>(0, j)).norm() < 1e-6,
-                "bearing column {j}"
+                (dy + lin.h.column(j)).norm() < 1e-6,
+                "column {j}: {dy} vs {}",
+                lin.h.column(j)
             );
         }
     }

@@ -30,6 +30,7 @@ mod init;
 mod pseudo_linear;
 
 pub use belief::{Belief, POS, POW, VEL};
+use belief::{LinearStep, bearing_nis, strength_nis};
 pub use ekf::TangentEkf;
 pub use init::{InitConfig, RangePrior, initial_belief};
 pub use pseudo_linear::{BearingOnlyPlkf, MinimalPlkf, PaperPlkf};
@@ -110,11 +111,14 @@ pub struct Measurement {
 }
 
 /// A measurement after its checks: unit bearing, finite sensor position, and the strength's
-/// square root if it is usable.
+/// square root if it is usable. What an [`UpdateRule`] receives.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct CheckedMeasurement {
+pub struct CheckedMeasurement {
+    /// Sensor position, world frame.
     pub sensor: Vec3,
+    /// Unit bearing, world frame (renormalized).
     pub bearing: Vec3,
+    /// `sqrt(ñ)` when the strength is usable.
     pub sqrt_strength: Option<f64>,
     /// A strength was offered but refused (non-finite, zero or negative).
     pub strength_refused: bool,
@@ -336,6 +340,90 @@ pub trait Estimator: Send + std::fmt::Debug {
     }
 }
 
+/// How one estimator turns a measurement into a new belief. Everything around it (stamps,
+/// input checks, the motion model, keeping `c` positive, committing only finite results) is
+/// [`Filter`]'s, so each rule is only its algebra.
+pub trait UpdateRule<const N: usize>: Clone + std::fmt::Debug + Send + 'static {
+    /// Which estimator this rule makes.
+    fn kind(&self) -> FilterKind;
+    /// The candidate belief after `m` (`None` if the measurement is rejected) and the report.
+    fn update(
+        &self,
+        belief: &Belief<N>,
+        m: &CheckedMeasurement,
+        options: &FilterOptions,
+    ) -> Result<(Option<Belief<N>>, UpdateReport)>;
+}
+
+/// An estimator: a belief moved by the paper's motion model and updated by a rule.
+#[derive(Debug, Clone)]
+pub struct Filter<const N: usize, U> {
+    belief: Belief<N>,
+    options: FilterOptions,
+    rule: U,
+}
+
+impl<U: UpdateRule<7>> Filter<7, U> {
+    /// A bearing-strength estimator from a 7-state prior.
+    pub fn new(prior: Belief<7>, options: FilterOptions, rule: U) -> Self {
+        Self {
+            belief: prior,
+            options,
+            rule,
+        }
+    }
+}
+
+impl Filter<6, BearingOnlyPlkf> {
+    /// The bearing-only estimator from the position/velocity part of a 7-state prior.
+    pub fn bearing_only(prior: &Belief<7>, options: FilterOptions) -> Self {
+        Self {
+            belief: Belief {
+                x: prior.x.fixed_rows::<6>(0).into_owned(),
+                p: prior.p.fixed_view::<6, 6>(0, 0).into_owned(),
+                stamp_ns: prior.stamp_ns,
+            },
+            options,
+            rule: BearingOnlyPlkf,
+        }
+    }
+}
+
+impl<const N: usize, U: UpdateRule<N>> Estimator for Filter<N, U> {
+    fn kind(&self) -> FilterKind {
+        self.rule.kind()
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.belief.stamp_ns
+    }
+    fn state(&self) -> State {
+        let mut x = State::zeros();
+        x.fixed_rows_mut::<N>(0).copy_from(&self.belief.x);
+        x
+    }
+    fn covariance(&self) -> Covariance {
+        let mut p = Covariance::zeros();
+        p.fixed_view_mut::<N, N>(0, 0).copy_from(&self.belief.p);
+        p
+    }
+    fn clone_box(&self) -> Box<dyn Estimator> {
+        Box::new(self.clone())
+    }
+    fn predict(&mut self, stamp_ns: u64) -> Result<()> {
+        predict_belief(&mut self.belief, &self.options.noise, stamp_ns)
+    }
+    fn update(&mut self, measurement: &Measurement) -> Result<UpdateReport> {
+        check_stamp(self.belief.stamp_ns, measurement)?;
+        let m = measurement.checked()?;
+        let (candidate, mut report) = self.rule.update(&self.belief, &m, &self.options)?;
+        if let Some(mut candidate) = candidate {
+            report.power_clamped = candidate.clamp_power(self.options.min_sqrt_power);
+            commit(&mut self.belief, candidate)?;
+        }
+        Ok(report)
+    }
+}
+
 /// Builds an estimator of `kind` from a 7-state prior (its `c` entries are ignored by
 /// `bearing-only`).
 pub fn new_estimator(
@@ -348,13 +436,23 @@ pub fn new_estimator(
         ..options
     };
     let prior = prior.validated()?;
+    let minimal = |bias_compensation| MinimalPlkf {
+        bias_compensation,
+        radial_bearing_sigma: 0.0,
+    };
     Ok(match kind {
-        FilterKind::BearingOnly => Box::new(BearingOnlyPlkf::new(&prior, options)),
-        FilterKind::Paper => Box::new(PaperPlkf::new(prior, options)),
-        FilterKind::Plkf => Box::new(MinimalPlkf::new(prior, options, false)),
-        FilterKind::BcPlkf => Box::new(MinimalPlkf::new(prior, options, true)),
-        FilterKind::Ekf => Box::new(TangentEkf::new(prior, options, 1)),
-        FilterKind::Iekf => Box::new(TangentEkf::new(prior, options, TangentEkf::ITERATIONS)),
+        FilterKind::BearingOnly => Box::new(Filter::bearing_only(&prior, options)),
+        FilterKind::Paper => Box::new(Filter::new(
+            prior,
+            options,
+            PaperPlkf {
+                radial_bearing_sigma: None,
+            },
+        )),
+        FilterKind::Plkf => Box::new(Filter::new(prior, options, minimal(false))),
+        FilterKind::BcPlkf => Box::new(Filter::new(prior, options, minimal(true))),
+        FilterKind::Ekf => Box::new(Filter::new(prior, options, TangentEkf::ekf())),
+        FilterKind::Iekf => Box::new(Filter::new(prior, options, TangentEkf::iekf())),
     })
 }
 
@@ -425,13 +523,32 @@ pub(crate) fn gate_decision(
     (UpdateKind::Full, None)
 }
 
-/// Pads a 6-state belief to the 7-state report layout.
-pub(crate) fn pad6(b: &Belief<6>) -> (State, Covariance) {
-    let mut x = State::zeros();
-    x.fixed_rows_mut::<6>(0).copy_from(&b.x);
-    let mut p = Covariance::zeros();
-    p.fixed_view_mut::<6, 6>(0, 0).copy_from(&b.p);
-    (x, p)
+/// Gates a 3-row (bearing, bearing, strength) residual `y` whose Kalman step at the prior is
+/// `full`, and reports what the update will use.
+pub(crate) fn gate_three_rows(
+    gate: Option<&Gate>,
+    m: &CheckedMeasurement,
+    full: &LinearStep<7, 3>,
+    y: &SVector<f64, 3>,
+) -> Result<UpdateReport> {
+    let nis_bearing =
+        bearing_nis(&full.s, y).ok_or(Error::Numerical("bearing innovation covariance"))?;
+    let strength_usable = m.sqrt_strength.is_some();
+    let (kind, degradation) = gate_decision(
+        gate,
+        m,
+        strength_usable.then_some(full.nis),
+        nis_bearing,
+        strength_usable.then(|| strength_nis(&full.s, y)).flatten(),
+    );
+    let full_used = kind == UpdateKind::Full;
+    Ok(UpdateReport {
+        kind,
+        degradation,
+        nis: if full_used { full.nis } else { nis_bearing },
+        nis_dof: if full_used { 3 } else { 2 },
+        power_clamped: false,
+    })
 }
 
 #[cfg(test)]

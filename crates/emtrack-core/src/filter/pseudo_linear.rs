@@ -1,4 +1,4 @@
-//! The pseudo-linear Kalman filters: the bearing-only baseline, the paper's 6-row form and the
+//! The pseudo-linear update rules: the bearing-only baseline, the paper's 6-row form and the
 //! equivalent minimal 3-row form (optionally bias-compensated).
 //!
 //! All of them multiply the nonlinear measurement equations through by the measured bearing
@@ -17,10 +17,10 @@
 
 use nalgebra::{DMatrix, Matrix3, SMatrix, SVector, Vector3};
 
-use super::belief::{Belief, LinearStep, POS, POW, bearing_nis, joseph, kalman_gain, strength_nis};
+use super::belief::{Belief, LinearStep, POS, POW, joseph, kalman_gain};
 use super::{
-    CheckedMeasurement, Covariance, Estimator, FilterKind, FilterOptions, Measurement, State,
-    UpdateKind, UpdateReport, check_stamp, commit, gate_decision, pad6, predict_belief,
+    CheckedMeasurement, Degradation, FilterKind, FilterOptions, UpdateKind, UpdateReport,
+    UpdateRule, gate_decision, gate_three_rows,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Vec3, projector, tangent_basis};
@@ -33,93 +33,77 @@ fn predicted_range(position: &Vec3, sensor: &Vec3) -> f64 {
     (position - sensor).norm().max(MIN_RANGE)
 }
 
+/// The Kalman step of the leading `M` rows of a measurement, applied to `b`.
+fn linear_update<const N: usize, const M: usize, const K: usize>(
+    b: &Belief<N>,
+    h: &SMatrix<f64, K, N>,
+    r: &SMatrix<f64, K, K>,
+    y: &SVector<f64, K>,
+) -> Result<Belief<N>> {
+    let h = h.fixed_rows::<M>(0).into_owned();
+    let y = y.fixed_rows::<M>(0).into_owned();
+    let r = r.fixed_view::<M, M>(0, 0).into_owned();
+    let step = kalman_gain(&b.p, &h, &r, &y)?;
+    Ok(Belief {
+        x: b.x + step.gain * y,
+        p: joseph(&b.p, &step),
+        stamp_ns: b.stamp_ns,
+    })
+}
+
 /// The bearing-only pseudo-linear KF on `[p_e, v_e]`: two tangent-plane rows per frame.
 /// Equivalent to the classic `P_g̃ p_s = P_g̃ p_e` form with a pseudo-inverse.
-#[derive(Debug, Clone)]
-pub struct BearingOnlyPlkf {
-    belief: Belief<6>,
-    options: FilterOptions,
-}
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BearingOnlyPlkf;
 
-impl BearingOnlyPlkf {
-    /// From the position/velocity part of a 7-state prior.
-    pub fn new(prior: &Belief<7>, options: FilterOptions) -> Self {
-        Self {
-            belief: Belief {
-                x: prior.x.fixed_rows::<6>(0).into_owned(),
-                p: prior.p.fixed_view::<6, 6>(0, 0).into_owned(),
-                stamp_ns: prior.stamp_ns,
-            },
-            options,
-        }
-    }
-}
-
-impl Estimator for BearingOnlyPlkf {
+impl UpdateRule<6> for BearingOnlyPlkf {
     fn kind(&self) -> FilterKind {
         FilterKind::BearingOnly
     }
-    fn stamp_ns(&self) -> u64 {
-        self.belief.stamp_ns
-    }
-    fn state(&self) -> State {
-        pad6(&self.belief).0
-    }
-    fn covariance(&self) -> Covariance {
-        pad6(&self.belief).1
-    }
-    fn clone_box(&self) -> Box<dyn Estimator> {
-        Box::new(self.clone())
-    }
-    fn predict(&mut self, stamp_ns: u64) -> Result<()> {
-        predict_belief(&mut self.belief, &self.options.noise, stamp_ns)
-    }
 
-    fn update(&mut self, measurement: &Measurement) -> Result<UpdateReport> {
-        check_stamp(self.belief.stamp_ns, measurement)?;
-        let m = measurement.checked()?;
-        let b = &self.belief;
+    fn update(
+        &self,
+        b: &Belief<6>,
+        m: &CheckedMeasurement,
+        options: &FilterOptions,
+    ) -> Result<(Option<Belief<6>>, UpdateReport)> {
         let t = tangent_basis(&m.bearing);
         let mut h = SMatrix::<f64, 2, 6>::zeros();
         h.fixed_view_mut::<2, 3>(0, POS).copy_from(&t.transpose());
         let y = t.transpose() * (m.sensor - b.position());
         let r_hat = predicted_range(&b.position(), &m.sensor);
-        let r =
-            SMatrix::<f64, 2, 2>::identity() * (r_hat * self.options.noise.bearing_sigma).powi(2);
+        let r = SMatrix::<f64, 2, 2>::identity() * (r_hat * options.noise.bearing_sigma).powi(2);
         let step = kalman_gain(&b.p, &h, &r, &y)?;
-        let report = |kind| UpdateReport {
-            kind,
-            degradation: None,
+        let rejected = options.gate.is_some_and(|g| step.nis > g.bearing);
+        let report = UpdateReport {
+            kind: if rejected {
+                UpdateKind::Rejected
+            } else {
+                UpdateKind::BearingOnly
+            },
+            degradation: rejected.then_some(Degradation::BearingGated),
             nis: step.nis,
             nis_dof: 2,
             power_clamped: false,
         };
-        if self.options.gate.is_some_and(|g| step.nis > g.bearing) {
-            return Ok(UpdateReport {
-                degradation: Some(super::Degradation::BearingGated),
-                ..report(UpdateKind::Rejected)
-            });
-        }
-        let candidate = Belief {
+        let candidate = (!rejected).then(|| Belief {
             x: b.x + step.gain * y,
             p: joseph(&b.p, &step),
             stamp_ns: b.stamp_ns,
-        };
-        commit(&mut self.belief, candidate)?;
-        Ok(report(UpdateKind::BearingOnly))
+        });
+        Ok((candidate, report))
     }
 }
 
 /// The rows of the minimal pseudo-linear measurement at one frame.
 struct MinimalRows {
     h: SMatrix<f64, 3, 7>,
-    /// Diagonal of the pseudo-noise covariance.
-    r: Vector3<f64>,
+    r: SMatrix<f64, 3, 3>,
     y: SVector<f64, 3>,
 }
 
 /// The minimal 3-row pseudo-linear measurement: two tangent-plane bearing rows and the radial
-/// strength row (the bearing rows alone when there is no usable strength).
+/// strength row (its values are unused when there is no usable strength).
 ///
 /// `radial_bearing_sigma` is the std of the bearing noise along `g̃` that enters the strength
 /// row through `sqrt(ñ) g̃ᵀ μ_g`: zero for a unit-vector bearing (its noise is tangential), and
@@ -146,50 +130,39 @@ fn minimal_rows(
         options.noise.sqrt_strength_sigma.powi(2) + s * s * radial_bearing_sigma.powi(2);
     MinimalRows {
         h,
-        r: Vector3::new(sg2, sg2, r_strength) * r_hat * r_hat,
+        r: SMatrix::from_diagonal(&(Vector3::new(sg2, sg2, r_strength) * r_hat * r_hat)),
         y,
     }
 }
 
 /// The minimal 3-row pseudo-linear KF, optionally with first-order bias compensation.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Copy, Default)]
 pub struct MinimalPlkf {
-    belief: Belief<7>,
-    options: FilterOptions,
-    bias_compensation: bool,
-    radial_bearing_sigma: f64,
+    /// Apply the bias compensation after each update (`bc-plkf`).
+    pub bias_compensation: bool,
+    /// Std of a radial component of the bearing noise (0 for a unit-vector bearing; σg models
+    /// the paper's isotropic additive noise, to show the equivalence with [`PaperPlkf`]).
+    pub radial_bearing_sigma: f64,
 }
 
 impl MinimalPlkf {
-    /// A plain (`bias_compensation = false`) or bias-compensated minimal PLKF; the bearing is
-    /// taken as a unit vector (no radial bearing noise).
-    pub fn new(prior: Belief<7>, options: FilterOptions, bias_compensation: bool) -> Self {
-        Self {
-            belief: prior,
-            options,
-            bias_compensation,
-            radial_bearing_sigma: 0.0,
-        }
-    }
-
-    /// Models a radial component of the bearing noise with std `sigma` (the paper's isotropic
-    /// additive noise is `sigma = σg`); used to show the equivalence with [`PaperPlkf`].
-    pub fn with_radial_bearing_sigma(mut self, sigma: f64) -> Self {
-        self.radial_bearing_sigma = sigma;
-        self
-    }
-
     /// The bias compensation of the pseudo-linear estimator (Aidala–Nardone; recursive form of
     /// Nguyen & Doğançay 2017, extended here with the strength row):
     /// `x ← x⁺ + k P⁺ Mᵀ (M x⁺ − p_s) / ‖M x⁺ − p_s‖²`, where `k` counts the rows whose noise
     /// is correlated with `H`: 2 tangent bearing rows in 3-D, plus the strength row weighted by
     /// the share of `μ_n` in its noise.
-    fn compensate(&self, b: &mut Belief<7>, m: &CheckedMeasurement, rows_used: usize) {
+    fn compensate(
+        &self,
+        b: &mut Belief<7>,
+        m: &CheckedMeasurement,
+        options: &FilterOptions,
+        with_strength: bool,
+    ) {
         let d = b.position() - m.sensor;
         let d2 = d.norm_squared().max(MIN_RANGE * MIN_RANGE);
         let mut k = 2.0;
-        if rows_used == 3 {
-            let sn2 = self.options.noise.sqrt_strength_sigma.powi(2);
+        if with_strength {
+            let sn2 = options.noise.sqrt_strength_sigma.powi(2);
             let s2 = m.sqrt_strength.unwrap_or(0.0).powi(2);
             k += sn2 / (sn2 + s2 * self.radial_bearing_sigma.powi(2));
         }
@@ -198,7 +171,7 @@ impl MinimalPlkf {
     }
 }
 
-impl Estimator for MinimalPlkf {
+impl UpdateRule<7> for MinimalPlkf {
     fn kind(&self) -> FilterKind {
         if self.bias_compensation {
             FilterKind::BcPlkf
@@ -206,107 +179,29 @@ impl Estimator for MinimalPlkf {
             FilterKind::Plkf
         }
     }
-    fn stamp_ns(&self) -> u64 {
-        self.belief.stamp_ns
-    }
-    fn state(&self) -> State {
-        self.belief.x
-    }
-    fn covariance(&self) -> Covariance {
-        self.belief.p
-    }
-    fn clone_box(&self) -> Box<dyn Estimator> {
-        Box::new(self.clone())
-    }
-    fn predict(&mut self, stamp_ns: u64) -> Result<()> {
-        predict_belief(&mut self.belief, &self.options.noise, stamp_ns)
-    }
 
-    fn update(&mut self, measurement: &Measurement) -> Result<UpdateReport> {
-        check_stamp(self.belief.stamp_ns, measurement)?;
-        let m = measurement.checked()?;
-        let b = &self.belief;
-        let rows = minimal_rows(b, &m, &self.options, self.radial_bearing_sigma);
-        let r = SMatrix::<f64, 3, 3>::from_diagonal(&rows.r);
-        let full = kalman_gain(&b.p, &rows.h, &r, &rows.y)?;
-        let nis_bearing = bearing_nis(&full.s, &rows.y)
-            .ok_or(Error::Numerical("bearing innovation covariance"))?;
-        let strength_usable = m.sqrt_strength.is_some();
-        let (kind, degradation) = gate_decision(
-            self.options.gate.as_ref(),
-            &m,
-            strength_usable.then_some(full.nis),
-            nis_bearing,
-            strength_usable
-                .then(|| strength_nis(&full.s, &rows.y))
-                .flatten(),
-        );
-        let mut report = UpdateReport {
-            kind,
-            degradation,
-            nis: if kind == UpdateKind::Full {
-                full.nis
-            } else {
-                nis_bearing
-            },
-            nis_dof: if kind == UpdateKind::Full { 3 } else { 2 },
-            power_clamped: false,
-        };
-        let mut candidate = match kind {
-            UpdateKind::Rejected => return Ok(report),
+    fn update(
+        &self,
+        b: &Belief<7>,
+        m: &CheckedMeasurement,
+        options: &FilterOptions,
+    ) -> Result<(Option<Belief<7>>, UpdateReport)> {
+        let rows = minimal_rows(b, m, options, self.radial_bearing_sigma);
+        let full = kalman_gain(&b.p, &rows.h, &rows.r, &rows.y)?;
+        let report = gate_three_rows(options.gate.as_ref(), m, &full, &rows.y)?;
+        let mut candidate = match report.kind {
+            UpdateKind::Rejected => return Ok((None, report)),
             UpdateKind::Full => Belief {
                 x: b.x + full.gain * rows.y,
                 p: joseph(&b.p, &full),
                 stamp_ns: b.stamp_ns,
             },
-            UpdateKind::BearingOnly => {
-                let h = rows.h.fixed_rows::<2>(0).into_owned();
-                let y = rows.y.fixed_rows::<2>(0).into_owned();
-                let r2 = r.fixed_view::<2, 2>(0, 0).into_owned();
-                let step = kalman_gain(&b.p, &h, &r2, &y)?;
-                Belief {
-                    x: b.x + step.gain * y,
-                    p: joseph(&b.p, &step),
-                    stamp_ns: b.stamp_ns,
-                }
-            }
+            UpdateKind::BearingOnly => linear_update::<7, 2, 3>(b, &rows.h, &rows.r, &rows.y)?,
         };
         if self.bias_compensation {
-            let rows_used = if kind == UpdateKind::Full { 3 } else { 2 };
-            self.compensate(&mut candidate, &m, rows_used);
+            self.compensate(&mut candidate, m, options, report.kind == UpdateKind::Full);
         }
-        report.power_clamped = candidate.clamp_power(self.options.min_sqrt_power);
-        commit(&mut self.belief, candidate)?;
-        Ok(report)
-    }
-}
-
-/// The paper's bearing-strength PLKF exactly as written (§III-C, with `E`'s typo fixed): the
-/// 6-row measurement `z = [P_g̃ p_s; sqrt(ñ) p_s]`, `H = [[P_g̃, 0, 0], [sqrt(ñ) I, 0, −g̃]]`,
-/// `Σν = r̂² E diag(σg² I, σn²) Eᵀ` with `E = [[P_g̃, 0], [sqrt(ñ) I, −g̃]]`, and the gain
-/// `K = P Hᵀ S⁺` by SVD pseudo-inverse because `S` has rank 3.
-#[derive(Debug, Clone)]
-pub struct PaperPlkf {
-    belief: Belief<7>,
-    options: FilterOptions,
-    radial_bearing_sigma: f64,
-}
-
-impl PaperPlkf {
-    /// The paper's filter, with its isotropic bearing noise (radial std = σg).
-    pub fn new(prior: Belief<7>, options: FilterOptions) -> Self {
-        Self {
-            belief: prior,
-            radial_bearing_sigma: options.noise.bearing_sigma,
-            options,
-        }
-    }
-
-    /// Replaces the radial std of `μ_g` (0 models a unit-vector bearing with tangential-only
-    /// noise); used to show the equivalence with [`MinimalPlkf`].
-    pub fn with_radial_bearing_sigma(mut self, sigma: f64) -> Self {
-        self.radial_bearing_sigma = sigma;
-        self
+        Ok((Some(candidate), report))
     }
 }
 
@@ -387,31 +282,32 @@ fn pinv_update<const M: usize>(
     Ok((candidate, step.nis))
 }
 
-impl Estimator for PaperPlkf {
+/// The paper's bearing-strength PLKF exactly as written (§III-C, with `E`'s typo fixed): the
+/// 6-row measurement `z = [P_g̃ p_s; sqrt(ñ) p_s]`, `H = [[P_g̃, 0, 0], [sqrt(ñ) I, 0, −g̃]]`,
+/// `Σν = r̂² E diag(σg² I, σn²) Eᵀ` with `E = [[P_g̃, 0], [sqrt(ñ) I, −g̃]]`, and the gain
+/// `K = P Hᵀ S⁺` by SVD pseudo-inverse because `S` has rank 3.
+#[derive(Debug, Clone, Copy)]
+pub struct PaperPlkf {
+    /// Std of the bearing noise along `g̃`: `None` is the paper's isotropic `μ_g` (σg), `Some(0)`
+    /// a unit-vector bearing with tangential-only noise.
+    pub radial_bearing_sigma: Option<f64>,
+}
+
+impl UpdateRule<7> for PaperPlkf {
     fn kind(&self) -> FilterKind {
         FilterKind::Paper
     }
-    fn stamp_ns(&self) -> u64 {
-        self.belief.stamp_ns
-    }
-    fn state(&self) -> State {
-        self.belief.x
-    }
-    fn covariance(&self) -> Covariance {
-        self.belief.p
-    }
-    fn clone_box(&self) -> Box<dyn Estimator> {
-        Box::new(self.clone())
-    }
-    fn predict(&mut self, stamp_ns: u64) -> Result<()> {
-        predict_belief(&mut self.belief, &self.options.noise, stamp_ns)
-    }
 
-    fn update(&mut self, measurement: &Measurement) -> Result<UpdateReport> {
-        check_stamp(self.belief.stamp_ns, measurement)?;
-        let m = measurement.checked()?;
-        let b = &self.belief;
-        let (h, y, r) = paper_rows(b, &m, &self.options, self.radial_bearing_sigma);
+    fn update(
+        &self,
+        b: &Belief<7>,
+        m: &CheckedMeasurement,
+        options: &FilterOptions,
+    ) -> Result<(Option<Belief<7>>, UpdateReport)> {
+        let radial = self
+            .radial_bearing_sigma
+            .unwrap_or(options.noise.bearing_sigma);
+        let (h, y, r) = paper_rows(b, m, options, radial);
         // The bearing block alone, P_g̃ p_s = P_g̃ p_e + r P_g̃ μ_g (rank 2), for frames whose
         // strength cannot be used.
         let bearing_step = pinv_update(
@@ -425,28 +321,23 @@ impl Estimator for PaperPlkf {
             None => None,
         };
         let (kind, degradation) = gate_decision(
-            self.options.gate.as_ref(),
-            &m,
+            options.gate.as_ref(),
+            m,
             full_step.map(|s| s.1),
             bearing_step.1,
             None,
         );
-        let (mut candidate, nis, nis_dof) = match (kind, full_step) {
+        let (candidate, nis, nis_dof) = match (kind, full_step) {
             (UpdateKind::Full, Some((c, nis))) => (c, nis, 3),
             _ => (bearing_step.0, bearing_step.1, 2),
         };
-        let mut report = UpdateReport {
+        let report = UpdateReport {
             kind,
             degradation,
             nis,
             nis_dof,
             power_clamped: false,
         };
-        if kind == UpdateKind::Rejected {
-            return Ok(report);
-        }
-        report.power_clamped = candidate.clamp_power(self.options.min_sqrt_power);
-        commit(&mut self.belief, candidate)?;
-        Ok(report)
+        Ok(((kind != UpdateKind::Rejected).then_some(candidate), report))
     }
 }

@@ -84,8 +84,14 @@ fn paper_and_minimal_form_agree_for_tangential_noise() {
     // A unit-vector bearing has tangential noise only: the paper's 6 rows with that noise and
     // the minimal 3 rows are the same measurement.
     let options = FilterOptions::paper();
-    let mut paper = PaperPlkf::new(prior(), options).with_radial_bearing_sigma(0.0);
-    let mut minimal = MinimalPlkf::new(prior(), options, false);
+    let mut paper = Filter::new(
+        prior(),
+        options,
+        PaperPlkf {
+            radial_bearing_sigma: Some(0.0),
+        },
+    );
+    let mut minimal = Filter::new(prior(), options, MinimalPlkf::default());
     let m = measurement(prior().stamp_ns);
     let ra = paper.update(&m).expect("paper");
     let rb = minimal.update(&m).expect("minimal");
@@ -98,15 +104,34 @@ fn paper_and_minimal_form_agree_for_tangential_noise() {
 fn paper_as_written_equals_minimal_form_with_radial_bearing_noise() {
     let options = FilterOptions::paper();
     let sigma = options.noise.bearing_sigma;
-    let mut paper = PaperPlkf::new(prior(), options);
-    let mut minimal = MinimalPlkf::new(prior(), options, false).with_radial_bearing_sigma(sigma);
+    let mut paper = Filter::new(
+        prior(),
+        options,
+        PaperPlkf {
+            radial_bearing_sigma: None,
+        },
+    );
+    let mut minimal = Filter::new(
+        prior(),
+        options,
+        MinimalPlkf {
+            bias_compensation: false,
+            radial_bearing_sigma: sigma,
+        },
+    );
     let m = measurement(prior().stamp_ns);
     paper.update(&m).expect("paper");
     minimal.update(&m).expect("minimal");
     assert_same_belief(&paper, &minimal);
     // Without a strength, both fall back to the same bearing-only update.
-    let mut paper = PaperPlkf::new(prior(), options);
-    let mut minimal = MinimalPlkf::new(prior(), options, false);
+    let mut paper = Filter::new(
+        prior(),
+        options,
+        PaperPlkf {
+            radial_bearing_sigma: None,
+        },
+    );
+    let mut minimal = Filter::new(prior(), options, MinimalPlkf::default());
     let m = Measurement {
         strength: None,
         ..measurement(prior().stamp_ns)
@@ -123,6 +148,48 @@ fn paper_as_written_equals_minimal_form_with_radial_bearing_noise() {
 }
 
 #[test]
+fn the_default_ekf_is_the_same_three_rows_linearized_at_the_prediction() {
+    // The EKF's rows are the minimal form's, taken at the predicted bearing and strength instead
+    // of the measured ones (scaled by r̂). For a measurement that agrees with the prediction the
+    // two coincide, so paper, plkf and the default give the same posterior; for any other
+    // measurement the default differs exactly by not carrying the measurement noise in H.
+    let b = prior();
+    let sensor = Vec3::new(0.5, 4.8, 0.3);
+    let d = b.position() - sensor;
+    let at_prediction = Measurement {
+        stamp_ns: b.stamp_ns,
+        sensor_position: sensor,
+        bearing: d.normalize(),
+        strength: Some((b.x[POW] / d.norm()).powi(2)),
+    };
+    let options = FilterOptions::paper();
+    let mut paper = Filter::new(
+        b,
+        options,
+        PaperPlkf {
+            radial_bearing_sigma: Some(0.0),
+        },
+    );
+    let mut minimal = Filter::new(b, options, MinimalPlkf::default());
+    let mut default = new_estimator(FilterKind::DEFAULT, &b, options).expect("valid");
+    for f in [
+        &mut paper as &mut dyn Estimator,
+        &mut minimal,
+        default.as_mut(),
+    ] {
+        let r = f.update(&at_prediction).expect("valid");
+        assert!(
+            r.nis < 1e-18,
+            "{}: zero innovation, nis {}",
+            f.kind(),
+            r.nis
+        );
+    }
+    assert_same_belief(&paper, default.as_ref());
+    assert_same_belief(&minimal, default.as_ref());
+}
+
+#[test]
 fn bearing_only_filter_matches_the_bearing_rows_of_the_minimal_form() {
     let options = FilterOptions::paper();
     let m = Measurement {
@@ -130,7 +197,7 @@ fn bearing_only_filter_matches_the_bearing_rows_of_the_minimal_form() {
         ..measurement(prior().stamp_ns)
     };
     let mut bo = new_estimator(FilterKind::BearingOnly, &prior(), options).expect("valid");
-    let mut minimal = MinimalPlkf::new(prior(), options, false);
+    let mut minimal = Filter::new(prior(), options, MinimalPlkf::default());
     bo.update(&m).expect("bo");
     minimal.update(&m).expect("min");
     // Same position/velocity update; bearing-only has no c.
