@@ -1,16 +1,30 @@
 //! emtrack's end-to-end harness: the tests in `tests/tests/` run the real binaries that
 //! `cargo test --workspace` builds next to them, and check what they print and write.
+//!
+//! Pipeline tests go through [`Pipeline`]: a run config derived from `config/demo.toml` with a
+//! unique iceoryx2 prefix and a unique namespace per test, the launcher's stdout read on a thread
+//! (readiness and child pids come from its lines, never from sleeps), bounded waits, and a
+//! `Drop` that stops the launcher and kills every process it started, so a failed assertion
+//! never leaks processes into later tests.
 
 #![forbid(unsafe_code)]
 
-use std::path::PathBuf;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 
 /// Path of a workspace binary built in the same profile as the running test.
 ///
 /// The test executable lives in `target/<profile>/deps/`; the binaries one level up. Cargo
-/// builds every binary of the workspace for `cargo test --workspace` (the CLI crate has
-/// integration tests of its own), so a missing binary means the test was run on its own:
-/// build the workspace first.
+/// builds every binary of the workspace for `cargo test --workspace` (the CLI and service crates
+/// have tests of their own), so a missing binary means the test was run on its own: build the
+/// workspace first.
 pub fn binary(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("the test knows its own path");
     let dir = exe
@@ -26,21 +40,30 @@ pub fn binary(name: &str) -> PathBuf {
     path
 }
 
+static COUNTER: AtomicUsize = AtomicUsize::new(0);
+
+/// A token unique to this test process and call: `<pid>_<n>`.
+pub fn unique() -> String {
+    format!(
+        "{}_{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
 /// A fresh directory under the system temp dir, removed when dropped.
 pub struct TempDir(PathBuf);
 
 impl TempDir {
-    /// Creates `<tmp>/emtrack-<tag>-<pid>-<n>`.
+    /// Creates `<tmp>/emtrack-<tag>-<unique>`.
     pub fn new(tag: &str) -> Self {
-        static COUNTER: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-        let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let path = std::env::temp_dir().join(format!("emtrack-{tag}-{}-{n}", std::process::id()));
+        let path = std::env::temp_dir().join(format!("emtrack-{tag}-{}", unique()));
         std::fs::create_dir_all(&path).expect("temp dir");
         Self(path)
     }
 
     /// The directory.
-    pub fn path(&self) -> &std::path::Path {
+    pub fn path(&self) -> &Path {
         &self.0
     }
 }
@@ -48,5 +71,230 @@ impl TempDir {
 impl Drop for TempDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// The repository's `config/` directory.
+pub fn config_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
+}
+
+/// `config/demo.toml`, parsed, with a unique namespace and iceoryx2 prefix.
+pub fn demo_config() -> (toml::Table, String) {
+    let text = std::fs::read_to_string(config_dir().join("demo.toml")).expect("config/demo.toml");
+    let mut config: toml::Table = toml::from_str(&text).expect("demo.toml is valid TOML");
+    let id = unique();
+    let prefix = format!("emtrack_test_{id}_");
+    let run = config
+        .get_mut("run")
+        .and_then(|r| r.as_table_mut())
+        .expect("[run]");
+    run.insert("namespace".into(), format!("test{id}").into());
+    run.insert("iceoryx2_prefix".into(), prefix.clone().into());
+    (config, prefix)
+}
+
+/// The `[[process]]` table named `name`.
+pub fn process<'a>(config: &'a mut toml::Table, name: &str) -> &'a mut toml::Table {
+    config
+        .get_mut("process")
+        .and_then(|p| p.as_array_mut())
+        .and_then(|ps| {
+            ps.iter_mut()
+                .filter_map(|p| p.as_table_mut())
+                .find(|p| p.get("name").and_then(|n| n.as_str()) == Some(name))
+        })
+        .unwrap_or_else(|| panic!("no process `{name}` in the config"))
+}
+
+/// A running `emtrack run`.
+pub struct Pipeline {
+    launcher: Option<Child>,
+    lines: mpsc::Receiver<String>,
+    /// Every line the launcher printed so far.
+    pub output: Vec<String>,
+    /// Pids of every process the launcher started.
+    pub started: Vec<(String, u32)>,
+    summary: PathBuf,
+    /// The run's iceoryx2 prefix.
+    pub prefix: String,
+    _dir: TempDir,
+}
+
+impl Pipeline {
+    /// Writes `config` (and camera.yaml beside it) to a temp dir and starts `emtrack run` on it
+    /// for `duration_s`.
+    pub fn start(config: &toml::Table, prefix: &str, duration_s: f64) -> Self {
+        let dir = TempDir::new("pipeline");
+        std::fs::copy(
+            config_dir().join("camera.yaml"),
+            dir.path().join("camera.yaml"),
+        )
+        .expect("copy camera.yaml");
+        let config_path = dir.path().join("run.toml");
+        std::fs::write(&config_path, toml::to_string(config).expect("serializable"))
+            .expect("write run config");
+        let summary = dir.path().join("summary.json");
+        let mut launcher = Command::new(binary("emtrack"))
+            .arg("run")
+            .arg(&config_path)
+            .arg("--duration")
+            .arg(duration_s.to_string())
+            .arg("--summary")
+            .arg(&summary)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("emtrack run starts");
+        let stdout = launcher.stdout.take().expect("piped stdout");
+        let (tx, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Self {
+            launcher: Some(launcher),
+            lines,
+            output: Vec::new(),
+            started: Vec::new(),
+            summary,
+            prefix: prefix.to_owned(),
+            _dir: dir,
+        }
+    }
+
+    /// Waits (at most `timeout`) for a line containing `needle`; returns it.
+    pub fn wait_for(&mut self, needle: &str, timeout: Duration) -> Option<String> {
+        let end = Instant::now() + timeout;
+        loop {
+            let left = end.checked_duration_since(Instant::now())?;
+            let line = self.lines.recv_timeout(left).ok()?;
+            self.record(&line);
+            if line.contains(needle) {
+                return Some(line);
+            }
+        }
+    }
+
+    fn record(&mut self, line: &str) {
+        if let Some(rest) = line.strip_prefix("started ")
+            && let Some((name, pid)) = rest.split_once(" pid=")
+            && let Ok(pid) = pid.trim().parse()
+        {
+            self.started.push((name.to_owned(), pid));
+        }
+        self.output.push(line.to_owned());
+    }
+
+    /// The launcher's pid.
+    pub fn launcher_pid(&self) -> u32 {
+        self.launcher.as_ref().map_or(0, |l| l.id())
+    }
+
+    /// The latest pid of process `name`.
+    pub fn pid(&self, name: &str) -> Option<u32> {
+        self.started
+            .iter()
+            .rev()
+            .find(|(n, _)| n == name)
+            .map(|(_, p)| *p)
+    }
+
+    /// Waits (at most `timeout`) for the launcher to exit; returns its status and the summary.
+    pub fn finish(&mut self, timeout: Duration) -> (ExitStatus, serde_json::Value) {
+        let end = Instant::now() + timeout;
+        let mut launcher = self.launcher.take().expect("not finished yet");
+        let status = loop {
+            while let Ok(line) = self.lines.try_recv() {
+                self.record(&line);
+            }
+            if let Some(status) = launcher.try_wait().expect("wait on the launcher") {
+                break status;
+            }
+            if Instant::now() > end {
+                let _ = launcher.kill();
+                let _ = launcher.wait();
+                panic!(
+                    "emtrack run did not finish within {timeout:?}:\n{}",
+                    self.output.join("\n")
+                );
+            }
+            if let Ok(line) = self.lines.recv_timeout(Duration::from_millis(200)) {
+                self.record(&line);
+            }
+        };
+        while let Ok(line) = self.lines.recv_timeout(Duration::from_millis(200)) {
+            self.record(&line);
+        }
+        let text = std::fs::read_to_string(&self.summary).unwrap_or_else(|e| {
+            panic!(
+                "no summary ({e}); launcher said:\n{}",
+                self.output.join("\n")
+            )
+        });
+        (
+            status,
+            serde_json::from_str(&text).expect("summary is JSON"),
+        )
+    }
+
+    /// Files of this run's prefix left in `/dev/shm` and `/tmp/iceoryx2`.
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+            let Ok(entries) = std::fs::read_dir(dir) else {
+                return;
+            };
+            for e in entries.flatten() {
+                let path = e.path();
+                if path.is_dir() {
+                    walk(&path, prefix, out);
+                } else if e.file_name().to_string_lossy().starts_with(prefix) {
+                    out.push(path);
+                }
+            }
+        }
+        let mut out = Vec::new();
+        walk(Path::new("/dev/shm"), &self.prefix, &mut out);
+        walk(Path::new("/tmp/iceoryx2"), &self.prefix, &mut out);
+        out
+    }
+}
+
+/// Whether process `pid` still exists (a zombie counts as gone: it has exited).
+pub fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| {
+            !s.split(')')
+                .nth(1)
+                .is_some_and(|r| r.trim_start().starts_with('Z'))
+        })
+        .unwrap_or(false)
+}
+
+/// Sends `signal` to `pid`.
+pub fn signal(pid: u32, signal: Signal) {
+    let _ = kill(Pid::from_raw(pid as i32), signal);
+}
+
+impl Drop for Pipeline {
+    fn drop(&mut self) {
+        if let Some(mut launcher) = self.launcher.take() {
+            // Ask the launcher to stop its children in order, then make sure of it.
+            signal(launcher.id(), Signal::SIGTERM);
+            let end = Instant::now() + Duration::from_secs(15);
+            while Instant::now() < end && launcher.try_wait().ok().flatten().is_none() {
+                let _ = self.lines.recv_timeout(Duration::from_millis(100));
+            }
+            let _ = launcher.kill();
+            let _ = launcher.wait();
+        }
+        for (_, pid) in &self.started {
+            if alive(*pid) {
+                signal(*pid, Signal::SIGKILL);
+            }
+        }
     }
 }

@@ -1,9 +1,13 @@
 //! `emtrack`: the command-line entry point of emtrack.
 //!
-//! `emtrack sim` runs the estimators on Monte Carlo runs of a scenario and scores them against
-//! the truth and the posterior Cramér–Rao bound.
+//! - `emtrack run <config>` launches and supervises the pipeline processes;
+//! - `emtrack sim` runs the estimators on Monte Carlo runs of a scenario and scores them against
+//!   the truth and the posterior Cramér–Rao bound.
+
+#![forbid(unsafe_code)]
 
 mod plot;
+mod run;
 mod sim;
 
 use std::io::IsTerminal;
@@ -21,6 +25,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Launch and supervise the pipeline processes of a run config (e.g. config/demo.toml).
+    Run(run::RunArgs),
     /// Monte Carlo study of the estimators on a simulated scenario.
     Sim(sim::SimArgs),
 }
@@ -36,6 +42,7 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Run(args) => run::run(&args),
         Command::Sim(args) => sim::run(&args),
     };
     match result {

@@ -30,6 +30,7 @@ fn measurement(stamp_ns: u64) -> Measurement {
         sensor_position: Vec3::new(0.0, 5.0, 0.0),
         bearing: Vec3::new(0.004, 1.0, -0.003).normalize(),
         strength: Some(0.0401),
+        sqrt_strength_sigma: None,
     }
 }
 

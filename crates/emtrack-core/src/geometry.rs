@@ -73,6 +73,35 @@ pub fn quaternion_to_wxyz(q: &UnitQuaternion<f64>) -> [f64; 4] {
     [q.w, q.i, q.j, q.k]
 }
 
+/// The attitude (optical frame → world) of a camera at `eye` looking at `target`, image "up"
+/// toward world `up` (ENU: +z): optical z along the line of sight, x to the right, y down.
+/// Falls back to world +y as the up reference when the line of sight is vertical.
+pub fn look_at(eye: &Vec3, target: &Vec3, up: &Vec3) -> Result<UnitQuaternion<f64>> {
+    ensure_finite(
+        "look_at",
+        &[eye.x, eye.y, eye.z, target.x, target.y, target.z],
+    )?;
+    let z = (target - eye)
+        .try_normalize(1e-12)
+        .ok_or(Error::InvalidParameter {
+            name: "look_at",
+            reason: "eye and target coincide".into(),
+        })?;
+    let x = z
+        .cross(up)
+        .try_normalize(1e-9)
+        .or_else(|| z.cross(&Vec3::y()).try_normalize(1e-9))
+        .ok_or(Error::InvalidParameter {
+            name: "look_at",
+            reason: "no up direction off the line of sight".into(),
+        })?;
+    let y = z.cross(&x);
+    let m = nalgebra::Matrix3::from_columns(&[x, y, z]);
+    Ok(UnitQuaternion::from_rotation_matrix(
+        &nalgebra::Rotation3::from_matrix_unchecked(m),
+    ))
+}
+
 /// Sensor pose in the world frame: where the sensor is and how it is turned.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {
@@ -322,6 +351,18 @@ mod tests {
                 attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
             },
         }
+    }
+
+    #[test]
+    fn look_at_puts_the_target_on_the_optical_axis_with_y_down() {
+        let eye = Vec3::new(0.0, 5.0, 0.0);
+        let q = look_at(&eye, &Vec3::new(0.0, 10.0, 0.0), &Vec3::z()).expect("valid");
+        assert_relative_eq!(q * Vec3::z(), Vec3::y(), epsilon = 1e-12);
+        assert_relative_eq!(q * Vec3::x(), Vec3::x(), epsilon = 1e-12);
+        assert_relative_eq!(q * Vec3::y(), -Vec3::z(), epsilon = 1e-12);
+        let up = look_at(&eye, &Vec3::new(0.0, 5.0, 3.0), &Vec3::z()).expect("vertical is fine");
+        assert_relative_eq!(up * Vec3::z(), Vec3::z(), epsilon = 1e-12);
+        assert!(look_at(&eye, &eye, &Vec3::z()).is_err());
     }
 
     #[test]

@@ -5,19 +5,26 @@
 //! Lifecycle (`TrackStatus`):
 //! - no track → first usable detection → **initializing** (mean on the ray at the prior range);
 //! - **initializing** → **tracking** once the position std is below
-//!   `converged_sigma_ratio × range`;
+//!   `converged_sigma_ratio × range` (and it stays tracking while measurements are fused, even
+//!   when the range later shrinks below what that ratio would demand);
 //! - a frame without a fused measurement (no detection, or gated out) → **coasting**
 //!   (prediction only, the covariance grows through `Q`);
 //! - no fused measurement for `max_coast_ns`, or the position std beyond
 //!   `max_position_sigma_m` → **lost**; the track is dropped and the next detection starts a new
-//!   one.
+//!   one;
+//! - `strength_lockout_frames` valid strengths in a row refused by the gate → the track is
+//!   inconsistent (typically: range and power drifted through a stretch of bearing-only
+//!   updates, e.g. while the flare saturated, and the now-precise strength disagrees with
+//!   them). Gating it forever would lock out the one measurement that can fix the range, so the
+//!   track is restarted from the current frame, with a range prior centred on the current
+//!   estimate and at least half of it wide.
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::filter::{
-    Covariance, Estimator, FilterKind, FilterOptions, Gate, InitConfig, Measurement, NoiseModel,
-    State, UpdateKind, UpdateReport, initial_belief, new_estimator,
+    Covariance, Degradation, Estimator, FilterKind, FilterOptions, Gate, InitConfig, Measurement,
+    NoiseModel, RangePrior, State, UpdateKind, UpdateReport, initial_belief, new_estimator,
 };
 use crate::geometry::Vec3;
 use crate::observability::{NOT_OBSERVABLE_BELOW, ObservabilityWindow};
@@ -45,6 +52,8 @@ pub struct TrackerConfig {
     pub observability_window_ns: u64,
     /// Floor of `c = sqrt(n_e)`.
     pub min_sqrt_power: f64,
+    /// Restart the track after this many valid strengths in a row refused by the gate (0 never).
+    pub strength_lockout_frames: u32,
 }
 
 impl Default for TrackerConfig {
@@ -59,6 +68,7 @@ impl Default for TrackerConfig {
             converged_sigma_ratio: 0.1,
             observability_window_ns: 2_000_000_000,
             min_sqrt_power: 1e-6,
+            strength_lockout_frames: 10,
         }
     }
 }
@@ -147,6 +157,8 @@ pub struct TrackerCounters {
     pub losses: u64,
     /// Updates after which `c` had to be held at its floor.
     pub power_clamped: u64,
+    /// Tracks restarted because the gate kept refusing valid strengths.
+    pub strength_lockouts: u64,
 }
 
 /// The result of one frame.
@@ -177,6 +189,8 @@ pub struct Tracker {
     options: FilterOptions,
     filter: Option<Box<dyn Estimator>>,
     last_fused_ns: u64,
+    converged: bool,
+    strength_gated_run: u32,
     window: ObservabilityWindow,
     counters: TrackerCounters,
     last_stamp_ns: Option<u64>,
@@ -203,6 +217,8 @@ impl Tracker {
             options,
             filter: None,
             last_fused_ns: 0,
+            converged: false,
+            strength_gated_run: 0,
             counters: TrackerCounters::default(),
             last_stamp_ns: None,
         })
@@ -223,6 +239,7 @@ impl Tracker {
         if self.filter.take().is_some() {
             self.counters.losses += 1;
         }
+        self.converged = false;
         self.window.clear();
     }
 
@@ -248,7 +265,7 @@ impl Tracker {
             });
         }
         if let Observation::Detected(m) = obs {
-            m.checked()?;
+            m.checked(&self.config.noise)?;
         } else if !obs.sensor_position().iter().all(|v| v.is_finite()) {
             return Err(Error::NotFinite {
                 what: "sensor position",
@@ -258,7 +275,7 @@ impl Tracker {
         self.last_stamp_ns = Some(stamp);
 
         let Some(filter) = self.filter.as_mut() else {
-            return self.start(obs);
+            return self.start(obs, self.config.init);
         };
         if stamp > filter.stamp_ns() {
             filter.predict(stamp)?;
@@ -273,6 +290,19 @@ impl Tracker {
         let (x, p) = (filter.state(), filter.covariance());
         let fused = update.is_some_and(|u| u.kind != UpdateKind::Rejected);
         if let Some(u) = update {
+            match (u.kind, u.degradation) {
+                (UpdateKind::Full, _) => self.strength_gated_run = 0,
+                (_, Some(Degradation::StrengthGated)) => self.strength_gated_run += 1,
+                _ => {}
+            }
+            let lockout = self.config.strength_lockout_frames;
+            if lockout > 0
+                && self.strength_gated_run >= lockout
+                && let Observation::Detected(m) = obs
+            {
+                self.count(&u);
+                return self.restart_from(obs, (x.fixed_rows::<3>(0) - m.sensor_position).norm());
+            }
             self.count(&u);
             if fused {
                 self.last_fused_ns = stamp;
@@ -303,7 +333,25 @@ impl Tracker {
         }
     }
 
-    fn start(&mut self, obs: &Observation) -> Result<TrackOutput> {
+    /// Drops the track and starts a new one from `obs` with a range prior at `range_m`.
+    fn restart_from(&mut self, obs: &Observation, range_m: f64) -> Result<TrackOutput> {
+        self.counters.strength_lockouts += 1;
+        self.reset();
+        let sigma = match self.config.init.prior {
+            RangePrior::Range { sigma_m, .. } => sigma_m.max(0.5 * range_m),
+            RangePrior::SqrtPower { .. } => 0.5 * range_m,
+        };
+        let init = InitConfig {
+            prior: RangePrior::Range {
+                mean_m: range_m.max(1e-3),
+                sigma_m: sigma.max(1e-3),
+            },
+            ..self.config.init
+        };
+        self.start(obs, init)
+    }
+
+    fn start(&mut self, obs: &Observation, init: InitConfig) -> Result<TrackOutput> {
         let Observation::Detected(m) = obs else {
             self.counters.missed += 1;
             return Ok(TrackOutput {
@@ -317,15 +365,17 @@ impl Tracker {
                 initialized: false,
             });
         };
-        let prior = initial_belief(m, &self.config.init, &self.config.noise)?;
+        let prior = initial_belief(m, &init, &self.config.noise)?;
         let filter = new_estimator(self.config.filter, &prior, self.options)?;
         let belief = (filter.state(), filter.covariance());
         self.filter = Some(filter);
         self.counters.initializations += 1;
         self.last_fused_ns = m.stamp_ns;
+        self.converged = false;
+        self.strength_gated_run = 0;
         self.window.clear();
-        let with_strength =
-            self.config.filter.uses_strength() && m.checked()?.sqrt_strength.is_some();
+        let with_strength = self.config.filter.uses_strength()
+            && m.checked(&self.config.noise)?.sqrt_strength.is_some();
         self.window
             .push(m.stamp_ns, m.sensor_position, with_strength);
         Ok(self.output(obs, belief, None, true, true))
@@ -351,7 +401,8 @@ impl Tracker {
             TrackStatus::Lost
         } else if !fused {
             TrackStatus::Coasting
-        } else if pos_sigma < self.config.converged_sigma_ratio * range {
+        } else if self.converged || pos_sigma < self.config.converged_sigma_ratio * range {
+            self.converged = true;
             TrackStatus::Tracking
         } else {
             TrackStatus::Initializing

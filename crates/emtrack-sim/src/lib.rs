@@ -2,6 +2,8 @@
 //! or from the filters' own model, the paper's measurement noise, and a seeded Monte Carlo
 //! runner that scores every estimator against the truth and the posterior Cramér–Rao bound.
 //!
+//! It also renders the camera image of the scene ([`render`]) for the simulated camera.
+//!
 //! Like `emtrack-core` it does no I/O and reads no clock; `emtrack sim` prints and plots what it
 //! computes.
 
@@ -9,6 +11,7 @@
 
 pub mod error;
 pub mod montecarlo;
+pub mod render;
 pub mod scenario;
 pub mod truth;
 

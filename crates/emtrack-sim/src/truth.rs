@@ -157,6 +157,7 @@ pub fn measure<R: Rng + ?Sized>(
         sensor_position: *sensor,
         bearing,
         strength: (sqrt_n > 0.0).then_some(sqrt_n * sqrt_n),
+        sqrt_strength_sigma: None,
     }
 }
 

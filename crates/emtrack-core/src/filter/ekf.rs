@@ -142,7 +142,7 @@ impl UpdateRule<7> for TangentEkf {
         let r3 = SMatrix::<f64, 3, 3>::from_diagonal(&Vector3::new(
             sg2,
             sg2,
-            options.noise.sqrt_strength_sigma.powi(2),
+            m.sqrt_strength_sigma.powi(2),
         ));
         // The EKF step at the prior; its NIS gates the measurement.
         let lin = linearize(&b.x, m);
@@ -176,6 +176,7 @@ mod tests {
             sensor,
             bearing: (x.fixed_rows::<3>(0) - sensor).normalize(),
             sqrt_strength: Some(0.25),
+            sqrt_strength_sigma: 0.01,
             strength_refused: false,
         };
         let lin = linearize(&x, &m);

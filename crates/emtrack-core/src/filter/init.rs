@@ -80,7 +80,7 @@ pub fn initial_belief(
     config: &InitConfig,
     noise: &NoiseModel,
 ) -> Result<Belief<7>> {
-    let cm = m.checked()?;
+    let cm = m.checked(noise)?;
     let g = cm.bearing;
     let t = tangent_basis(&g);
     let vel = positive("velocity_sigma", config.velocity_sigma)?;
@@ -90,7 +90,7 @@ pub fn initial_belief(
         (RangePrior::Range { mean_m, sigma_m }, Some(s)) => {
             let (r0, sr) = (positive("mean_m", mean_m)?, positive("sigma_m", sigma_m)?);
             // c = r s: δc = s δr + r δs, with δs the strength noise.
-            let var_c = s * s * sr * sr + r0 * r0 * noise.sqrt_strength_sigma.powi(2);
+            let var_c = s * s * sr * sr + r0 * r0 * cm.sqrt_strength_sigma.powi(2);
             (r0, sr * sr, s * sr * sr, r0 * s, var_c)
         }
         (RangePrior::Range { mean_m, sigma_m }, None) => {
@@ -101,7 +101,7 @@ pub fn initial_belief(
             let (c0, sc) = (positive("mean", mean)?, positive("sigma", sigma)?);
             let r0 = c0 / s;
             // r = c / s: δr = (δc − r δs) / s.
-            let var_r = (sc * sc + r0 * r0 * noise.sqrt_strength_sigma.powi(2)) / (s * s);
+            let var_r = (sc * sc + r0 * r0 * cm.sqrt_strength_sigma.powi(2)) / (s * s);
             (r0, var_r, sc * sc / s, c0, sc * sc)
         }
         (RangePrior::SqrtPower { .. }, None) => {
@@ -141,6 +141,7 @@ mod tests {
             sensor_position: Vec3::new(0.0, 5.0, 0.0),
             bearing: Vec3::new(0.0, 1.0, 0.0),
             strength: Some(0.04), // c = 1 at r = 5
+            sqrt_strength_sigma: None,
         }
     }
 

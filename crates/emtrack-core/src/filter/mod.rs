@@ -108,6 +108,9 @@ pub struct Measurement {
     /// Received strength `ñ` (gray value, or any unit linear in received power), when the front
     /// end trusts it; `None` when it is saturated, below the noise, or not measured.
     pub strength: Option<f64>,
+    /// 1σ of `sqrt(strength)` for this measurement, when the front end knows it (read and shot
+    /// noise make it vary with the signal); `None` uses the noise model's σn.
+    pub sqrt_strength_sigma: Option<f64>,
 }
 
 /// A measurement after its checks: unit bearing, finite sensor position, and the strength's
@@ -120,30 +123,41 @@ pub struct CheckedMeasurement {
     pub bearing: Vec3,
     /// `sqrt(ñ)` when the strength is usable.
     pub sqrt_strength: Option<f64>,
+    /// 1σ of `sqrt(ñ)`: the measurement's own, or the noise model's σn.
+    pub sqrt_strength_sigma: f64,
     /// A strength was offered but refused (non-finite, zero or negative).
     pub strength_refused: bool,
 }
 
 impl Measurement {
-    pub(crate) fn checked(&self) -> Result<CheckedMeasurement> {
+    /// Validates the measurement; an unusable strength (non-finite, ≤ 0, or with a non-finite or
+    /// non-positive σ) is dropped and flagged, not an error.
+    pub(crate) fn checked(&self, noise: &NoiseModel) -> Result<CheckedMeasurement> {
         ensure_finite("sensor position", self.sensor_position.as_slice())?;
         let bearing = unit_bearing("bearing", &self.bearing)?;
+        let sigma_ok = self
+            .sqrt_strength_sigma
+            .is_none_or(|s| s.is_finite() && s > 0.0);
         let sqrt_strength = self
             .strength
-            .filter(|n| n.is_finite() && *n > 0.0)
+            .filter(|n| n.is_finite() && *n > 0.0 && sigma_ok)
             .map(f64::sqrt);
         Ok(CheckedMeasurement {
             sensor: self.sensor_position,
             bearing,
             sqrt_strength,
+            sqrt_strength_sigma: self
+                .sqrt_strength_sigma
+                .filter(|_| sigma_ok)
+                .unwrap_or(noise.sqrt_strength_sigma),
             strength_refused: self.strength.is_some() && sqrt_strength.is_none(),
         })
     }
 }
 
-/// Which estimator.
+/// Which estimator. In configuration files it is its [`FilterKind::name`], or `default`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[serde(try_from = "String", into = "String")]
 pub enum FilterKind {
     /// Bearing-only pseudo-linear KF (6 states).
     BearingOnly,
@@ -210,6 +224,19 @@ impl FilterKind {
     /// Number of estimated states (degrees of freedom of its NEES).
     pub fn dim(self) -> usize {
         if self.uses_strength() { 7 } else { 6 }
+    }
+}
+
+impl TryFrom<String> for FilterKind {
+    type Error = Error;
+    fn try_from(name: String) -> Result<Self> {
+        Self::parse(&name)
+    }
+}
+
+impl From<FilterKind> for String {
+    fn from(kind: FilterKind) -> String {
+        kind.name().to_owned()
     }
 }
 
@@ -414,7 +441,7 @@ impl<const N: usize, U: UpdateRule<N>> Estimator for Filter<N, U> {
     }
     fn update(&mut self, measurement: &Measurement) -> Result<UpdateReport> {
         check_stamp(self.belief.stamp_ns, measurement)?;
-        let m = measurement.checked()?;
+        let m = measurement.checked(&self.options.noise)?;
         let (candidate, mut report) = self.rule.update(&self.belief, &m, &self.options)?;
         if let Some(mut candidate) = candidate {
             report.power_clamped = candidate.clamp_power(self.options.min_sqrt_power);

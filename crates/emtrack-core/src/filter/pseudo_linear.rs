@@ -126,8 +126,7 @@ fn minimal_rows(
         .copy_from(&(s * m.bearing.transpose()));
     h[(2, POW)] = -1.0;
     let y = SVector::<f64, 3>::new(tb.x, tb.y, s * m.bearing.dot(&d) + b.x[POW]);
-    let r_strength =
-        options.noise.sqrt_strength_sigma.powi(2) + s * s * radial_bearing_sigma.powi(2);
+    let r_strength = m.sqrt_strength_sigma.powi(2) + s * s * radial_bearing_sigma.powi(2);
     MinimalRows {
         h,
         r: SMatrix::from_diagonal(&(Vector3::new(sg2, sg2, r_strength) * r_hat * r_hat)),
@@ -151,18 +150,12 @@ impl MinimalPlkf {
     /// `x ← x⁺ + k P⁺ Mᵀ (M x⁺ − p_s) / ‖M x⁺ − p_s‖²`, where `k` counts the rows whose noise
     /// is correlated with `H`: 2 tangent bearing rows in 3-D, plus the strength row weighted by
     /// the share of `μ_n` in its noise.
-    fn compensate(
-        &self,
-        b: &mut Belief<7>,
-        m: &CheckedMeasurement,
-        options: &FilterOptions,
-        with_strength: bool,
-    ) {
+    fn compensate(&self, b: &mut Belief<7>, m: &CheckedMeasurement, with_strength: bool) {
         let d = b.position() - m.sensor;
         let d2 = d.norm_squared().max(MIN_RANGE * MIN_RANGE);
         let mut k = 2.0;
         if with_strength {
-            let sn2 = options.noise.sqrt_strength_sigma.powi(2);
+            let sn2 = m.sqrt_strength_sigma.powi(2);
             let s2 = m.sqrt_strength.unwrap_or(0.0).powi(2);
             k += sn2 / (sn2 + s2 * self.radial_bearing_sigma.powi(2));
         }
@@ -199,7 +192,7 @@ impl UpdateRule<7> for MinimalPlkf {
             UpdateKind::BearingOnly => linear_update::<7, 2, 3>(b, &rows.h, &rows.r, &rows.y)?,
         };
         if self.bias_compensation {
-            self.compensate(&mut candidate, m, options, report.kind == UpdateKind::Full);
+            self.compensate(&mut candidate, m, report.kind == UpdateKind::Full);
         }
         Ok((Some(candidate), report))
     }
@@ -235,7 +228,7 @@ pub(crate) fn paper_rows(
     e.fixed_view_mut::<3, 1>(3, 3).copy_from(&(-g));
     let mut sigma = SMatrix::<f64, 4, 4>::zeros();
     sigma.fixed_view_mut::<3, 3>(0, 0).copy_from(&sigma_mu);
-    sigma[(3, 3)] = options.noise.sqrt_strength_sigma.powi(2);
+    sigma[(3, 3)] = m.sqrt_strength_sigma.powi(2);
     (h, y, e * sigma * e.transpose() * (r_hat * r_hat))
 }
 

@@ -32,6 +32,7 @@ fn measurement(stamp_ns: u64) -> Measurement {
         sensor_position: sensor,
         bearing,
         strength: Some(s * s),
+        sqrt_strength_sigma: None,
     }
 }
 
@@ -44,7 +45,9 @@ fn numerical_rank(m: DMatrix<f64>) -> usize {
 #[test]
 fn the_papers_six_rows_have_rank_three() {
     let b = prior();
-    let m = measurement(b.stamp_ns).checked().expect("valid");
+    let m = measurement(b.stamp_ns)
+        .checked(&NoiseModel::paper())
+        .expect("valid");
     let options = FilterOptions::paper();
     let (h, _, sigma_nu) = paper_rows(&b, &m, &options, options.noise.bearing_sigma);
     let s = h * b.p * h.transpose() + sigma_nu;
@@ -161,6 +164,7 @@ fn the_default_ekf_is_the_same_three_rows_linearized_at_the_prediction() {
         sensor_position: sensor,
         bearing: d.normalize(),
         strength: Some((b.x[POW] / d.norm()).powi(2)),
+        sqrt_strength_sigma: None,
     };
     let options = FilterOptions::paper();
     let mut paper = Filter::new(
@@ -241,6 +245,7 @@ fn noise_free_measurements_converge_every_estimator_to_the_truth() {
                 sensor_position: sensor,
                 bearing: d.normalize(),
                 strength: Some(1.0 / d.norm_squared()),
+                sqrt_strength_sigma: None,
             };
             f.predict(m.stamp_ns).expect("forward");
             f.update(&m).expect("valid");
@@ -523,6 +528,7 @@ proptest! {
                                 sensor_position: Vec3::from(*sensor),
                                 bearing: b,
                                 strength: *strength,
+                                sqrt_strength_sigma: None,
                             });
                         }
                     }

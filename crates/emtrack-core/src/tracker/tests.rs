@@ -31,6 +31,7 @@ fn detection(k: u64, rng: &mut ChaCha8Rng) -> Observation {
         sensor_position: sensor,
         bearing: (d.normalize() + noise).normalize(),
         strength: Some(s * s),
+        sqrt_strength_sigma: None,
     })
 }
 
@@ -241,4 +242,33 @@ fn single_frame_initialization_converges_with_the_default_and_not_with_the_pseud
     assert!((10..35).contains(&iekf), "iekf converged {iekf}/40");
     assert_eq!(converged(FilterKind::Plkf), 0);
     assert_eq!(converged(FilterKind::Paper), 0);
+}
+
+#[test]
+fn a_gate_that_keeps_refusing_valid_strengths_restarts_the_track() {
+    let mut rng = ChaCha8Rng::seed_from_u64(16);
+    let mut t = tracker(FilterKind::DEFAULT);
+    for k in 1..=150 {
+        t.process(&detection(k, &mut rng)).expect("valid");
+    }
+    assert_eq!(t.counters().strength_lockouts, 0);
+    // The emitter suddenly looks 9× brighter (a different power than the track believes): every
+    // strength is refused, the track restarts after `strength_lockout_frames` of them.
+    let mut restarted_at = None;
+    for k in 151..=200 {
+        let Observation::Detected(mut m) = detection(k, &mut rng) else {
+            unreachable!()
+        };
+        m.strength = m.strength.map(|s| 9.0 * s);
+        let out = t.process(&Observation::Detected(m)).expect("valid");
+        if out.initialized && restarted_at.is_none() {
+            restarted_at = Some(k);
+        }
+    }
+    assert_eq!(restarted_at, Some(160), "after 10 refused strengths");
+    assert!(t.counters().strength_lockouts >= 1);
+    assert_eq!(
+        t.counters().initializations,
+        1 + t.counters().strength_lockouts
+    );
 }

@@ -1,0 +1,36 @@
+//! emtrack's iceoryx2 plumbing, shared by every pipeline process and the launcher.
+//!
+//! - [`BusConfig`]: the iceoryx2 prefix (which isolates a run's `/dev/shm` and `/tmp/iceoryx2`
+//!   files) and the namespace at the root of every service name. Every process builds its
+//!   iceoryx2 config from this explicitly, so a run never depends on an `iceoryx2.toml` lying in
+//!   the working directory, `~/.config` or `/etc`.
+//! - [`Names`]: the service names of DESIGN.md §3 under that namespace.
+//! - [`Sender`] / [`Receiver`]: a publish-subscribe service paired with an event service of the
+//!   same name; senders notify after every send so receivers sleep in a WaitSet. [`FrameSender`]
+//!   / [`FrameReceiver`] do the same for `[u8]` frames with a [`emtrack_msgs::FrameHeader`].
+//! - [`event_loop::run`]: the WaitSet loop with per-input deadlines and periodic ticks.
+//! - [`StatusReporter`]: readiness, health and counters on `<ns>/<process>/status`.
+//! - [`service_main`], [`load_config`], [`init_logging`], [`monotonic_ns`]: what every service
+//!   `main` needs.
+
+#![forbid(unsafe_code)]
+
+mod config;
+mod error;
+pub mod event_loop;
+mod names;
+mod node;
+mod service;
+mod status;
+mod topic;
+
+pub use config::{BusConfig, init_logging, load_config, monotonic_ns};
+pub use error::{Error, Result};
+pub use names::Names;
+pub use node::{create_node, remove_run_files};
+pub use service::{ServiceArgs, service_main};
+pub use status::StatusReporter;
+pub use topic::{FrameReceiver, FrameSender, Qos, Receiver, Sampler, Sender, frame_qos};
+
+/// The iceoryx2 service flavour every emtrack process uses (inter-process, single-threaded).
+pub type Ipc = iceoryx2::service::ipc::Service;

@@ -1,0 +1,87 @@
+//! Service names (DESIGN.md §3), rooted at the bus namespace.
+
+use iceoryx2::prelude::ServiceName;
+
+use crate::error::{Error, Result};
+
+/// Builds the service names of one bus.
+#[derive(Debug, Clone)]
+pub struct Names {
+    namespace: String,
+}
+
+impl Names {
+    /// Names under `namespace` (`emtrack` by default; tests use a unique one each).
+    pub fn new(namespace: &str) -> Self {
+        Self {
+            namespace: namespace.trim_matches('/').to_owned(),
+        }
+    }
+
+    fn name(&self, parts: &[&str]) -> Result<ServiceName> {
+        let value = std::iter::once(self.namespace.as_str())
+            .chain(parts.iter().copied())
+            .collect::<Vec<_>>()
+            .join("/");
+        ServiceName::new(&value).map_err(|e| Error::InvalidName {
+            what: "service name",
+            value: value.clone(),
+            detail: format!("{e:?}"),
+        })
+    }
+
+    /// Frames of a camera: `[u8]` with a `FrameHeader`.
+    pub fn frame(&self, sensor: &str) -> Result<ServiceName> {
+        self.name(&[sensor, "frame"])
+    }
+    /// Pose stream of a sensor.
+    pub fn pose(&self, sensor: &str) -> Result<ServiceName> {
+        self.name(&[sensor, "pose"])
+    }
+    /// Measurements of a sensor (one per frame).
+    pub fn measurement(&self, sensor: &str) -> Result<ServiceName> {
+        self.name(&[sensor, "measurement"])
+    }
+    /// Simulation truth of a sensor's scene (scoring only).
+    pub fn truth(&self, sensor: &str) -> Result<ServiceName> {
+        self.name(&[sensor, "truth"])
+    }
+    /// Estimates of a target.
+    pub fn estimate(&self, target: &str) -> Result<ServiceName> {
+        self.name(&[target, "estimate"])
+    }
+    /// Status of a process.
+    pub fn status(&self, process: &str) -> Result<ServiceName> {
+        self.name(&[process, "status"])
+    }
+    /// Velocity commands for a vehicle.
+    pub fn cmd_vel(&self, vehicle: &str) -> Result<ServiceName> {
+        self.name(&[vehicle, "cmd_vel"])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_follow_design_md() {
+        let n = Names::new("emtrack");
+        assert_eq!(
+            n.frame("cam0").expect("valid").as_str(),
+            "emtrack/cam0/frame"
+        );
+        assert_eq!(
+            n.estimate("target0").expect("valid").as_str(),
+            "emtrack/target0/estimate"
+        );
+        assert_eq!(
+            n.status("detector").expect("valid").as_str(),
+            "emtrack/detector/status"
+        );
+        assert_eq!(
+            Names::new("/t1/").pose("s").expect("valid").as_str(),
+            "t1/s/pose"
+        );
+    }
+}

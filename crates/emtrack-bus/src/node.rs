@@ -1,0 +1,78 @@
+//! Nodes, dead-node cleanup and removal of a finished run's files.
+
+use iceoryx2::node::{Node, NodeBuilder, NodeState};
+use iceoryx2::prelude::{CallbackProgression, NodeName, SignalHandlingMode};
+
+use crate::Ipc;
+use crate::config::BusConfig;
+use crate::error::{Error, Result};
+
+/// Creates the node of process `name` on `bus`, after removing the resources of any node of
+/// this bus whose process died without cleaning up (a SIGKILLed predecessor, typically), so a
+/// restarted process can re-create its ports.
+///
+/// iceoryx2 handles SIGINT and SIGTERM for the node: a WaitSet loop returns on either, which is
+/// how every emtrack process stops cleanly.
+pub fn create_node(bus: &BusConfig, name: &str) -> Result<Node<Ipc>> {
+    let config = bus.iceoryx2_config()?;
+    let mut cleaned = 0usize;
+    Node::<Ipc>::list(&config, |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| Error::iox("listing nodes", e))?;
+    if cleaned > 0 {
+        tracing::info!(cleaned, "removed the resources of dead nodes");
+    }
+    let node_name = NodeName::new(name).map_err(|e| Error::InvalidName {
+        what: "node name",
+        value: name.to_owned(),
+        detail: format!("{e:?}"),
+    })?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Ipc>()
+        .map_err(|e| Error::iox(format!("creating node {name}"), e))
+}
+
+/// Removes every file of a run's prefix from `/dev/shm` and from iceoryx2's root directory
+/// (`/tmp/iceoryx2`). Call it only when every process of the run has exited: iceoryx2 itself
+/// deliberately keeps a small management segment per prefix, and a crashed process may leave
+/// more. Returns the number of files removed.
+pub fn remove_run_files(bus: &BusConfig) -> Result<usize> {
+    let config = bus.iceoryx2_config()?;
+    let prefix = bus.iceoryx2_prefix.as_str();
+    let root = std::path::PathBuf::from(config.global.root_path().to_string());
+    let mut removed = 0;
+    for dir in [std::path::PathBuf::from("/dev/shm"), root] {
+        removed += remove_prefixed(&dir, prefix);
+    }
+    Ok(removed)
+}
+
+fn remove_prefixed(dir: &std::path::Path, prefix: &str) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let Ok(kind) = entry.file_type() else {
+            continue;
+        };
+        if kind.is_dir() {
+            removed += remove_prefixed(&path, prefix);
+        } else if entry.file_name().to_string_lossy().starts_with(prefix)
+            && std::fs::remove_file(&path).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
+}

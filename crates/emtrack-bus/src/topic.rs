@@ -1,0 +1,330 @@
+//! Data services paired with event services: publishers notify after sending, subscribers
+//! sleep in a WaitSet on the paired listener instead of polling.
+
+use std::fmt::Debug;
+
+use emtrack_msgs::FrameHeader;
+use iceoryx2::node::Node;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{AllocationStrategy, ServiceName, ZeroCopySend};
+
+use crate::Ipc;
+use crate::error::{Error, Result};
+
+/// Sizing of a publish-subscribe service. Creator and openers must use the same values (an
+/// opener's values are minimum requirements), so every topic's QoS is a constant here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Publishers that may exist at once (2 lets a restarted process overlap its dead
+    /// predecessor until that one is cleaned up).
+    pub max_publishers: usize,
+    /// Subscribers that may exist at once.
+    pub max_subscribers: usize,
+    /// Samples each subscriber buffers before the oldest is overwritten.
+    pub buffer: usize,
+    /// Samples a late subscriber receives on connecting.
+    pub history: usize,
+}
+
+impl Qos {
+    /// Per-frame streams (measurements, estimates, truth): deep buffers so a consumer that
+    /// wakes late loses nothing; losses still show as sequence gaps.
+    pub const STREAM: Qos = Qos {
+        max_publishers: 2,
+        max_subscribers: 6,
+        buffer: 64,
+        history: 0,
+    };
+    /// The sensor pose at up to a few hundred Hz: the estimator drains it every frame.
+    pub const POSE: Qos = Qos {
+        max_publishers: 2,
+        max_subscribers: 4,
+        buffer: 64,
+        history: 0,
+    };
+    /// Latest-value topics (status, commands): a late subscriber gets the last one.
+    pub const LATEST: Qos = Qos {
+        max_publishers: 2,
+        max_subscribers: 4,
+        buffer: 8,
+        history: 1,
+    };
+}
+
+/// Sizing of the frame service: at most 2 subscribers, each holding 2 buffered and 1 borrowed
+/// frame, and 1 frame loaned by the camera: `2 × (2 + 1) + 1 = 7` frames of shared memory per
+/// camera (2.15 MB at 640×480 mono8). A slow detector loses the oldest frame (counted as a
+/// sequence gap) and never blocks the camera.
+pub fn frame_qos() -> Qos {
+    Qos {
+        max_publishers: 1,
+        max_subscribers: 2,
+        buffer: 2,
+        history: 0,
+    }
+}
+
+fn event_pair(
+    node: &Node<Ipc>,
+    name: &ServiceName,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
+    node.service_builder(name)
+        .event()
+        .max_notifiers(8)
+        .max_listeners(8)
+        .open_or_create()
+        .map_err(|e| Error::iox(format!("event service {name}"), e))
+}
+
+/// Publishes `T` on a service and wakes its subscribers.
+#[derive(Debug)]
+pub struct Sender<T: ZeroCopySend + Copy + Debug + 'static> {
+    publisher: Publisher<Ipc, T, ()>,
+    notifier: Notifier<Ipc>,
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Sender<T> {
+    /// Opens (or creates) service `name` with `qos` and a publisher on it.
+    pub fn open(node: &Node<Ipc>, name: &ServiceName, qos: Qos) -> Result<Self> {
+        let publisher = pubsub_service::<T>(node, name, qos)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| Error::iox(format!("publisher on {name}"), e))?;
+        let notifier = event_pair(node, name)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| Error::iox(format!("notifier on {name}"), e))?;
+        Ok(Self {
+            publisher,
+            notifier,
+        })
+    }
+
+    /// Sends a copy of `value` and notifies; returns how many subscribers it reached.
+    pub fn send(&self, value: T) -> Result<usize> {
+        let reached = self
+            .publisher
+            .send_copy(value)
+            .map_err(|e| Error::iox("send", e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| Error::iox("notify", e))?;
+        Ok(reached)
+    }
+}
+
+/// Receives `T` from a service; attach [`Receiver::listener`] to a WaitSet.
+#[derive(Debug)]
+pub struct Receiver<T: ZeroCopySend + Copy + Debug + 'static> {
+    subscriber: Subscriber<Ipc, T, ()>,
+    listener: Listener<Ipc>,
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Receiver<T> {
+    /// Opens (or creates) service `name` with `qos` and a subscriber on it.
+    pub fn open(node: &Node<Ipc>, name: &ServiceName, qos: Qos) -> Result<Self> {
+        let subscriber = pubsub_service::<T>(node, name, qos)?
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map_err(|e| Error::iox(format!("subscriber on {name}"), e))?;
+        let listener = event_pair(node, name)?
+            .listener_builder()
+            .create()
+            .map_err(|e| Error::iox(format!("listener on {name}"), e))?;
+        Ok(Self {
+            subscriber,
+            listener,
+        })
+    }
+
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+
+    /// Calls `f` on every sample received so far, oldest first; returns how many.
+    pub fn drain(&self, f: impl FnMut(&T)) -> Result<usize> {
+        drain_subscriber(&self.subscriber, f)
+    }
+}
+
+/// Receives `T` without waking anyone: drained whenever another input (or a tick) wakes the
+/// loop. For high-rate side streams (the 200 Hz pose) that only matter when the main input
+/// arrives: not being woken by them saves a context switch per sample. It creates no listener,
+/// so publishers never queue notifications for it.
+#[derive(Debug)]
+pub struct Sampler<T: ZeroCopySend + Copy + Debug + 'static> {
+    subscriber: Subscriber<Ipc, T, ()>,
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Sampler<T> {
+    /// Opens (or creates) service `name` with `qos` and a subscriber on it.
+    pub fn open(node: &Node<Ipc>, name: &ServiceName, qos: Qos) -> Result<Self> {
+        let subscriber = pubsub_service::<T>(node, name, qos)?
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map_err(|e| Error::iox(format!("subscriber on {name}"), e))?;
+        Ok(Self { subscriber })
+    }
+
+    /// Calls `f` on every sample received so far, oldest first; returns how many.
+    pub fn drain(&self, f: impl FnMut(&T)) -> Result<usize> {
+        drain_subscriber(&self.subscriber, f)
+    }
+}
+
+fn drain_subscriber<T: ZeroCopySend + Copy + Debug + 'static>(
+    subscriber: &Subscriber<Ipc, T, ()>,
+    mut f: impl FnMut(&T),
+) -> Result<usize> {
+    let mut n = 0;
+    while let Some(sample) = subscriber.receive().map_err(|e| Error::iox("receive", e))? {
+        f(sample.payload());
+        n += 1;
+    }
+    Ok(n)
+}
+
+fn pubsub_service<T: ZeroCopySend + Copy + Debug + 'static>(
+    node: &Node<Ipc>,
+    name: &ServiceName,
+    qos: Qos,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>> {
+    node.service_builder(name)
+        .publish_subscribe::<T>()
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .subscriber_max_buffer_size(qos.buffer)
+        .history_size(qos.history)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| Error::iox(format!("service {name}"), e))
+}
+
+fn frame_service(
+    node: &Node<Ipc>,
+    name: &ServiceName,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [u8], FrameHeader>>
+{
+    let qos = frame_qos();
+    node.service_builder(name)
+        .publish_subscribe::<[u8]>()
+        .user_header::<FrameHeader>()
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .subscriber_max_buffer_size(qos.buffer)
+        .subscriber_max_borrowed_samples(1)
+        .history_size(qos.history)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| Error::iox(format!("frame service {name}"), e))
+}
+
+/// Publishes frames of a fixed size, rendered or copied straight into loaned shared memory.
+#[derive(Debug)]
+pub struct FrameSender {
+    publisher: Publisher<Ipc, [u8], FrameHeader>,
+    notifier: Notifier<Ipc>,
+    frame_len: usize,
+}
+
+impl FrameSender {
+    /// Opens the frame service `name` for frames of exactly `frame_len` bytes (static
+    /// allocation: no reallocation, so no frame is lost to a segment switch).
+    pub fn open(node: &Node<Ipc>, name: &ServiceName, frame_len: usize) -> Result<Self> {
+        let publisher = frame_service(node, name)?
+            .publisher_builder()
+            .initial_max_slice_len(frame_len)
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| Error::iox(format!("frame publisher on {name}"), e))?;
+        let notifier = event_pair(node, name)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| Error::iox(format!("frame notifier on {name}"), e))?;
+        Ok(Self {
+            publisher,
+            notifier,
+            frame_len,
+        })
+    }
+
+    /// Loans a frame, lets `fill` write the pixels in place, and sends it with `header`.
+    /// Returns how many subscribers it reached.
+    pub fn send_with(&self, header: FrameHeader, fill: impl FnOnce(&mut [u8])) -> Result<usize> {
+        let mut sample = self
+            .publisher
+            .loan_slice(self.frame_len)
+            .map_err(|e| Error::iox("loan frame", e))?;
+        *sample.user_header_mut() = header;
+        fill(sample.payload_mut());
+        let reached = sample.send().map_err(|e| Error::iox("send frame", e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| Error::iox("notify frame", e))?;
+        Ok(reached)
+    }
+
+    /// Sends a frame already held in memory (the file source); `pixels` must be the frame size.
+    pub fn send_copy(&self, header: FrameHeader, pixels: &[u8]) -> Result<usize> {
+        if pixels.len() != self.frame_len {
+            return Err(Error::FrameSize {
+                expected: self.frame_len,
+                got: pixels.len(),
+            });
+        }
+        self.send_with(header, |out| out.copy_from_slice(pixels))
+    }
+}
+
+/// Receives frames; the payload is read in place in shared memory, never copied.
+#[derive(Debug)]
+pub struct FrameReceiver {
+    subscriber: Subscriber<Ipc, [u8], FrameHeader>,
+    listener: Listener<Ipc>,
+}
+
+impl FrameReceiver {
+    /// Opens the frame service `name` and a subscriber on it.
+    pub fn open(node: &Node<Ipc>, name: &ServiceName) -> Result<Self> {
+        let subscriber = frame_service(node, name)?
+            .subscriber_builder()
+            .buffer_size(frame_qos().buffer)
+            .create()
+            .map_err(|e| Error::iox(format!("frame subscriber on {name}"), e))?;
+        let listener = event_pair(node, name)?
+            .listener_builder()
+            .create()
+            .map_err(|e| Error::iox(format!("frame listener on {name}"), e))?;
+        Ok(Self {
+            subscriber,
+            listener,
+        })
+    }
+
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+
+    /// Calls `f(header, pixels)` on every frame received so far, oldest first, with `pixels`
+    /// borrowed from the shared-memory sample; returns how many.
+    pub fn drain(&self, mut f: impl FnMut(&FrameHeader, &[u8])) -> Result<usize> {
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| Error::iox("receive frame", e))?
+        {
+            f(sample.user_header(), sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+}

@@ -1,0 +1,215 @@
+//! The bus against real iceoryx2 services, in one process (iceoryx2 ipc works within a process
+//! too), each test on its own prefix and namespace.
+
+use std::time::Duration;
+
+use emtrack_bus::event_loop::{self, Exit, Flow, Input, Wake};
+use emtrack_bus::{
+    BusConfig, Error, FrameReceiver, FrameSender, Names, Qos, Receiver, Sampler, Sender,
+    create_node, load_config, remove_run_files,
+};
+use emtrack_msgs::{FrameHeader, Truth, VERSION};
+
+/// Removes the test's iceoryx2 files when dropped (declared first, so dropped after the node).
+struct Cleanup(BusConfig);
+impl Drop for Cleanup {
+    fn drop(&mut self) {
+        let _ = remove_run_files(&self.0);
+    }
+}
+
+fn bus(tag: &str) -> BusConfig {
+    BusConfig {
+        iceoryx2_prefix: format!("emtrack_bustest_{tag}_{}_", std::process::id()),
+        namespace: format!("bustest{tag}{}", std::process::id()),
+    }
+}
+
+fn truth(seq: u64) -> Truth {
+    Truth {
+        version: VERSION,
+        reserved: 0,
+        frame_seq: seq,
+        stamp_ns: seq * 10,
+        emitter_position: [0.0, 10.0, 0.0],
+        emitter_velocity: [0.0; 3],
+        sqrt_power: 1.0,
+        sensor_position: [0.0; 3],
+    }
+}
+
+#[test]
+fn samples_wake_the_loop_and_arrive_in_order() {
+    let bus = bus("order");
+    let _cleanup = Cleanup(bus.clone());
+    let names = Names::new(&bus.namespace);
+    let node = create_node(&bus, "t").expect("node");
+    let name = names.truth("cam").expect("name");
+    let rx: Receiver<Truth> = Receiver::open(&node, &name, Qos::STREAM).expect("rx");
+    let sampled: Sampler<Truth> = Sampler::open(&node, &name, Qos::STREAM).expect("sampler");
+    let tx: Sender<Truth> = Sender::open(&node, &name, Qos::STREAM).expect("tx");
+    for seq in 0..3 {
+        assert_eq!(
+            tx.send(truth(seq)).expect("send"),
+            2,
+            "both subscribers reached"
+        );
+    }
+    let mut got = Vec::new();
+    let exit = event_loop::run(
+        &[Input {
+            listener: rx.listener(),
+            deadline: None,
+        }],
+        &[Duration::from_secs(5)],
+        |wake| {
+            assert_eq!(
+                wake,
+                Wake::Input(0),
+                "woken by the notification, not the 5 s tick"
+            );
+            rx.drain(|t| got.push(t.frame_seq)).expect("drain");
+            Flow::Stop
+        },
+    )
+    .expect("loop");
+    assert_eq!(exit, Exit::Stopped);
+    assert_eq!(got, vec![0, 1, 2]);
+    let mut also = Vec::new();
+    sampled.drain(|t| also.push(t.frame_seq)).expect("drain");
+    assert_eq!(
+        also,
+        vec![0, 1, 2],
+        "the sampler got them without a listener"
+    );
+}
+
+#[test]
+fn a_silent_input_fires_its_deadline() {
+    let bus = bus("deadline");
+    let _cleanup = Cleanup(bus.clone());
+    let names = Names::new(&bus.namespace);
+    let node = create_node(&bus, "t").expect("node");
+    let rx: Receiver<Truth> =
+        Receiver::open(&node, &names.truth("cam").expect("name"), Qos::STREAM).expect("rx");
+    let started = std::time::Instant::now();
+    event_loop::run(
+        &[Input {
+            listener: rx.listener(),
+            deadline: Some(Duration::from_millis(50)),
+        }],
+        &[],
+        |wake| {
+            assert_eq!(wake, Wake::Silent(0));
+            Flow::Stop
+        },
+    )
+    .expect("loop");
+    assert!(started.elapsed() >= Duration::from_millis(45));
+}
+
+#[test]
+fn frames_travel_in_place_with_their_header_and_have_a_fixed_size() {
+    let bus = bus("frames");
+    let _cleanup = Cleanup(bus.clone());
+    let names = Names::new(&bus.namespace);
+    let node = create_node(&bus, "t").expect("node");
+    let name = names.frame("cam").expect("name");
+    let rx = FrameReceiver::open(&node, &name).expect("rx");
+    let tx = FrameSender::open(&node, &name, 64).expect("tx");
+    let header = FrameHeader {
+        version: VERSION,
+        pixel_format: 1,
+        seq: 9,
+        stamp_ns: 5,
+        width: 8,
+        height: 8,
+        stride: 8,
+        exposure_us: 1,
+    };
+    tx.send_with(header, |px| {
+        px.iter_mut().enumerate().for_each(|(i, p)| *p = i as u8)
+    })
+    .expect("send");
+    assert!(matches!(
+        tx.send_copy(header, &[0; 63]),
+        Err(Error::FrameSize {
+            expected: 64,
+            got: 63
+        })
+    ));
+    let mut seen = 0;
+    rx.drain(|h, px| {
+        seen += 1;
+        assert_eq!(*h, header);
+        assert_eq!(px.len(), 64);
+        assert_eq!(px[63], 63);
+    })
+    .expect("drain");
+    assert_eq!(seen, 1);
+}
+
+#[test]
+fn a_finished_run_leaves_no_file_of_its_prefix() {
+    let bus = bus("cleanup");
+    {
+        let names = Names::new(&bus.namespace);
+        let node = create_node(&bus, "t").expect("node");
+        let _tx: Sender<Truth> =
+            Sender::open(&node, &names.truth("cam").expect("name"), Qos::STREAM).expect("tx");
+        assert!(
+            std::fs::read_dir("/dev/shm")
+                .expect("shm")
+                .flatten()
+                .any(|e| e
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with(&bus.iceoryx2_prefix))
+        );
+    }
+    remove_run_files(&bus).expect("cleanup");
+    let left: Vec<_> = std::fs::read_dir("/dev/shm")
+        .expect("shm")
+        .flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with(&bus.iceoryx2_prefix)
+        })
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
+fn config_errors_name_the_file_and_the_key() {
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct C {
+        rate_hz: f64,
+    }
+    let dir = std::env::temp_dir().join(format!("emtrack-bus-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let path = dir.join("c.toml");
+    std::fs::write(&path, "rate_hz = 50.0\nrate_hzz = 1\n").expect("write");
+    let msg = load_config::<C>(&path)
+        .expect_err("unknown key")
+        .to_string();
+    assert!(msg.contains("c.toml") && msg.contains("rate_hzz"), "{msg}");
+    std::fs::write(&path, "rate_hz = \"fast\"\n").expect("write");
+    let msg = load_config::<C>(&path).expect_err("wrong type").to_string();
+    assert!(msg.contains("rate_hz"), "{msg}");
+    let msg = load_config::<C>(&dir.join("missing.toml"))
+        .expect_err("missing")
+        .to_string();
+    assert!(msg.contains("missing.toml"), "{msg}");
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(
+        BusConfig {
+            iceoryx2_prefix: "bad/prefix".into(),
+            namespace: "x".into()
+        }
+        .iceoryx2_config()
+        .is_err()
+    );
+}

@@ -1,0 +1,215 @@
+//! The supervised child processes: spawn, reap, restart with backoff, stop in order.
+
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use serde::Serialize;
+
+use super::config::{ProcessSpec, Readiness, RunConfig};
+
+/// One supervised process.
+pub struct Supervised {
+    pub spec: ProcessSpec,
+    executable: PathBuf,
+    config_file: PathBuf,
+    child: Option<Child>,
+    pub pid: Option<u32>,
+    pub restarts: u32,
+    started: Option<Instant>,
+    backoff: Duration,
+    restart_at: Option<Instant>,
+    pub last_exit: Option<ExitStatus>,
+    /// CPU time (user + system) of past incarnations, s.
+    cpu_past_s: f64,
+    /// Wall time of past incarnations, s.
+    wall_past_s: f64,
+    /// When its current incarnation reported ready (or was started, for `Started`).
+    pub ready: bool,
+}
+
+/// What the summary says of a process.
+#[derive(Debug, Clone, Serialize)]
+pub struct ProcessReport {
+    pub name: String,
+    pub pid: Option<u32>,
+    pub restarts: u32,
+    pub exit: String,
+    pub cpu_percent: f64,
+}
+
+/// `utime + stime` of a live process, seconds (USER_HZ is 100 in the Linux ABI for /proc).
+pub fn cpu_seconds(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the parenthesized command name, which may contain spaces.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
+pub fn describe(status: &ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(s)) => format!("signal {s}"),
+        _ => "unknown".into(),
+    }
+}
+
+impl Supervised {
+    pub fn new(
+        spec: ProcessSpec,
+        run: &RunConfig,
+        config_file: PathBuf,
+        initial_backoff: Duration,
+    ) -> Self {
+        Self {
+            executable: run.executable(&spec),
+            spec,
+            config_file,
+            child: None,
+            pid: None,
+            restarts: 0,
+            started: None,
+            backoff: initial_backoff,
+            restart_at: None,
+            last_exit: None,
+            cpu_past_s: 0.0,
+            wall_past_s: 0.0,
+            ready: false,
+        }
+    }
+
+    pub fn running(&self) -> bool {
+        self.child.is_some()
+    }
+
+    /// Starts the process in its own process group (a terminal's Ctrl-C reaches only the
+    /// launcher, which stops the children in order), in the run config's directory.
+    pub fn spawn(&mut self, dir: &Path, epoch_ns: u64) -> Result<u32> {
+        let child = Command::new(&self.executable)
+            .args(&self.spec.args)
+            .arg("--config")
+            .arg(&self.config_file)
+            .arg("--name")
+            .arg(&self.spec.name)
+            .current_dir(dir)
+            .env("EMTRACK_EPOCH_NS", epoch_ns.to_string())
+            .process_group(0)
+            .spawn()
+            .with_context(|| {
+                format!(
+                    "starting {} ({})",
+                    self.spec.name,
+                    self.executable.display()
+                )
+            })?;
+        let pid = child.id();
+        self.child = Some(child);
+        self.pid = Some(pid);
+        self.started = Some(Instant::now());
+        self.restart_at = None;
+        self.ready = self.spec.ready == Readiness::Started;
+        Ok(pid)
+    }
+
+    /// Reaps the process if it exited; returns its exit status then.
+    pub fn reap(&mut self) -> Option<ExitStatus> {
+        let child = self.child.as_mut()?;
+        match child.try_wait() {
+            Ok(Some(status)) => {
+                self.account();
+                self.child = None;
+                self.ready = false;
+                self.last_exit = Some(status);
+                Some(status)
+            }
+            _ => None,
+        }
+    }
+
+    fn account(&mut self) {
+        if let Some(started) = self.started.take() {
+            self.wall_past_s += started.elapsed().as_secs_f64();
+        }
+    }
+
+    /// Samples the CPU time of the live incarnation into the totals (call before it exits).
+    pub fn sample_cpu(&mut self) {
+        if let Some(cpu) = self.pid.filter(|_| self.running()).and_then(cpu_seconds) {
+            self.cpu_past_s += cpu;
+        }
+    }
+
+    /// Schedules a restart after the current backoff, doubling it (reset after a long run).
+    pub fn schedule_restart(
+        &mut self,
+        ran_for: Duration,
+        reset_after: Duration,
+        initial: Duration,
+        max: Duration,
+    ) -> Duration {
+        if ran_for >= reset_after {
+            self.backoff = initial;
+        }
+        let delay = self.backoff;
+        self.restart_at = Some(Instant::now() + delay);
+        self.backoff = (self.backoff * 2).min(max);
+        delay
+    }
+
+    pub fn restart_due(&self) -> bool {
+        self.restart_at.is_some_and(|t| Instant::now() >= t)
+    }
+
+    pub fn uptime(&self) -> Duration {
+        self.started.map_or(Duration::ZERO, |s| s.elapsed())
+    }
+
+    pub fn signal(&self, signal: Signal) {
+        if let Some(pid) = self.pid.filter(|_| self.running()) {
+            let _ = kill(Pid::from_raw(pid as i32), signal);
+        }
+    }
+
+    /// Kills and reaps (used when the launcher itself fails, so no child outlives it).
+    pub fn kill_and_reap(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            if let Ok(status) = child.wait() {
+                self.last_exit = Some(status);
+            }
+            self.account();
+        }
+    }
+
+    pub fn report(&self) -> ProcessReport {
+        let exit = match (&self.child, &self.last_exit) {
+            (Some(_), _) => "running".into(),
+            (None, Some(s)) => describe(s),
+            (None, None) => "not started".into(),
+        };
+        ProcessReport {
+            name: self.spec.name.clone(),
+            pid: self.pid,
+            restarts: self.restarts,
+            exit,
+            cpu_percent: if self.wall_past_s > 0.0 {
+                100.0 * self.cpu_past_s / self.wall_past_s
+            } else {
+                0.0
+            },
+        }
+    }
+}
+
+impl Drop for Supervised {
+    fn drop(&mut self) {
+        self.kill_and_reap();
+    }
+}

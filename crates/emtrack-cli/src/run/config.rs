@@ -1,0 +1,186 @@
+//! The run configuration `emtrack run <config.toml>` reads (see `config/demo.toml`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::Deserialize;
+
+/// `[run]`: how the launcher runs the pipeline.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Root of every service name.
+    pub namespace: String,
+    /// iceoryx2 file prefix of the run; `auto` makes a unique one (`emtrack_<pid>_`).
+    pub iceoryx2_prefix: String,
+    /// Sensor the launcher scores (its measurements and truth).
+    pub sensor: String,
+    /// Process whose `frames` counter counts the frames of the run.
+    pub camera: String,
+    /// Target the launcher scores (its estimates).
+    pub target: String,
+    /// Stop after this many seconds (the `--duration` flag overrides); none runs until a signal.
+    pub duration_s: Option<f64>,
+    /// How long a process may take to report ready, s.
+    pub ready_timeout_s: f64,
+    /// How long a process may take to exit after SIGTERM before it is killed, s.
+    pub stop_timeout_s: f64,
+    /// Delay before restarting a crashed process, doubled per crash in a row, ms.
+    pub restart_backoff_ms: u64,
+    /// Ceiling of that delay, ms.
+    pub restart_backoff_max_ms: u64,
+    /// A process that stayed up this long has its backoff reset, s.
+    pub restart_reset_s: f64,
+    /// Print a progress line every second.
+    pub progress: bool,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        Self {
+            namespace: "emtrack".into(),
+            iceoryx2_prefix: "auto".into(),
+            sensor: "cam0".into(),
+            camera: "camera".into(),
+            target: "target0".into(),
+            duration_s: None,
+            ready_timeout_s: 10.0,
+            stop_timeout_s: 5.0,
+            restart_backoff_ms: 200,
+            restart_backoff_max_ms: 5000,
+            restart_reset_s: 10.0,
+            progress: true,
+        }
+    }
+}
+
+/// When a process counts as ready.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Readiness {
+    /// When it publishes `READY` on `<ns>/<name>/status` (every emtrack service does).
+    #[default]
+    Status,
+    /// As soon as it is started (for executables that publish no status).
+    Started,
+}
+
+/// `[[process]]`: one process of the pipeline.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSpec {
+    /// Process name: its status service is `<ns>/<name>/status`.
+    pub name: String,
+    /// Executable: a bare name is looked up next to `emtrack`, then on `PATH`; a path is
+    /// relative to the run config's directory.
+    pub executable: String,
+    /// Extra arguments, before the `--config FILE --name NAME` the launcher appends.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Readiness signal.
+    #[serde(default)]
+    pub ready: Readiness,
+    /// Restart the process when it exits unexpectedly.
+    #[serde(default = "yes")]
+    pub restart: bool,
+    /// The process's own configuration; the launcher adds the `[bus]` table and hands it over
+    /// as a file.
+    #[serde(default)]
+    pub config: toml::Table,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// The whole run configuration.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// `[run]`.
+    #[serde(default)]
+    pub run: RunSection,
+    /// The processes, started in this order (consumers before producers) and stopped in the
+    /// reverse order.
+    #[serde(default, rename = "process")]
+    pub processes: Vec<ProcessSpec>,
+    /// Directory of the config file: the working directory of every process.
+    #[serde(skip)]
+    pub dir: PathBuf,
+}
+
+impl RunConfig {
+    /// Reads and checks a run configuration.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading run config {}", path.display()))?;
+        let mut config: RunConfig = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        config.dir = std::fs::canonicalize(if dir.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            dir
+        })
+        .with_context(|| format!("resolving the directory of {}", path.display()))?;
+        if config.processes.is_empty() {
+            bail!("{}: no [[process]] to run", path.display());
+        }
+        let mut seen = std::collections::HashSet::new();
+        for p in &config.processes {
+            if p.name.is_empty()
+                || !p
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            {
+                bail!(
+                    "{}: process name `{}` must be ASCII letters, digits, - or _",
+                    path.display(),
+                    p.name
+                );
+            }
+            if !seen.insert(p.name.clone()) {
+                bail!("{}: process `{}` is listed twice", path.display(), p.name);
+            }
+            if p.config.contains_key("bus") {
+                bail!(
+                    "{}: process `{}`: [process.config.bus] is set by the launcher from [run]",
+                    path.display(),
+                    p.name
+                );
+            }
+        }
+        let r = &config.run;
+        for (key, v) in [
+            ("run.ready_timeout_s", r.ready_timeout_s),
+            ("run.stop_timeout_s", r.stop_timeout_s),
+            ("run.restart_reset_s", r.restart_reset_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                bail!("{}: `{key}` must be > 0, got {v}", path.display());
+            }
+        }
+        if let Some(d) = r.duration_s
+            && !(d.is_finite() && d > 0.0)
+        {
+            bail!("{}: `run.duration_s` must be > 0, got {d}", path.display());
+        }
+        Ok(config)
+    }
+
+    /// Resolves a process's executable.
+    pub fn executable(&self, spec: &ProcessSpec) -> PathBuf {
+        if spec.executable.contains('/') {
+            return self.dir.join(&spec.executable);
+        }
+        if let Some(beside) = std::env::current_exe()
+            .ok()
+            .and_then(|exe| exe.parent().map(|d| d.join(&spec.executable)))
+            .filter(|p| p.is_file())
+        {
+            return beside;
+        }
+        PathBuf::from(&spec.executable)
+    }
+}

@@ -1,0 +1,109 @@
+//! Pins the wire layout that `docs/messages.md` documents: sizes, alignments and every field's
+//! offset. A change here is a protocol change: bump `VERSION` and the document with it.
+
+use std::mem::{align_of, offset_of, size_of};
+
+use emtrack_msgs::*;
+use iceoryx2::prelude::ZeroCopySend;
+
+macro_rules! assert_layout {
+    ($t:ty, size $size:expr, $($field:ident @ $off:expr),+ $(,)?) => {{
+        assert_eq!(size_of::<$t>(), $size, "size of {}", stringify!($t));
+        assert_eq!(align_of::<$t>(), 8, "alignment of {}", stringify!($t));
+        $(assert_eq!(offset_of!($t, $field), $off, "{}::{}", stringify!($t), stringify!($field));)+
+    }};
+}
+
+#[test]
+fn frame_header() {
+    assert_layout!(FrameHeader, size 40,
+        version @ 0, pixel_format @ 4, seq @ 8, stamp_ns @ 16,
+        width @ 24, height @ 28, stride @ 32, exposure_us @ 36);
+}
+
+#[test]
+fn sensor_pose() {
+    assert_layout!(SensorPose, size 80,
+        version @ 0, reserved @ 4, seq @ 8, stamp_ns @ 16, position @ 24, orientation_wxyz @ 48);
+}
+
+#[test]
+fn measurement() {
+    assert_layout!(Measurement, size 120,
+        version @ 0, flags @ 4, frame_seq @ 8, stamp_ns @ 16, bearing @ 24, pixel @ 48,
+        strength @ 64, strength_sigma @ 72, peak @ 80, flux @ 88, background @ 96,
+        saturated_pixels @ 104, reject_reason @ 108, frames_missed_before @ 112);
+}
+
+#[test]
+fn estimate() {
+    assert_layout!(Estimate, size 512,
+        version @ 0, status @ 4, seq @ 8, stamp_ns @ 16, measurement_seq @ 24, position @ 32,
+        velocity @ 56, sqrt_power @ 80, covariance @ 88, nis @ 480, observability @ 488,
+        nis_dof @ 496, update @ 500, flags @ 504, filter @ 508);
+}
+
+#[test]
+fn truth() {
+    assert_layout!(Truth, size 104,
+        version @ 0, reserved @ 4, frame_seq @ 8, stamp_ns @ 16, emitter_position @ 24,
+        emitter_velocity @ 48, sqrt_power @ 72, sensor_position @ 80);
+}
+
+#[test]
+fn velocity_command() {
+    assert_layout!(VelocityCommand, size 56,
+        version @ 0, valid @ 4, stamp_ns @ 8, estimate_seq @ 16, velocity @ 24, time_to_go_s @ 48);
+}
+
+#[test]
+fn status() {
+    assert_layout!(Counter, size 32, name @ 0, value @ 24);
+    assert_layout!(Status, size 568,
+        version @ 0, state @ 4, stamp_ns @ 8, pid @ 16, counter_count @ 20, name @ 24,
+        counters @ 56);
+}
+
+#[test]
+fn type_names_are_explicit_and_stable() {
+    // SAFETY-free: `type_name` is an `unsafe fn` only because implementors must keep it unique.
+    #[allow(unsafe_code)]
+    let names = unsafe {
+        [
+            FrameHeader::type_name(),
+            SensorPose::type_name(),
+            Measurement::type_name(),
+            Estimate::type_name(),
+            Truth::type_name(),
+            VelocityCommand::type_name(),
+            Status::type_name(),
+        ]
+    };
+    assert_eq!(
+        names,
+        [
+            "emtrack::FrameHeader",
+            "emtrack::SensorPose",
+            "emtrack::Measurement",
+            "emtrack::Estimate",
+            "emtrack::Truth",
+            "emtrack::VelocityCommand",
+            "emtrack::Status",
+        ]
+    );
+}
+
+#[test]
+fn status_counters_round_trip() {
+    let s = Status::new(
+        "detector",
+        process_state::READY,
+        5,
+        &[("frames", 3), ("dropped", 1)],
+    );
+    assert_eq!(s.name(), "detector");
+    assert_eq!(s.counter("frames"), Some(3));
+    assert_eq!(s.counter("dropped"), Some(1));
+    assert_eq!(s.counter("nope"), None);
+    assert_eq!(str_of(&fixed_str::<4>("toolong")), "tool");
+}

@@ -1,0 +1,250 @@
+//! The camera process: publishes frames on `<ns>/<sensor>/frame` (rendered or copied straight
+//! into loaned shared memory), the sensor pose on `<ns>/<sensor>/pose` at its own rate, and in
+//! simulation the truth on `<ns>/<sensor>/truth` (for scoring only).
+//!
+//! Frame sources sit behind [`FrameSource`]: [`sim::SimSource`] renders a scenario,
+//! [`files::FilesSource`] replays an EuRoC-style recording. Both are clock-driven and advanced
+//! by the WaitSet tick at the pose rate; a live V4L2 source would instead attach its device's
+//! file descriptor to the same WaitSet (the iceoryx2 WaitSet multiplexes any
+//! `FileDescriptorBased`) and implement the same trait.
+
+#![forbid(unsafe_code)]
+
+pub mod files;
+pub mod sim;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use emtrack_bus::event_loop::{self, Exit, Flow, Wake};
+use emtrack_bus::{
+    BusConfig, FrameSender, Names, Qos, Sender, StatusReporter, create_node, load_config,
+    monotonic_ns,
+};
+use emtrack_core::camera::CameraModel;
+use emtrack_msgs::{FrameHeader, SensorPose, Truth, VERSION, pixel_format};
+use serde::Deserialize;
+
+/// Where frames come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceKind {
+    /// Render a simulated scenario.
+    Sim,
+    /// Replay a recording.
+    Files,
+}
+
+/// The camera process's configuration.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// iceoryx2 prefix and namespace.
+    #[serde(default)]
+    pub bus: BusConfig,
+    /// Sensor name in the service names.
+    #[serde(default = "default_sensor")]
+    pub sensor: String,
+    /// ROS camera_info YAML of the camera (relative to the working directory).
+    pub camera_info: PathBuf,
+    /// Which source.
+    pub source: SourceKind,
+    /// Settings of the simulated source.
+    #[serde(default)]
+    pub sim: sim::SimConfig,
+    /// Settings of the file source.
+    pub files: Option<files::FilesConfig>,
+}
+
+fn default_sensor() -> String {
+    "cam0".into()
+}
+
+/// What a source hands the camera process.
+pub trait SourceOutput {
+    /// Publishes a sensor pose (the source fills every field but `seq` and `version`).
+    fn pose(&mut self, pose: SensorPose) -> Result<()>;
+    /// Publishes a frame: `header` without `seq`/`version`, `draw` writes the pixels in place
+    /// into loaned shared memory, `truth` (simulation only) is published with the frame's seq.
+    fn frame(
+        &mut self,
+        header: FrameHeader,
+        draw: &mut dyn FnMut(&mut [u8]),
+        truth: Option<Truth>,
+    ) -> Result<()>;
+}
+
+/// A source of frames and poses, advanced by the camera's clock.
+pub trait FrameSource {
+    /// Image width and height the source produces.
+    fn size(&self) -> (u32, u32);
+    /// Emits, in time order, every pose and frame due by `now_ns` (CLOCK_MONOTONIC).
+    fn advance(&mut self, now_ns: u64, out: &mut dyn SourceOutput) -> Result<()>;
+    /// Whether the source has nothing more to emit (a recording that ended).
+    fn finished(&self) -> bool {
+        false
+    }
+    /// Counters of the source itself (skipped frames, unreadable files, injected faults).
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        Vec::new()
+    }
+}
+
+/// Publishes what a source emits.
+struct Publish {
+    frames: FrameSender,
+    poses: Sender<SensorPose>,
+    truth: Sender<Truth>,
+    frame_seq: u64,
+    pose_seq: u64,
+    frames_unread: u64,
+}
+
+impl SourceOutput for Publish {
+    fn pose(&mut self, mut pose: SensorPose) -> Result<()> {
+        pose.version = VERSION;
+        pose.seq = self.pose_seq;
+        self.pose_seq += 1;
+        self.poses.send(pose)?;
+        Ok(())
+    }
+
+    fn frame(
+        &mut self,
+        mut header: FrameHeader,
+        draw: &mut dyn FnMut(&mut [u8]),
+        truth: Option<Truth>,
+    ) -> Result<()> {
+        if header.version == 0 {
+            header.version = VERSION;
+        }
+        header.seq = self.frame_seq;
+        if let Some(mut t) = truth {
+            t.version = VERSION;
+            t.frame_seq = self.frame_seq;
+            self.truth.send(t)?;
+        }
+        let reached = self.frames.send_with(header, draw)?;
+        if reached == 0 {
+            self.frames_unread += 1;
+        }
+        self.frame_seq += 1;
+        Ok(())
+    }
+}
+
+/// Runs the camera process until SIGINT/SIGTERM (or the end of a recording).
+pub fn run(config_path: &Path, name: &str) -> Result<()> {
+    let config: CameraConfig = load_config(config_path)?;
+    let camera = CameraModel::from_camera_info_yaml(
+        &std::fs::read_to_string(&config.camera_info)
+            .with_context(|| format!("reading camera_info {}", config.camera_info.display()))?,
+    )
+    .with_context(|| format!("in {}", config.camera_info.display()))?;
+    let mut source: Box<dyn FrameSource> = match config.source {
+        SourceKind::Sim => Box::new(sim::SimSource::new(&config.sim, camera.clone())?),
+        SourceKind::Files => {
+            let Some(files) = &config.files else {
+                bail!(
+                    "{}: `source = \"files\"` needs a [files] table",
+                    config_path.display()
+                );
+            };
+            Box::new(files::FilesSource::open(
+                files,
+                camera.width,
+                camera.height,
+            )?)
+        }
+    };
+    let (width, height) = source.size();
+    let names = Names::new(&config.bus.namespace);
+    let node = create_node(&config.bus, name)?;
+    let status = StatusReporter::open(&node, &names, name)?;
+    let mut out = Publish {
+        frames: FrameSender::open(
+            &node,
+            &names.frame(&config.sensor)?,
+            width as usize * height as usize,
+        )?,
+        poses: Sender::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?,
+        truth: Sender::open(&node, &names.truth(&config.sensor)?, Qos::STREAM)?,
+        frame_seq: 0,
+        pose_seq: 0,
+        frames_unread: 0,
+    };
+    let tick = sim_tick(&config);
+    tracing::info!(
+        sensor = %config.sensor,
+        source = ?config.source,
+        width,
+        height,
+        tick_ms = tick.as_secs_f64() * 1e3,
+        "camera up"
+    );
+    let counters = |out: &Publish, source: &dyn FrameSource| {
+        let mut c = vec![
+            ("frames", out.frame_seq),
+            ("poses", out.pose_seq),
+            ("frames_unread", out.frames_unread),
+        ];
+        c.extend(source.counters());
+        c
+    };
+    status.ready(&counters(&out, source.as_ref()))?;
+    let mut failure = None;
+    let exit = event_loop::run(&[], &[tick, Duration::from_secs(1)], |wake| match wake {
+        Wake::Tick(0) => {
+            if let Err(e) = source.advance(monotonic_ns(), &mut out) {
+                failure = Some(e);
+                return Flow::Stop;
+            }
+            if source.finished() {
+                tracing::info!("source finished");
+                return Flow::Stop;
+            }
+            Flow::Continue
+        }
+        Wake::Tick(_) => {
+            let _ = status.report(
+                emtrack_msgs::process_state::READY,
+                &counters(&out, source.as_ref()),
+            );
+            Flow::Continue
+        }
+        _ => Flow::Continue,
+    })?;
+    status.stopped(&counters(&out, source.as_ref()))?;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    if exit == Exit::Signal {
+        tracing::info!("stopping on signal");
+    }
+    Ok(())
+}
+
+/// The clock tick: the frame period of the simulated source (each tick emits the poses due,
+/// stamped on their own 200 Hz schedule, then the frame: one wake-up per frame instead of one per
+/// pose), 5 ms for a recording.
+fn sim_tick(config: &CameraConfig) -> Duration {
+    match config.source {
+        SourceKind::Sim => Duration::from_secs_f64(1.0 / config.sim.frame_rate_hz.max(1.0)),
+        SourceKind::Files => Duration::from_millis(5),
+    }
+}
+
+/// A MONO8 frame header for a `width × height` image with no row padding.
+pub fn mono8_header(width: u32, height: u32, stamp_ns: u64, exposure_us: u32) -> FrameHeader {
+    FrameHeader {
+        version: VERSION,
+        pixel_format: pixel_format::MONO8,
+        seq: 0,
+        stamp_ns,
+        width,
+        height,
+        stride: width,
+        exposure_us,
+    }
+}

@@ -1,0 +1,422 @@
+//! The simulated source: a scenario of `emtrack-sim` seen by the configured camera.
+//!
+//! Poses are emitted on a fixed schedule at `pose_rate_hz`; every `pose_rate / frame_rate`-th
+//! pose is followed by a frame whose mid-exposure stamp lies half an exposure before it, so the
+//! estimator always holds the two poses that bracket a frame. The camera points at the emitter's
+//! nominal position, with a constant aim offset and a slow pan/tilt oscillation that moves the
+//! flare across the image and exercises the pose interpolation.
+//!
+//! Simulation time counts from `EMTRACK_EPOCH_NS` (CLOCK_MONOTONIC, set by `emtrack run` when a
+//! run starts) so a restarted camera continues the same trajectory; without it, from the
+//! camera's own start.
+
+use anyhow::{Result, bail};
+use emtrack_core::camera::CameraModel;
+use emtrack_core::geometry::{Vec3, look_at, quaternion_to_wxyz};
+use emtrack_msgs::{SensorPose, Truth, VERSION};
+use emtrack_sim::render::{ImageModel, Renderer, Spot};
+use emtrack_sim::{Scenario, ScenarioKind};
+use nalgebra::UnitQuaternion;
+use serde::Deserialize;
+
+use crate::{FrameSource, SourceOutput, mono8_header};
+
+/// Injected faults, to prove the consumers count and reject bad input.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Faults {
+    /// Every n-th frame gets a bad header (cycling wrong width, wrong stride, unknown pixel
+    /// format); 0 never.
+    pub bad_frame_every: u64,
+    /// Every n-th pose is bad (cycling NaN position, non-unit quaternion, stamp going back);
+    /// 0 never.
+    pub bad_pose_every: u64,
+}
+
+/// Settings of the simulated source.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Scenario (circle, radial, approach, pursuit-3d).
+    pub scenario: String,
+    /// Frames per second.
+    pub frame_rate_hz: f64,
+    /// Poses per second (an integer multiple of the frame rate).
+    pub pose_rate_hz: f64,
+    /// Exposure, µs.
+    pub exposure_us: u32,
+    /// Image formation.
+    pub image: ImageModel,
+    /// Constant aim offset `[pan, tilt]`, degrees.
+    pub aim_offset_deg: [f64; 2],
+    /// Amplitude of the pan/tilt oscillation, degrees.
+    pub pointing_jitter_deg: f64,
+    /// Its frequency, Hz.
+    pub pointing_jitter_hz: f64,
+    /// Seed of the image noise.
+    pub seed: u64,
+    /// Fault injection.
+    pub faults: Faults,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            scenario: "radial".into(),
+            frame_rate_hz: 50.0,
+            pose_rate_hz: 200.0,
+            exposure_us: 5000,
+            image: ImageModel::default(),
+            aim_offset_deg: [4.0, -3.0],
+            pointing_jitter_deg: 2.0,
+            pointing_jitter_hz: 0.25,
+            seed: 1,
+            faults: Faults::default(),
+        }
+    }
+}
+
+/// Renders a scenario.
+pub struct SimSource {
+    config: SimConfig,
+    scenario: Scenario,
+    camera: CameraModel,
+    renderer: Renderer,
+    poses_per_frame: u64,
+    period_ns: u64,
+    epoch_ns: Option<u64>,
+    next_pose_ns: Option<u64>,
+    poses: u64,
+    frames: u64,
+    skipped_poses: u64,
+    faults_injected: u64,
+    last_pose_stamp: u64,
+}
+
+impl SimSource {
+    /// Checks the configuration and pre-generates the image noise.
+    pub fn new(config: &SimConfig, camera: CameraModel) -> Result<Self> {
+        let kind = ScenarioKind::parse(&config.scenario)?;
+        if !(config.frame_rate_hz > 0.0 && config.pose_rate_hz >= config.frame_rate_hz) {
+            bail!(
+                "sim: need 0 < frame_rate_hz ({}) ≤ pose_rate_hz ({})",
+                config.frame_rate_hz,
+                config.pose_rate_hz
+            );
+        }
+        let ratio = config.pose_rate_hz / config.frame_rate_hz;
+        if (ratio - ratio.round()).abs() > 1e-9 {
+            bail!(
+                "sim: pose_rate_hz must be an integer multiple of frame_rate_hz, got ratio {ratio}"
+            );
+        }
+        let period_ns = (1e9 / config.pose_rate_hz).round() as u64;
+        if u64::from(config.exposure_us) * 1000 >= 2 * period_ns {
+            bail!("sim: exposure_us must be shorter than two pose periods");
+        }
+        let epoch_ns = std::env::var("EMTRACK_EPOCH_NS")
+            .ok()
+            .and_then(|v| v.parse().ok());
+        Ok(Self {
+            renderer: Renderer::new(
+                config.image,
+                camera.width as usize,
+                camera.height as usize,
+                config.seed,
+            ),
+            config: config.clone(),
+            scenario: Scenario::new(kind),
+            camera,
+            poses_per_frame: ratio.round() as u64,
+            period_ns,
+            epoch_ns,
+            next_pose_ns: None,
+            poses: 0,
+            frames: 0,
+            skipped_poses: 0,
+            faults_injected: 0,
+            last_pose_stamp: 0,
+        })
+    }
+
+    fn time(&self, stamp_ns: u64) -> f64 {
+        let epoch = self.epoch_ns.unwrap_or(0);
+        stamp_ns.saturating_sub(epoch) as f64 * 1e-9
+    }
+
+    fn emitter(&self, t: f64) -> (Vec3, Vec3) {
+        let x0 = self.scenario.emitter_initial();
+        let (p, v) = (
+            x0.fixed_rows::<3>(0).into_owned(),
+            x0.fixed_rows::<3>(3).into_owned(),
+        );
+        (p + v * t, v)
+    }
+
+    /// Camera position and attitude (optical → world) at simulation time `t`.
+    pub fn pose_at(&self, t: f64) -> Result<(Vec3, UnitQuaternion<f64>)> {
+        let (sensor, _) = self.scenario.sensor(t);
+        let (emitter, _) = self.emitter(t);
+        let aim = look_at(&sensor, &emitter, &Vec3::z())?;
+        let w = 2.0 * std::f64::consts::PI * self.config.pointing_jitter_hz * t;
+        let a = self.config.pointing_jitter_deg.to_radians();
+        let pan = self.config.aim_offset_deg[0].to_radians() + a * w.sin();
+        let tilt = self.config.aim_offset_deg[1].to_radians() + 0.6 * a * (0.7 * w + 1.0).sin();
+        // Pan about the optical y axis (down), tilt about the optical x axis (right).
+        let jitter = UnitQuaternion::from_axis_angle(&Vec3::y_axis(), pan)
+            * UnitQuaternion::from_axis_angle(&Vec3::x_axis(), tilt);
+        Ok((sensor, aim * jitter))
+    }
+
+    fn emit_pose(&mut self, stamp_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
+        let (position, attitude) = self.pose_at(self.time(stamp_ns))?;
+        let mut pose = SensorPose {
+            version: VERSION,
+            reserved: 0,
+            seq: 0,
+            stamp_ns,
+            position: position.into(),
+            orientation_wxyz: quaternion_to_wxyz(&attitude),
+        };
+        self.poses += 1;
+        let every = self.config.faults.bad_pose_every;
+        if every > 0 && self.poses.is_multiple_of(every) {
+            self.faults_injected += 1;
+            match (self.poses / every) % 3 {
+                0 => pose.position[1] = f64::NAN,
+                1 => pose.orientation_wxyz[0] *= 1.5,
+                _ => pose.stamp_ns = self.last_pose_stamp.saturating_sub(1_000_000),
+            }
+        } else {
+            self.last_pose_stamp = stamp_ns;
+        }
+        out.pose(pose)
+    }
+
+    fn emit_frame(&mut self, stamp_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
+        let t = self.time(stamp_ns);
+        let (sensor, attitude) = self.pose_at(t)?;
+        let (emitter, velocity) = self.emitter(t);
+        let d = emitter - sensor;
+        let range = d.norm();
+        let optical = attitude.inverse() * d;
+        let spot = self
+            .camera
+            .project(&optical)
+            .ok()
+            .filter(|px| self.camera.contains(px.x, px.y))
+            .map(|px| Spot {
+                u: px.x,
+                v: px.y,
+                // The emitter's axis is taken to face the sensor's start: off-axis angle is the
+                // angle between the line of sight and the initial one.
+                amplitude: self
+                    .config
+                    .image
+                    .peak_above_background(range, self.off_axis(&d)),
+            });
+        let mut header = mono8_header(
+            self.camera.width,
+            self.camera.height,
+            stamp_ns,
+            self.config.exposure_us,
+        );
+        self.frames += 1;
+        let every = self.config.faults.bad_frame_every;
+        if every > 0 && self.frames.is_multiple_of(every) {
+            self.faults_injected += 1;
+            match (self.frames / every) % 3 {
+                0 => header.width += 1,
+                1 => header.stride = header.width - 1,
+                _ => header.pixel_format = 99,
+            }
+        }
+        let truth = Truth {
+            version: VERSION,
+            reserved: 0,
+            frame_seq: 0,
+            stamp_ns,
+            emitter_position: emitter.into(),
+            emitter_velocity: velocity.into(),
+            sqrt_power: self.config.image.sqrt_flux_power(),
+            sensor_position: sensor.into(),
+        };
+        let renderer = &mut self.renderer;
+        out.frame(
+            header,
+            &mut |pixels| renderer.render(pixels, spot),
+            Some(truth),
+        )
+    }
+
+    fn off_axis(&self, d: &Vec3) -> f64 {
+        let x0 = self.scenario.emitter_initial();
+        let (s0, _) = self.scenario.sensor(0.0);
+        let axis = (s0 - x0.fixed_rows::<3>(0)).normalize();
+        (-d.normalize()).dot(&axis).clamp(-1.0, 1.0).acos()
+    }
+}
+
+impl FrameSource for SimSource {
+    fn size(&self) -> (u32, u32) {
+        (self.camera.width, self.camera.height)
+    }
+
+    fn advance(&mut self, now_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
+        if self.epoch_ns.is_none() {
+            self.epoch_ns = Some(now_ns);
+        }
+        let mut next = self.next_pose_ns.unwrap_or(now_ns);
+        // A stall longer than 200 ms (the process was stopped, the machine starved) is skipped,
+        // not replayed in a burst.
+        if now_ns.saturating_sub(next) > 200_000_000 {
+            let skipped = (now_ns - next) / self.period_ns;
+            self.skipped_poses += skipped;
+            next += skipped * self.period_ns;
+        }
+        while next <= now_ns {
+            self.emit_pose(next, out)?;
+            if self.poses.is_multiple_of(self.poses_per_frame) {
+                let mid_exposure = next.saturating_sub(u64::from(self.config.exposure_us) * 500);
+                self.emit_frame(mid_exposure, out)?;
+            }
+            next += self.period_ns;
+        }
+        self.next_pose_ns = Some(next);
+        Ok(())
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        vec![
+            ("skipped_poses", self.skipped_poses),
+            ("faults_injected", self.faults_injected),
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use emtrack_msgs::FrameHeader;
+
+    #[derive(Default)]
+    struct Recorded {
+        poses: Vec<SensorPose>,
+        frames: Vec<(FrameHeader, Option<Truth>, u8)>,
+    }
+
+    impl SourceOutput for Recorded {
+        fn pose(&mut self, pose: SensorPose) -> Result<()> {
+            self.poses.push(pose);
+            Ok(())
+        }
+        fn frame(
+            &mut self,
+            header: FrameHeader,
+            draw: &mut dyn FnMut(&mut [u8]),
+            truth: Option<Truth>,
+        ) -> Result<()> {
+            let mut px = vec![0u8; header.width as usize * header.height as usize];
+            draw(&mut px);
+            self.frames
+                .push((header, truth, px.iter().copied().max().unwrap_or(0)));
+            Ok(())
+        }
+    }
+
+    fn source(config: &SimConfig) -> SimSource {
+        let camera =
+            CameraModel::pinhole_from_fov("sim", 640, 480, 90f64.to_radians()).expect("valid");
+        SimSource::new(config, camera).expect("valid")
+    }
+
+    #[test]
+    fn every_frame_is_bracketed_by_poses_already_sent() {
+        let mut s = source(&SimConfig::default());
+        let mut out = Recorded::default();
+        let start = 1_000_000_000;
+        for k in 0..=50 {
+            s.advance(start + k * 20_000_000, &mut out).expect("ok");
+        }
+        assert_eq!(out.poses.len(), 201, "200 Hz for 1 s, both ends");
+        assert_eq!(out.frames.len(), 50);
+        for (h, truth, max) in &out.frames {
+            let before = out
+                .poses
+                .iter()
+                .filter(|p| p.stamp_ns <= h.stamp_ns)
+                .count();
+            let after = out
+                .poses
+                .iter()
+                .any(|p| p.stamp_ns > h.stamp_ns && p.stamp_ns - h.stamp_ns <= 5_000_000);
+            assert!(before > 0 && after, "frame at {} is bracketed", h.stamp_ns);
+            assert_eq!(truth.map(|t| t.stamp_ns), Some(h.stamp_ns));
+            assert!(*max > 60, "the emitter is in view");
+        }
+    }
+
+    #[test]
+    fn faults_are_injected_on_schedule() {
+        let config = SimConfig {
+            faults: Faults {
+                bad_frame_every: 5,
+                bad_pose_every: 10,
+            },
+            ..SimConfig::default()
+        };
+        let mut s = source(&config);
+        let mut out = Recorded::default();
+        for k in 0..=50 {
+            s.advance(k * 20_000_000, &mut out).expect("ok");
+        }
+        let bad_frames = out
+            .frames
+            .iter()
+            .filter(|(h, _, _)| h.width != 640 || h.stride != 640 || h.pixel_format != 1)
+            .count();
+        assert_eq!(bad_frames, 10);
+        let bad_poses = out
+            .poses
+            .windows(2)
+            .filter(|w| {
+                let q = w[1].orientation_wxyz;
+                w[1].position.iter().any(|v| !v.is_finite())
+                    || ((q.iter().map(|v| v * v).sum::<f64>()).sqrt() - 1.0).abs() > 1e-3
+                    || w[1].stamp_ns <= w[0].stamp_ns
+            })
+            .count();
+        assert_eq!(bad_poses, 20);
+    }
+
+    #[test]
+    fn a_stall_is_skipped_not_replayed() {
+        let mut s = source(&SimConfig::default());
+        let mut out = Recorded::default();
+        s.advance(0, &mut out).expect("ok");
+        s.advance(2_000_000_000, &mut out).expect("ok");
+        assert!(
+            out.poses.len() < 5,
+            "{} poses after a 2 s stall",
+            out.poses.len()
+        );
+        assert!(
+            s.counters()
+                .iter()
+                .any(|(n, v)| *n == "skipped_poses" && *v >= 390)
+        );
+    }
+
+    #[test]
+    fn bad_rates_are_refused() {
+        for (frame, pose) in [(50.0, 30.0), (0.0, 200.0), (60.0, 200.0)] {
+            let config = SimConfig {
+                frame_rate_hz: frame,
+                pose_rate_hz: pose,
+                ..SimConfig::default()
+            };
+            let camera = CameraModel::pinhole_from_fov("sim", 64, 48, 1.0).expect("valid");
+            assert!(SimSource::new(&config, camera).is_err(), "{frame} / {pose}");
+        }
+    }
+}

@@ -1,0 +1,430 @@
+//! The detector process: for every frame on `<ns>/<sensor>/frame`, exactly one `Measurement` on
+//! `<ns>/<sensor>/measurement` — a bearing in the camera's optical frame (through the camera
+//! model of a ROS camera_info file) and a strength, or `detected = false`, or the reason the
+//! frame was refused — so every frame is accounted for downstream.
+//!
+//! Frames are read in place: the detector runs on the `&[u8]` borrowed from the shared-memory
+//! sample, never a copy. It proves it by checking, through `/proc/self/maps`, that the pixels it
+//! reads lie in a `/dev/shm` mapping, and counts those frames (`zero_copy_frames`).
+
+#![forbid(unsafe_code)]
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use emtrack_bus::event_loop::{self, Flow, Input, Wake};
+use emtrack_bus::{
+    BusConfig, FrameReceiver, Names, Qos, Sender, StatusReporter, create_node, load_config,
+};
+use emtrack_core::camera::CameraModel;
+use emtrack_detect::{DetectorConfig, Frame, detect};
+use emtrack_msgs::{
+    FrameHeader, Measurement, VERSION, measurement_flags as mf, pixel_format, process_state,
+    reject_reason,
+};
+use serde::Deserialize;
+
+/// The detector process's configuration.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorServiceConfig {
+    /// iceoryx2 prefix and namespace.
+    #[serde(default)]
+    pub bus: BusConfig,
+    /// Sensor whose frames are read.
+    #[serde(default = "default_sensor")]
+    pub sensor: String,
+    /// ROS camera_info YAML of that camera.
+    pub camera_info: PathBuf,
+    /// Detection settings.
+    #[serde(default)]
+    pub detector: DetectorConfig,
+    /// Report the process degraded when no frame arrived for this long, ms.
+    #[serde(default = "default_deadline")]
+    pub frame_deadline_ms: u64,
+}
+
+fn default_sensor() -> String {
+    "cam0".into()
+}
+fn default_deadline() -> u64 {
+    500
+}
+
+/// Counters of the detector.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Counters {
+    /// Frames received.
+    pub frames: u64,
+    /// Measurements published (= frames).
+    pub measurements: u64,
+    /// Measurements with a detection.
+    pub detections: u64,
+    /// Frames refused (bad header), each still answered by a measurement.
+    pub rejected: u64,
+    /// Frames the camera sent that never arrived (sequence gaps).
+    pub dropped: u64,
+    /// Frames whose pixels were read in place from a `/dev/shm` mapping.
+    pub zero_copy_frames: u64,
+    /// Detections whose pixel had no bearing in the camera model.
+    pub bearing_failures: u64,
+}
+
+impl Counters {
+    fn list(&self) -> Vec<(&'static str, u64)> {
+        vec![
+            ("frames", self.frames),
+            ("measurements", self.measurements),
+            ("detections", self.detections),
+            ("rejected", self.rejected),
+            ("dropped", self.dropped),
+            ("zero_copy_frames", self.zero_copy_frames),
+            ("bearing_failures", self.bearing_failures),
+        ]
+    }
+}
+
+/// The per-frame logic, separate from the ports so tests can drive it.
+pub struct FrameDetector {
+    camera: CameraModel,
+    config: DetectorConfig,
+    last: Option<(u64, u64)>,
+    shm_range: Option<(usize, usize)>,
+    /// Counters so far.
+    pub counters: Counters,
+}
+
+fn rejected(header: &FrameHeader, reason: u32, missed: u64) -> Measurement {
+    Measurement {
+        version: VERSION,
+        flags: mf::FRAME_REJECTED,
+        frame_seq: header.seq,
+        stamp_ns: header.stamp_ns,
+        bearing: [0.0; 3],
+        pixel: [0.0; 2],
+        strength: 0.0,
+        strength_sigma: 0.0,
+        peak: 0.0,
+        flux: 0.0,
+        background: 0.0,
+        saturated_pixels: 0,
+        reject_reason: reason,
+        frames_missed_before: missed,
+    }
+}
+
+impl FrameDetector {
+    /// A detector for `camera`.
+    pub fn new(camera: CameraModel, config: DetectorConfig) -> Self {
+        Self {
+            camera,
+            config,
+            last: None,
+            shm_range: None,
+            counters: Counters::default(),
+        }
+    }
+
+    /// The measurement answering one frame (always exactly one).
+    pub fn measure(&mut self, header: &FrameHeader, pixels: &[u8]) -> Measurement {
+        self.counters.frames += 1;
+        self.counters.measurements += 1;
+        if self.in_shared_memory(pixels) {
+            self.counters.zero_copy_frames += 1;
+        }
+        let missed = match self.last {
+            Some((seq, _)) if header.seq > seq => header.seq - seq - 1,
+            _ => 0,
+        };
+        self.counters.dropped += missed;
+        let reason = self.check(header, pixels.len());
+        if reason == reject_reason::NONE {
+            self.last = Some((header.seq, header.stamp_ns));
+        } else {
+            self.counters.rejected += 1;
+            tracing::warn!(seq = header.seq, reason, ?header, "frame refused");
+            if header.seq > self.last.map_or(0, |l| l.0) {
+                self.last = Some((header.seq, self.last.map_or(0, |l| l.1)));
+            }
+            return rejected(header, reason, missed);
+        }
+        let frame = match Frame::new(
+            pixels,
+            header.width as usize,
+            header.height as usize,
+            header.stride as usize,
+        ) {
+            Ok(f) => f,
+            Err(_) => return rejected(header, reject_reason::WRONG_SIZE, missed),
+        };
+        let d = detect(&frame, &self.config);
+        let mut flags = 0;
+        let mut bearing = [0.0; 3];
+        if d.detected {
+            match self.camera.pixel_to_bearing(d.centroid.0, d.centroid.1) {
+                Ok(g) => {
+                    flags |= mf::DETECTED;
+                    bearing = g.into();
+                    self.counters.detections += 1;
+                }
+                Err(e) => {
+                    self.counters.bearing_failures += 1;
+                    tracing::warn!(seq = header.seq, "no bearing: {e}");
+                }
+            }
+        }
+        if flags & mf::DETECTED != 0 && d.strength_valid {
+            flags |= mf::STRENGTH_VALID;
+        }
+        if d.saturated_pixels > 0 {
+            flags |= mf::SATURATED;
+        }
+        Measurement {
+            version: VERSION,
+            flags,
+            frame_seq: header.seq,
+            stamp_ns: header.stamp_ns,
+            bearing,
+            pixel: [d.centroid.0, d.centroid.1],
+            strength: d.strength,
+            strength_sigma: d.strength_sigma,
+            peak: d.peak as f64,
+            flux: d.flux,
+            background: d.background,
+            saturated_pixels: d.saturated_pixels,
+            reject_reason: reject_reason::NONE,
+            frames_missed_before: missed,
+        }
+    }
+
+    fn check(&self, h: &FrameHeader, len: usize) -> u32 {
+        if h.version != VERSION {
+            return reject_reason::WRONG_VERSION;
+        }
+        if h.pixel_format != pixel_format::MONO8 {
+            return reject_reason::UNKNOWN_FORMAT;
+        }
+        let (w, ht, s) = (h.width as usize, h.height as usize, h.stride as usize);
+        if h.width != self.camera.width
+            || h.height != self.camera.height
+            || s < w
+            || ht == 0
+            || s * (ht - 1) + w > len
+        {
+            return reject_reason::WRONG_SIZE;
+        }
+        if self
+            .last
+            .is_some_and(|(seq, stamp)| h.seq > seq && h.stamp_ns <= stamp)
+        {
+            return reject_reason::STAMP_BACKWARDS;
+        }
+        reject_reason::NONE
+    }
+
+    /// Whether `pixels` lies in a `/dev/shm` mapping of this process (the zero-copy check).
+    /// The mapping found is cached; `/proc/self/maps` is read again only on a miss.
+    fn in_shared_memory(&mut self, pixels: &[u8]) -> bool {
+        let (start, end) = (
+            pixels.as_ptr() as usize,
+            pixels.as_ptr() as usize + pixels.len(),
+        );
+        if let Some((lo, hi)) = self.shm_range
+            && start >= lo
+            && end <= hi
+        {
+            return true;
+        }
+        self.shm_range = shm_mapping_containing(start, end);
+        self.shm_range.is_some()
+    }
+}
+
+/// The `/dev/shm` mapping of this process that holds `[start, end)`, from `/proc/self/maps`.
+pub fn shm_mapping_containing(start: usize, end: usize) -> Option<(usize, usize)> {
+    let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
+    maps.lines().find_map(|line| {
+        let mut fields = line.split_whitespace();
+        let range = fields.next()?;
+        let path = fields.nth(4)?;
+        let (lo, hi) = range.split_once('-')?;
+        let (lo, hi) = (
+            usize::from_str_radix(lo, 16).ok()?,
+            usize::from_str_radix(hi, 16).ok()?,
+        );
+        (path.starts_with("/dev/shm/") && start >= lo && end <= hi).then_some((lo, hi))
+    })
+}
+
+/// Runs the detector process until SIGINT/SIGTERM.
+pub fn run(config_path: &Path, name: &str) -> Result<()> {
+    let config: DetectorServiceConfig = load_config(config_path)?;
+    let camera = CameraModel::from_camera_info_yaml(
+        &std::fs::read_to_string(&config.camera_info)
+            .with_context(|| format!("reading camera_info {}", config.camera_info.display()))?,
+    )
+    .with_context(|| format!("in {}", config.camera_info.display()))?;
+    let names = Names::new(&config.bus.namespace);
+    let node = create_node(&config.bus, name)?;
+    let status = StatusReporter::open(&node, &names, name)?;
+    let frames = FrameReceiver::open(&node, &names.frame(&config.sensor)?)?;
+    let out: Sender<Measurement> =
+        Sender::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
+    let mut detector = FrameDetector::new(camera, config.detector);
+    status.ready(&detector.counters.list())?;
+    let mut degraded = false;
+    let mut failure = None;
+    event_loop::run(
+        &[Input {
+            listener: frames.listener(),
+            deadline: Some(Duration::from_millis(config.frame_deadline_ms)),
+        }],
+        &[Duration::from_secs(1)],
+        |wake| {
+            match wake {
+                Wake::Input(_) => {
+                    degraded = false;
+                    let drained = frames.drain(|header, pixels| {
+                        let m = detector.measure(header, pixels);
+                        if let Err(e) = out.send(m) {
+                            failure = Some(e);
+                        }
+                    });
+                    if let Err(e) = drained {
+                        failure = Some(e);
+                    }
+                    if failure.is_some() {
+                        return Flow::Stop;
+                    }
+                }
+                Wake::Silent(_) => {
+                    if !degraded {
+                        tracing::warn!(
+                            ms = config.frame_deadline_ms,
+                            "no frame within the deadline"
+                        );
+                    }
+                    degraded = true;
+                }
+                Wake::Tick(_) => {
+                    let state = if degraded {
+                        process_state::DEGRADED
+                    } else {
+                        process_state::READY
+                    };
+                    let _ = status.report(state, &detector.counters.list());
+                }
+            }
+            Flow::Continue
+        },
+    )?;
+    status.stopped(&detector.counters.list())?;
+    match failure {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera() -> CameraModel {
+        CameraModel::pinhole_from_fov("t", 64, 48, 90f64.to_radians()).expect("valid")
+    }
+
+    fn header(seq: u64, stamp_ns: u64) -> FrameHeader {
+        FrameHeader {
+            version: VERSION,
+            pixel_format: pixel_format::MONO8,
+            seq,
+            stamp_ns,
+            width: 64,
+            height: 48,
+            stride: 64,
+            exposure_us: 0,
+        }
+    }
+
+    fn frame_with_spot(x: usize, y: usize) -> Vec<u8> {
+        let mut px = vec![10u8; 64 * 48];
+        px[y * 64 + x] = 200;
+        px[y * 64 + x + 1] = 120;
+        px
+    }
+
+    #[test]
+    fn every_frame_gets_one_measurement_and_bad_ones_say_why() {
+        let mut d = FrameDetector::new(camera(), DetectorConfig::default());
+        let good = frame_with_spot(40, 20);
+        let m = d.measure(&header(0, 100), &good);
+        assert!(m.has(mf::DETECTED) && !m.has(mf::FRAME_REJECTED));
+        assert!((norm(m.bearing) - 1.0).abs() < 1e-12);
+        assert!(
+            m.bearing[0] > 0.0 && m.bearing[1] < 0.0,
+            "right of and above the centre"
+        );
+        let cases = [
+            (
+                FrameHeader {
+                    width: 65,
+                    ..header(1, 200)
+                },
+                reject_reason::WRONG_SIZE,
+            ),
+            (
+                FrameHeader {
+                    stride: 63,
+                    ..header(2, 300)
+                },
+                reject_reason::WRONG_SIZE,
+            ),
+            (
+                FrameHeader {
+                    pixel_format: 99,
+                    ..header(3, 400)
+                },
+                reject_reason::UNKNOWN_FORMAT,
+            ),
+            (
+                FrameHeader {
+                    version: 7,
+                    ..header(4, 500)
+                },
+                reject_reason::WRONG_VERSION,
+            ),
+            (header(5, 50), reject_reason::STAMP_BACKWARDS),
+        ];
+        for (h, why) in cases {
+            let m = d.measure(&h, &good);
+            assert!(m.has(mf::FRAME_REJECTED), "{h:?}");
+            assert_eq!(m.reject_reason, why, "{h:?}");
+            assert_eq!(m.frame_seq, h.seq);
+        }
+        // A short payload is refused, not read out of bounds.
+        let m = d.measure(&header(6, 600), &good[..100]);
+        assert_eq!(m.reject_reason, reject_reason::WRONG_SIZE);
+        assert_eq!(d.counters.measurements, 7);
+        assert_eq!(d.counters.rejected, 6);
+        // A heap buffer is not shared memory.
+        assert_eq!(d.counters.zero_copy_frames, 0);
+    }
+
+    #[test]
+    fn sequence_gaps_are_counted_as_dropped_frames() {
+        let mut d = FrameDetector::new(camera(), DetectorConfig::default());
+        let px = frame_with_spot(10, 10);
+        d.measure(&header(0, 1), &px);
+        let m = d.measure(&header(4, 5), &px);
+        assert_eq!(m.frames_missed_before, 3);
+        assert_eq!(d.counters.dropped, 3);
+        // The camera restarted: seq back to 0 is no gap.
+        let m = d.measure(&header(0, 10), &px);
+        assert_eq!(m.frames_missed_before, 0);
+    }
+
+    fn norm(v: [f64; 3]) -> f64 {
+        (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+    }
+}

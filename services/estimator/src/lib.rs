@@ -1,0 +1,526 @@
+//! The estimator process: subscribes to the sensor pose stream and the measurements, rotates
+//! each bearing into the world frame with the pose interpolated to the measurement's stamp
+//! (lerp position, slerp attitude, never silent extrapolation), runs the tracker of
+//! `emtrack-core` and publishes one `Estimate` per measurement on `<ns>/<target>/estimate`.
+//!
+//! When measurements stop (the detector died, the camera stalled), the measurement input's
+//! deadline fires and the track coasts: a predicted estimate with status `coasting` every
+//! `coast_period_ms`, until the tracker declares it lost. Bad poses (NaN, non-unit quaternion,
+//! stamps going backwards) and bad measurements are counted and logged, never fused.
+
+#![forbid(unsafe_code)]
+
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::Result;
+use emtrack_bus::event_loop::{self, Flow, Input, Wake};
+use emtrack_bus::{
+    BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
+    monotonic_ns,
+};
+use emtrack_core::filter::{FilterKind, Measurement as CoreMeasurement};
+use emtrack_core::geometry::{
+    Pose, PoseHistory, PoseLookupLimits, StampedPose, Vec3, quaternion_from_wxyz,
+};
+use emtrack_core::tracker::{Observation, TrackOutput, TrackStatus, Tracker, TrackerConfig};
+use emtrack_msgs::{
+    Estimate, Measurement, SensorPose, VERSION, estimate_flags as ef, measurement_flags as mf,
+    process_state, track_status, update_kind,
+};
+use serde::Deserialize;
+
+/// The estimator process's configuration.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorConfig {
+    /// iceoryx2 prefix and namespace.
+    #[serde(default)]
+    pub bus: BusConfig,
+    /// Sensor whose poses and measurements are fused.
+    #[serde(default = "default_sensor")]
+    pub sensor: String,
+    /// Target name of the estimate service.
+    #[serde(default = "default_target")]
+    pub target: String,
+    /// Tracker: estimator, noise model, initialization, gating, lifecycle.
+    #[serde(default)]
+    pub tracker: TrackerConfig,
+    /// Poses kept for interpolation.
+    #[serde(default = "default_history")]
+    pub pose_history: usize,
+    /// Largest extrapolation of the pose history allowed, ms.
+    #[serde(default = "default_extrapolation")]
+    pub max_pose_extrapolation_ms: f64,
+    /// Largest gap between two poses that is still interpolated, ms.
+    #[serde(default = "default_gap")]
+    pub max_pose_gap_ms: f64,
+    /// Without measurements, publish a coasting estimate this often, ms.
+    #[serde(default = "default_coast")]
+    pub coast_period_ms: u64,
+}
+
+fn default_sensor() -> String {
+    "cam0".into()
+}
+fn default_target() -> String {
+    "target0".into()
+}
+fn default_history() -> usize {
+    400
+}
+fn default_extrapolation() -> f64 {
+    10.0
+}
+fn default_gap() -> f64 {
+    100.0
+}
+fn default_coast() -> u64 {
+    100
+}
+
+/// Counters of the estimator.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct Counters {
+    /// Measurements received.
+    pub measurements: u64,
+    /// Estimates published.
+    pub estimates: u64,
+    /// Coasting estimates published while no measurement arrived.
+    pub coasted: u64,
+    /// Poses accepted.
+    pub poses: u64,
+    /// Poses refused (NaN, non-unit quaternion, stamp not increasing).
+    pub poses_rejected: u64,
+    /// Measurements without a pose at their stamp (none yet, or extrapolation too far).
+    pub no_pose: u64,
+    /// Measurements refused by the tracker or of another version.
+    pub invalid: u64,
+    /// Measurement sequence gaps (lost between detector and estimator).
+    pub measurements_missed: u64,
+}
+
+impl Counters {
+    fn list(&self, tracker: &Tracker) -> Vec<(&'static str, u64)> {
+        let t = tracker.counters();
+        vec![
+            ("measurements", self.measurements),
+            ("estimates", self.estimates),
+            ("coasted", self.coasted),
+            ("poses", self.poses),
+            ("poses_rejected", self.poses_rejected),
+            ("no_pose", self.no_pose),
+            ("invalid", self.invalid),
+            ("measurements_missed", self.measurements_missed),
+            ("full_updates", t.full_updates),
+            ("bearing_only_updates", t.bearing_only_updates),
+            ("gated", t.gated),
+            ("initializations", t.initializations),
+            ("losses", t.losses),
+            ("strength_rejected", t.strength_rejected),
+            ("strength_lockouts", t.strength_lockouts),
+        ]
+    }
+}
+
+/// The per-message logic, separate from the ports so tests can drive it.
+pub struct Fusion {
+    tracker: Tracker,
+    poses: PoseHistory,
+    limits: PoseLookupLimits,
+    last_measurement: Option<(u64, u64, u64)>,
+    estimate_seq: u64,
+    last_output: Option<TrackOutput>,
+    /// Counters so far.
+    pub counters: Counters,
+}
+
+fn status_code(s: TrackStatus) -> u32 {
+    match s {
+        TrackStatus::Lost => track_status::LOST,
+        TrackStatus::Initializing => track_status::INITIALIZING,
+        TrackStatus::Tracking => track_status::TRACKING,
+        TrackStatus::Coasting => track_status::COASTING,
+    }
+}
+
+fn filter_code(k: FilterKind) -> u32 {
+    FilterKind::ALL.iter().position(|f| *f == k).unwrap_or(0) as u32
+}
+
+impl Fusion {
+    /// A fusion stage with an empty pose history.
+    pub fn new(config: &EstimatorConfig) -> Result<Self> {
+        Ok(Self {
+            tracker: Tracker::new(config.tracker)?,
+            poses: PoseHistory::new(config.pose_history),
+            limits: PoseLookupLimits {
+                max_extrapolation_ns: (config.max_pose_extrapolation_ms * 1e6) as u64,
+                max_gap_ns: (config.max_pose_gap_ms * 1e6) as u64,
+            },
+            last_measurement: None,
+            estimate_seq: 0,
+            last_output: None,
+            counters: Counters::default(),
+        })
+    }
+
+    /// Adds a sensor pose; a bad one is counted and dropped.
+    pub fn pose(&mut self, p: &SensorPose) {
+        let accepted = (p.version == VERSION)
+            .then(|| quaternion_from_wxyz(p.orientation_wxyz))
+            .ok_or(emtrack_core::Error::InvalidParameter {
+                name: "pose version",
+                reason: format!("{} is not {VERSION}", p.version),
+            })
+            .and_then(|q| q)
+            .and_then(|attitude| {
+                self.poses.push(StampedPose {
+                    stamp_ns: p.stamp_ns,
+                    pose: Pose {
+                        position: Vec3::from(p.position),
+                        attitude,
+                    },
+                })
+            });
+        match accepted {
+            Ok(()) => self.counters.poses += 1,
+            Err(e) => {
+                self.counters.poses_rejected += 1;
+                tracing::warn!(seq = p.seq, stamp_ns = p.stamp_ns, "pose refused: {e}");
+            }
+        }
+    }
+
+    /// The estimate answering one measurement.
+    pub fn measurement(&mut self, m: &Measurement, received_ns: u64) -> Estimate {
+        self.counters.measurements += 1;
+        if let Some((seq, _, _)) = self.last_measurement
+            && m.frame_seq > seq + 1
+        {
+            self.counters.measurements_missed += m.frame_seq - seq - 1;
+        }
+        if m.version != VERSION {
+            self.counters.invalid += 1;
+            tracing::warn!(version = m.version, "measurement of another layout version");
+            return self.refused(m.frame_seq, m.stamp_ns);
+        }
+        self.last_measurement = Some((m.frame_seq, m.stamp_ns, received_ns));
+        let pose = match self.poses.at(m.stamp_ns, &self.limits) {
+            Ok(p) => p,
+            Err(e) => {
+                self.counters.no_pose += 1;
+                tracing::warn!(seq = m.frame_seq, "no pose for the measurement: {e}");
+                return self.refused(m.frame_seq, m.stamp_ns);
+            }
+        };
+        let observation = if m.has(mf::DETECTED) && !m.has(mf::FRAME_REJECTED) {
+            let strength = m.has(mf::STRENGTH_VALID).then_some(m.strength);
+            Observation::Detected(CoreMeasurement {
+                stamp_ns: m.stamp_ns,
+                sensor_position: pose.position,
+                bearing: pose.to_world(&Vec3::from(m.bearing)),
+                strength,
+                // σ of sqrt(ñ) from σ of ñ: d sqrt(n) = dn / (2 sqrt(n)).
+                sqrt_strength_sigma: strength
+                    .filter(|s| *s > 0.0 && m.strength_sigma > 0.0)
+                    .map(|s| m.strength_sigma / (2.0 * s.sqrt())),
+            })
+        } else {
+            Observation::Missed {
+                stamp_ns: m.stamp_ns,
+                sensor_position: pose.position,
+            }
+        };
+        self.fuse(&observation, m.frame_seq)
+    }
+
+    /// A coasting estimate when measurements have stopped: the stamp is the last measurement's
+    /// advanced by the wall time since it arrived (the stream's own time base).
+    pub fn coast(&mut self, now_ns: u64) -> Option<Estimate> {
+        let (_, stamp, received) = self.last_measurement?;
+        self.last_output?.state?;
+        let stamp = stamp + now_ns.saturating_sub(received);
+        let sensor = self.poses.latest()?.pose.position;
+        self.counters.coasted += 1;
+        Some(self.fuse(
+            &Observation::Missed {
+                stamp_ns: stamp,
+                sensor_position: sensor,
+            },
+            u64::MAX,
+        ))
+    }
+
+    fn fuse(&mut self, observation: &Observation, measurement_seq: u64) -> Estimate {
+        match self.tracker.process(observation) {
+            Ok(out) => {
+                self.last_output = Some(out);
+                self.estimate(&out, measurement_seq, 0)
+            }
+            Err(e) => {
+                self.counters.invalid += 1;
+                tracing::warn!(seq = measurement_seq, "measurement refused: {e}");
+                self.refused(measurement_seq, observation.stamp_ns())
+            }
+        }
+    }
+
+    /// The last estimate again, flagged: the measurement could not be used.
+    fn refused(&mut self, measurement_seq: u64, stamp_ns: u64) -> Estimate {
+        match self.last_output {
+            Some(out) => self.estimate(&out, measurement_seq, ef::MEASUREMENT_REFUSED),
+            None => {
+                let mut e = self.estimate(
+                    &TrackOutput {
+                        stamp_ns,
+                        status: TrackStatus::Lost,
+                        state: None,
+                        covariance: None,
+                        update: None,
+                        observability: 0.0,
+                        observable: false,
+                        initialized: false,
+                    },
+                    measurement_seq,
+                    ef::MEASUREMENT_REFUSED,
+                );
+                e.stamp_ns = stamp_ns;
+                e
+            }
+        }
+    }
+
+    fn estimate(&mut self, out: &TrackOutput, measurement_seq: u64, extra: u32) -> Estimate {
+        let mut e = Estimate {
+            version: VERSION,
+            status: status_code(out.status),
+            seq: self.estimate_seq,
+            stamp_ns: out.stamp_ns,
+            measurement_seq,
+            position: [0.0; 3],
+            velocity: [0.0; 3],
+            sqrt_power: 0.0,
+            covariance: [0.0; 49],
+            nis: 0.0,
+            observability: out.observability,
+            nis_dof: 0,
+            update: update_kind::NONE,
+            flags: extra,
+            filter: filter_code(self.tracker.config().filter),
+        };
+        self.estimate_seq += 1;
+        self.counters.estimates += 1;
+        if let (Some(x), Some(p)) = (out.state, out.covariance) {
+            e.flags |= ef::HAS_STATE;
+            e.position = [x[0], x[1], x[2]];
+            e.velocity = [x[3], x[4], x[5]];
+            e.sqrt_power = x[6];
+            for r in 0..7 {
+                for c in 0..7 {
+                    e.covariance[r * 7 + c] = p[(r, c)];
+                }
+            }
+        }
+        if out.observable {
+            e.flags |= ef::OBSERVABLE;
+        }
+        if out.initialized {
+            e.flags |= ef::INITIALIZED;
+        }
+        if let Some(u) = out.update {
+            e.nis = u.nis;
+            e.nis_dof = u32::from(u.nis_dof);
+            e.update = match u.kind {
+                emtrack_core::filter::UpdateKind::Full => update_kind::FULL,
+                emtrack_core::filter::UpdateKind::BearingOnly => update_kind::BEARING_ONLY,
+                emtrack_core::filter::UpdateKind::Rejected => update_kind::REJECTED,
+            };
+        }
+        e
+    }
+
+    /// Counters to report.
+    pub fn counter_list(&self) -> Vec<(&'static str, u64)> {
+        self.counters.list(&self.tracker)
+    }
+}
+
+/// Runs the estimator process until SIGINT/SIGTERM.
+pub fn run(config_path: &Path, name: &str) -> Result<()> {
+    let config: EstimatorConfig = load_config(config_path)?;
+    let names = Names::new(&config.bus.namespace);
+    let node = create_node(&config.bus, name)?;
+    let status = StatusReporter::open(&node, &names, name)?;
+    // The pose stream is sampled when a measurement wakes the loop, not woken for: at 200 Hz
+    // that would be four context switches per frame for nothing.
+    let poses: Sampler<SensorPose> = Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
+    let measurements: Receiver<Measurement> =
+        Receiver::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
+    let out: Sender<Estimate> = Sender::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?;
+    let mut fusion = Fusion::new(&config)?;
+    tracing::info!(filter = %config.tracker.filter, sensor = %config.sensor, target = %config.target, "estimator up");
+    status.ready(&fusion.counter_list())?;
+    let mut failure = None;
+    let mut silent = false;
+    event_loop::run(
+        &[Input {
+            listener: measurements.listener(),
+            deadline: Some(Duration::from_millis(config.coast_period_ms)),
+        }],
+        &[Duration::from_secs(1)],
+        |wake| {
+            let mut send = |e: Estimate| {
+                if let Err(err) = out.send(e) {
+                    failure = Some(err);
+                }
+            };
+            match wake {
+                Wake::Input(_) => {
+                    silent = false;
+                    // Poses first, so the newest bracket the measurements.
+                    let _ = poses.drain(|p| fusion.pose(p));
+                    let now = monotonic_ns();
+                    let _ = measurements.drain(|m| send(fusion.measurement(m, now)));
+                }
+                Wake::Silent(_) => {
+                    if !silent {
+                        tracing::warn!(ms = config.coast_period_ms, "no measurement: coasting");
+                    }
+                    silent = true;
+                    let _ = poses.drain(|p| fusion.pose(p));
+                    if let Some(e) = fusion.coast(monotonic_ns()) {
+                        send(e);
+                    }
+                }
+                Wake::Tick(_) => {
+                    let state = if silent {
+                        process_state::DEGRADED
+                    } else {
+                        process_state::READY
+                    };
+                    let _ = status.report(state, &fusion.counter_list());
+                }
+            }
+            if failure.is_some() {
+                Flow::Stop
+            } else {
+                Flow::Continue
+            }
+        },
+    )?;
+    status.stopped(&fusion.counter_list())?;
+    match failure {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use emtrack_msgs::measurement_flags;
+
+    fn config() -> EstimatorConfig {
+        toml::from_str("[tracker.init]\nvelocity_sigma = 0.5\nprior = { range = { mean_m = 6.0, sigma_m = 3.0 } }")
+            .expect("valid")
+    }
+
+    fn pose(seq: u64, stamp_ns: u64) -> SensorPose {
+        // Looking along +y from (0, 5, 0): optical z = world y, x = x, y = −z.
+        let (s, c) = (
+            std::f64::consts::FRAC_1_SQRT_2,
+            std::f64::consts::FRAC_1_SQRT_2,
+        );
+        SensorPose {
+            version: VERSION,
+            reserved: 0,
+            seq,
+            stamp_ns,
+            position: [0.0, 5.0, 0.0],
+            orientation_wxyz: [c, -s, 0.0, 0.0],
+        }
+    }
+
+    fn measurement(seq: u64, stamp_ns: u64) -> Measurement {
+        Measurement {
+            version: VERSION,
+            flags: measurement_flags::DETECTED | measurement_flags::STRENGTH_VALID,
+            frame_seq: seq,
+            stamp_ns,
+            bearing: [0.0, 0.0, 1.0],
+            pixel: [319.5, 239.5],
+            strength: 0.04,
+            strength_sigma: 0.002,
+            peak: 0.0,
+            flux: 0.04,
+            background: 0.0,
+            saturated_pixels: 0,
+            reject_reason: 0,
+            frames_missed_before: 0,
+        }
+    }
+
+    #[test]
+    fn the_bearing_is_rotated_into_the_world_with_the_interpolated_pose() {
+        let mut f = Fusion::new(&config()).expect("valid");
+        f.pose(&pose(0, 0));
+        f.pose(&pose(1, 5_000_000));
+        let e = f.measurement(&measurement(0, 2_500_000), 0);
+        assert!(e.has(ef::HAS_STATE) && e.has(ef::INITIALIZED));
+        // Started on the ray: optical z is world +y, at the prior range of 6 m.
+        assert!(
+            (e.position[0]).abs() < 1e-9 && (e.position[1] - 11.0).abs() < 1e-9,
+            "{:?}",
+            e.position
+        );
+        assert_eq!(e.measurement_seq, 0);
+    }
+
+    #[test]
+    fn bad_poses_are_counted_and_never_used() {
+        let mut f = Fusion::new(&config()).expect("valid");
+        f.pose(&pose(0, 1_000));
+        let mut nan = pose(1, 2_000);
+        nan.position[0] = f64::NAN;
+        let mut skewed = pose(2, 3_000);
+        skewed.orientation_wxyz[0] = 2.0;
+        let backwards = pose(3, 500);
+        let mut old = pose(4, 4_000);
+        old.version = 99;
+        for p in [nan, skewed, backwards, old] {
+            f.pose(&p);
+        }
+        assert_eq!(f.counters.poses, 1);
+        assert_eq!(f.counters.poses_rejected, 4);
+    }
+
+    #[test]
+    fn a_measurement_without_a_pose_is_refused_and_flagged() {
+        let mut f = Fusion::new(&config()).expect("valid");
+        let e = f.measurement(&measurement(0, 1_000), 0);
+        assert!(e.has(ef::MEASUREMENT_REFUSED) && !e.has(ef::HAS_STATE));
+        assert_eq!(f.counters.no_pose, 1);
+        // Far beyond the last pose (more than 10 ms of extrapolation): refused too.
+        f.pose(&pose(0, 0));
+        let e = f.measurement(&measurement(1, 50_000_000), 0);
+        assert!(e.has(ef::MEASUREMENT_REFUSED));
+        assert_eq!(f.counters.no_pose, 2);
+    }
+
+    #[test]
+    fn silence_coasts_a_track_and_gaps_are_counted() {
+        let mut f = Fusion::new(&config()).expect("valid");
+        assert!(f.coast(0).is_none(), "nothing to coast without a track");
+        f.pose(&pose(0, 0));
+        f.pose(&pose(1, 20_000_000));
+        f.measurement(&measurement(0, 10_000_000), 1_000);
+        let e = f.measurement(&measurement(3, 20_000_000), 2_000);
+        assert_eq!(f.counters.measurements_missed, 2);
+        assert!(e.has(ef::HAS_STATE));
+        let c = f.coast(100_000_000).expect("a track coasts");
+        assert_eq!(c.status, track_status::COASTING);
+        assert_eq!(c.measurement_seq, u64::MAX);
+        assert!(c.stamp_ns > 20_000_000);
+    }
+}

@@ -1,0 +1,248 @@
+//! The planner process, an example consumer of the estimates: pursuit guidance toward the
+//! predicted intercept point, published as a velocity command on `<ns>/<vehicle>/cmd_vel`.
+//!
+//! Guidance: with the emitter at `p̂` moving at `v̂` and the sensor at `p_s`, the intercept
+//! time `t` solves `‖p̂ + v̂ t − p_s‖ = speed · t` (the sensor flying at its cruise speed); the
+//! command points at `p̂ + v̂ t`, slows down linearly inside `slow_radius_m` and stops at
+//! `standoff_m`. A command is only marked valid while the track is tracking and observable:
+//! guidance on an unobservable range would fly the vehicle at a guess.
+//!
+//! [`Guidance`] holds the logic; the transport above it is iceoryx2 here and can be any other
+//! source of [`Estimate`]s.
+
+#![forbid(unsafe_code)]
+
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::Result;
+use emtrack_bus::event_loop::{self, Flow, Input, Wake};
+use emtrack_bus::{
+    BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
+};
+use emtrack_msgs::{
+    Estimate, SensorPose, VERSION, VelocityCommand, estimate_flags as ef, track_status,
+};
+use nalgebra::Vector3;
+use serde::Deserialize;
+
+/// Guidance parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Guidance {
+    /// Cruise speed, m/s.
+    pub speed_mps: f64,
+    /// Distance to keep from the emitter, m.
+    pub standoff_m: f64,
+    /// Start slowing down inside this distance of the standoff, m.
+    pub slow_radius_m: f64,
+}
+
+impl Default for Guidance {
+    fn default() -> Self {
+        Self {
+            speed_mps: 3.0,
+            standoff_m: 2.0,
+            slow_radius_m: 3.0,
+        }
+    }
+}
+
+impl Guidance {
+    /// The command for estimate `e` seen from sensor position `sensor`.
+    pub fn command(&self, e: &Estimate, sensor: Option<[f64; 3]>) -> VelocityCommand {
+        let mut cmd = VelocityCommand {
+            version: VERSION,
+            valid: 0,
+            stamp_ns: e.stamp_ns,
+            estimate_seq: e.seq,
+            velocity: [0.0; 3],
+            time_to_go_s: f64::INFINITY,
+        };
+        let usable =
+            e.has(ef::HAS_STATE) && e.has(ef::OBSERVABLE) && e.status == track_status::TRACKING;
+        let Some(sensor) = sensor.filter(|_| usable) else {
+            return cmd;
+        };
+        let (p, v, s) = (
+            Vector3::from(e.position),
+            Vector3::from(e.velocity),
+            Vector3::from(sensor),
+        );
+        let rel = p - s;
+        // ‖rel + v t‖ = speed t  →  (v·v − speed²) t² + 2 (rel·v) t + rel·rel = 0.
+        let a = v.dot(&v) - self.speed_mps * self.speed_mps;
+        let b = 2.0 * rel.dot(&v);
+        let c = rel.dot(&rel);
+        let disc = b * b - 4.0 * a * c;
+        let t = if a.abs() < 1e-9 {
+            (b < 0.0).then(|| -c / b)
+        } else if disc >= 0.0 {
+            let roots = [
+                (-b - disc.sqrt()) / (2.0 * a),
+                (-b + disc.sqrt()) / (2.0 * a),
+            ];
+            roots.into_iter().filter(|t| *t > 0.0).reduce(f64::min)
+        } else {
+            None
+        };
+        let aim = match t {
+            Some(t) => rel + v * t,
+            None => rel,
+        };
+        let distance = rel.norm();
+        let scale = ((distance - self.standoff_m) / self.slow_radius_m).clamp(0.0, 1.0);
+        if let Some(dir) = aim.try_normalize(1e-9) {
+            cmd.velocity = (dir * self.speed_mps * scale).into();
+        }
+        cmd.time_to_go_s = t.unwrap_or(f64::INFINITY);
+        cmd.valid = 1;
+        cmd
+    }
+}
+
+/// The planner process's configuration.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlannerConfig {
+    /// iceoryx2 prefix and namespace.
+    #[serde(default)]
+    pub bus: BusConfig,
+    /// Target whose estimates are followed.
+    #[serde(default = "default_target")]
+    pub target: String,
+    /// Sensor whose pose is the vehicle's.
+    #[serde(default = "default_sensor")]
+    pub sensor: String,
+    /// Vehicle name of the command service.
+    #[serde(default = "default_vehicle")]
+    pub vehicle: String,
+    /// Guidance parameters.
+    #[serde(default)]
+    pub guidance: Guidance,
+}
+
+fn default_target() -> String {
+    "target0".into()
+}
+fn default_sensor() -> String {
+    "cam0".into()
+}
+fn default_vehicle() -> String {
+    "vehicle0".into()
+}
+
+/// Runs the planner process until SIGINT/SIGTERM.
+pub fn run(config_path: &Path, name: &str) -> Result<()> {
+    let config: PlannerConfig = load_config(config_path)?;
+    let names = Names::new(&config.bus.namespace);
+    let node = create_node(&config.bus, name)?;
+    let status = StatusReporter::open(&node, &names, name)?;
+    let estimates: Receiver<Estimate> =
+        Receiver::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?;
+    let poses: Sampler<SensorPose> = Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
+    let out: Sender<VelocityCommand> =
+        Sender::open(&node, &names.cmd_vel(&config.vehicle)?, Qos::LATEST)?;
+    let (mut n_est, mut n_valid) = (0u64, 0u64);
+    let mut sensor = None;
+    status.ready(&[("estimates", 0), ("commands_valid", 0)])?;
+    let mut failure = None;
+    event_loop::run(
+        &[Input {
+            listener: estimates.listener(),
+            deadline: None,
+        }],
+        &[Duration::from_secs(1)],
+        |wake| {
+            match wake {
+                Wake::Input(_) => {
+                    let _ = poses.drain(|p| sensor = Some(p.position));
+                    let _ = estimates.drain(|e| {
+                        n_est += 1;
+                        let cmd = config.guidance.command(e, sensor);
+                        n_valid += u64::from(cmd.valid);
+                        if let Err(err) = out.send(cmd) {
+                            failure = Some(err);
+                        }
+                    });
+                }
+                _ => {
+                    let _ = status.report(
+                        emtrack_msgs::process_state::READY,
+                        &[("estimates", n_est), ("commands_valid", n_valid)],
+                    );
+                }
+            }
+            if failure.is_some() {
+                Flow::Stop
+            } else {
+                Flow::Continue
+            }
+        },
+    )?;
+    status.stopped(&[("estimates", n_est), ("commands_valid", n_valid)])?;
+    failure.map_or(Ok(()), |e| Err(e.into()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn estimate(position: [f64; 3], velocity: [f64; 3]) -> Estimate {
+        Estimate {
+            version: VERSION,
+            status: track_status::TRACKING,
+            seq: 3,
+            stamp_ns: 7,
+            measurement_seq: 3,
+            position,
+            velocity,
+            sqrt_power: 1.0,
+            covariance: [0.0; 49],
+            nis: 0.0,
+            observability: 50.0,
+            nis_dof: 3,
+            update: 1,
+            flags: ef::HAS_STATE | ef::OBSERVABLE,
+            filter: 4,
+        }
+    }
+
+    #[test]
+    fn a_static_emitter_is_approached_straight_and_the_vehicle_stops_at_standoff() {
+        let g = Guidance::default();
+        let c = g.command(&estimate([0.0, 10.0, 0.0], [0.0; 3]), Some([0.0, 0.0, 0.0]));
+        assert_eq!(c.valid, 1);
+        assert!((Vector3::from(c.velocity) - Vector3::new(0.0, 3.0, 0.0)).norm() < 1e-9);
+        assert!((c.time_to_go_s - 10.0 / 3.0).abs() < 1e-9);
+        let c = g.command(&estimate([0.0, 10.0, 0.0], [0.0; 3]), Some([0.0, 8.5, 0.0]));
+        assert!(
+            Vector3::from(c.velocity).norm() < 1e-9,
+            "inside the standoff: hold"
+        );
+    }
+
+    #[test]
+    fn a_crossing_emitter_is_led() {
+        let g = Guidance::default();
+        let c = g.command(&estimate([0.0, 20.0, 0.0], [1.0, 0.0, 0.0]), Some([0.0; 3]));
+        assert!(
+            c.velocity[0] > 0.0,
+            "aims ahead of the emitter: {:?}",
+            c.velocity
+        );
+        let t = c.time_to_go_s;
+        let intercept = Vector3::new(t, 20.0, 0.0);
+        assert!((intercept.norm() - 3.0 * t).abs() < 1e-6);
+    }
+
+    #[test]
+    fn no_command_without_an_observable_tracked_estimate() {
+        let g = Guidance::default();
+        let mut e = estimate([0.0, 10.0, 0.0], [0.0; 3]);
+        e.flags = ef::HAS_STATE;
+        assert_eq!(g.command(&e, Some([0.0; 3])).valid, 0);
+        let e = estimate([0.0, 10.0, 0.0], [0.0; 3]);
+        assert_eq!(g.command(&e, None).valid, 0, "no pose yet");
+    }
+}

@@ -1,0 +1,321 @@
+//! The vehicle pipeline end to end: `emtrack run` starting the real camera, detector,
+//! estimator and planner processes over iceoryx2, each test on its own iceoryx2 prefix and
+//! namespace. Runs one pipeline at a time: two pipelines on two cores would starve each other
+//! and measure the machine, not the code.
+
+use std::sync::Mutex;
+use std::time::Duration;
+
+use emtrack_tests::{Pipeline, alive, demo_config, process, signal};
+use nix::sys::signal::Signal;
+use serde_json::Value;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn u(v: &Value, key: &str) -> u64 {
+    v[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("`{key}` is not a count in {v:#}"))
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("`{key}` is not a number in {v:#}"))
+}
+
+fn process_report<'a>(summary: &'a Value, name: &str) -> &'a Value {
+    summary["processes"]
+        .as_array()
+        .and_then(|ps| ps.iter().find(|p| p["name"] == name))
+        .unwrap_or_else(|| panic!("no process `{name}` in {summary:#}"))
+}
+
+fn counter(summary: &Value, process: &str, name: &str) -> u64 {
+    summary["counters"][process][name]
+        .as_u64()
+        .unwrap_or_else(|| panic!("no counter {process}.{name}"))
+}
+
+/// The demo as the README runs it: 20 s, every frame accounted for, converged, zero-copy,
+/// bounded shared memory, and nothing left behind.
+#[test]
+fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind() {
+    let _one = serial();
+    let (config, prefix) = demo_config();
+    let mut run = Pipeline::start(&config, &prefix, 20.0);
+    assert!(
+        run.wait_for("all 4 processes ready", Duration::from_secs(30))
+            .is_some(),
+        "{}",
+        run.output.join("\n")
+    );
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}", run.output.join("\n"));
+
+    let frames = u(&s, "frames");
+    assert!(frames >= 900, "{frames} frames in 20 s at 50 Hz");
+    assert_eq!(u(&s, "measurements") + u(&s, "frames_dropped"), frames);
+    assert_eq!(u(&s, "frames_dropped"), 0, "a clean run drops nothing");
+    assert!(u(&s, "estimates") as f64 >= 0.9 * u(&s, "measurements") as f64);
+    let error = f(&s, "final_position_error_m");
+    assert!(error < 0.2, "final error {error} m");
+    assert!(f(&s, "rmse_last_half_m") < 0.2);
+    assert_eq!(s["processes"].as_array().map(Vec::len), Some(4));
+    for name in ["camera", "detector", "estimator", "planner"] {
+        let p = process_report(&s, name);
+        assert_eq!(p["restarts"], 0, "{name}");
+        assert_eq!(p["exit"], "exit code 0", "{name}");
+    }
+    // Zero copy: every frame the detector read lay in a /dev/shm mapping.
+    assert_eq!(
+        counter(&s, "detector", "zero_copy_frames"),
+        counter(&s, "detector", "frames")
+    );
+    // Shared memory of the whole run: 7 frames of the frame service plus small services.
+    let frame = 640 * 480;
+    assert!(
+        u(&s, "shm_bytes") <= 8 * frame + (1 << 20),
+        "{} bytes of /dev/shm",
+        u(&s, "shm_bytes")
+    );
+    // The pipeline at 50 Hz is light: no busy loop anywhere.
+    assert!(
+        f(&s, "cpu_percent_total") < 10.0,
+        "{} % CPU",
+        f(&s, "cpu_percent_total")
+    );
+
+    // Nothing left: no process, no file of the run's prefix.
+    for (name, pid) in &run.started {
+        assert!(!alive(*pid), "{name} ({pid}) still runs");
+    }
+    assert_eq!(run.leftovers(), Vec::<std::path::PathBuf>::new());
+}
+
+/// A different executable (the paper's brightest-pixel detector, a separate program sharing
+/// only the message contract) replaces the detector by configuration; the estimator's
+/// configuration is not touched.
+#[test]
+fn a_different_detector_executable_is_swapped_in_by_config() {
+    let _one = serial();
+    let (mut config, prefix) = demo_config();
+    let detector = process(&mut config, "detector");
+    detector.insert("executable".into(), "emtrack-peak-detector".into());
+    let table: toml::Table = toml::from_str(
+        r#"
+        sensor = "cam0"
+        camera_info = "camera.yaml"
+        threshold = 28
+        black_level = 12.0
+        gray_sigma = 1.5
+        gain_e_per_gray = 4.0
+        "#,
+    )
+    .expect("valid");
+    detector.insert("config".into(), toml::Value::Table(table));
+    let mut run = Pipeline::start(&config, &prefix, 12.0);
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}", run.output.join("\n"));
+    let frames = u(&s, "frames");
+    assert!(frames >= 500);
+    assert_eq!(u(&s, "measurements") + u(&s, "frames_dropped"), frames);
+    assert!(u(&s, "detections") as f64 > 0.95 * frames as f64);
+    assert!(
+        counter(&s, "estimator", "full_updates") > 100,
+        "the peak strengths are fused"
+    );
+    let error = f(&s, "final_position_error_m");
+    assert!(
+        error < 0.5,
+        "final error {error} m with the paper's detector"
+    );
+    assert!(run.leftovers().is_empty());
+}
+
+/// The detector is SIGKILLed mid-run: the launcher restarts it, the estimator coasts through
+/// the gap and then fuses the new detector's measurements.
+#[test]
+fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
+    let _one = serial();
+    let (config, prefix) = demo_config();
+    let mut run = Pipeline::start(&config, &prefix, 14.0);
+    assert!(
+        run.wait_for("all 4 processes ready", Duration::from_secs(30))
+            .is_some()
+    );
+    // Wait five progress lines (five seconds of tracking) before the kill.
+    for _ in 0..5 {
+        assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
+    }
+    let first = run.pid("detector").expect("the detector was started");
+    signal(first, Signal::SIGKILL);
+    assert!(
+        run.wait_for("detector exited (signal 9)", Duration::from_secs(5))
+            .is_some(),
+        "{}",
+        run.output.join("\n")
+    );
+    assert!(
+        run.wait_for("started detector", Duration::from_secs(10))
+            .is_some()
+    );
+    let second = run.pid("detector").expect("restarted");
+    assert_ne!(first, second);
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}", run.output.join("\n"));
+    assert_eq!(process_report(&s, "detector")["restarts"], 1);
+    assert!(
+        counter(&s, "estimator", "coasted") >= 1,
+        "the estimator coasted through the gap"
+    );
+    assert!(u(&s, "estimates_after_last_restart") > 200);
+    let frames = u(&s, "frames");
+    assert_eq!(u(&s, "measurements") + u(&s, "frames_dropped"), frames);
+    assert!(
+        u(&s, "frames_dropped") > 0,
+        "frames sent while no detector ran are counted"
+    );
+    assert!(f(&s, "final_position_error_m") < 0.5);
+    assert!(!alive(first) && !alive(second));
+    assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
+}
+
+/// Bad frames (wrong size, wrong stride, unknown format) and bad poses (NaN, non-unit
+/// quaternion, stamps going back) are counted and refused, and nothing crashes.
+#[test]
+fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
+    let _one = serial();
+    let (mut config, prefix) = demo_config();
+    let camera = process(&mut config, "camera");
+    let faults: toml::Table =
+        toml::from_str("bad_frame_every = 25\nbad_pose_every = 40").expect("valid");
+    camera["config"]["sim"]
+        .as_table_mut()
+        .expect("[sim]")
+        .insert("faults".into(), toml::Value::Table(faults));
+    let mut run = Pipeline::start(&config, &prefix, 8.0);
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}", run.output.join("\n"));
+    let frames = u(&s, "frames");
+    let rejected = counter(&s, "detector", "rejected");
+    assert!(
+        rejected >= frames / 25 - 1 && rejected <= frames / 25 + 1,
+        "{rejected} of {frames}"
+    );
+    assert_eq!(u(&s, "rejected_frames"), rejected);
+    assert_eq!(
+        u(&s, "measurements") + u(&s, "frames_dropped"),
+        frames,
+        "refused frames are still answered"
+    );
+    let poses = counter(&s, "camera", "poses");
+    let refused = counter(&s, "estimator", "poses_rejected");
+    assert!(
+        refused >= poses / 40 - 1 && refused <= poses / 40 + 1,
+        "{refused} of {poses}"
+    );
+    for name in ["camera", "detector", "estimator", "planner"] {
+        assert_eq!(process_report(&s, name)["restarts"], 0, "{name} crashed");
+    }
+    assert!(f(&s, "final_position_error_m") < 0.5);
+}
+
+/// The file source replays an EuRoC-style recording (PGM frames, `data.csv`, a pose CSV)
+/// through the same pipeline; a finished recording ends the camera without a restart.
+#[test]
+fn a_recording_is_replayed_through_the_pipeline() {
+    let _one = serial();
+    let rec = emtrack_tests::TempDir::new("recording");
+    let frames_dir = rec.path().join("cam0/data");
+    std::fs::create_dir_all(&frames_dir).expect("dirs");
+    let (w, h) = (640usize, 480usize);
+    let mut list = String::from("#timestamp [ns],filename\n");
+    let mut poses = String::from("#timestamp [ns],px,py,pz,qw,qx,qy,qz\n");
+    let t0 = 5_000_000_000u64;
+    // A camera at (0, 5, 0) looking along +y (optical z = world y, y = −z).
+    let q = std::f64::consts::FRAC_1_SQRT_2;
+    for k in 0..=400u64 {
+        poses.push_str(&format!("{},0,5,0,{q},{},0,0\n", t0 + k * 5_000_000, -q));
+    }
+    for k in 0..100u64 {
+        let mut px = vec![12u8; w * h];
+        let (u, v) = (300 + (k % 20) as usize, 240usize);
+        for dy in 0..3 {
+            for dx in 0..3 {
+                px[(v - 1 + dy) * w + u - 1 + dx] = if dx == 1 && dy == 1 { 180 } else { 90 };
+            }
+        }
+        let name = format!("{}.pgm", t0 + 2_500_000 + k * 20_000_000);
+        let mut pgm = format!("P5\n{w} {h}\n255\n").into_bytes();
+        pgm.extend_from_slice(&px);
+        std::fs::write(frames_dir.join(&name), pgm).expect("frame");
+        list.push_str(&format!("{},{name}\n", t0 + 2_500_000 + k * 20_000_000));
+    }
+    std::fs::write(rec.path().join("cam0/data.csv"), list).expect("list");
+    std::fs::write(rec.path().join("pose.csv"), poses).expect("poses");
+
+    let (mut config, prefix) = demo_config();
+    let camera = process(&mut config, "camera");
+    camera.insert("restart".into(), false.into());
+    let cfg = camera["config"].as_table_mut().expect("config");
+    cfg.insert("source".into(), "files".into());
+    cfg.remove("sim");
+    let files: toml::Table =
+        toml::from_str(&format!("dir = {:?}", rec.path().display().to_string())).expect("valid");
+    cfg.insert("files".into(), toml::Value::Table(files));
+    let mut run = Pipeline::start(&config, &prefix, 5.0);
+    assert!(
+        run.wait_for(
+            "camera exited (exit code 0), not restarted",
+            Duration::from_secs(20)
+        )
+        .is_some(),
+        "{}",
+        run.output.join("\n")
+    );
+    let (status, s) = run.finish(Duration::from_secs(30));
+    assert!(status.success(), "{}", run.output.join("\n"));
+    assert_eq!(u(&s, "frames"), 100);
+    assert_eq!(u(&s, "measurements"), 100);
+    assert_eq!(u(&s, "detections"), 100);
+    assert_eq!(
+        counter(&s, "estimator", "no_pose"),
+        0,
+        "the recorded poses bracket every frame"
+    );
+    assert_eq!(process_report(&s, "camera")["restarts"], 0);
+    assert!(run.leftovers().is_empty());
+}
+
+/// SIGINT to the launcher stops the pipeline in order: every process exits cleanly, the frames
+/// in flight are still measured, and nothing is left behind.
+#[test]
+fn sigint_stops_every_process_cleanly() {
+    let _one = serial();
+    let (config, prefix) = demo_config();
+    let mut run = Pipeline::start(&config, &prefix, 60.0);
+    assert!(
+        run.wait_for("all 4 processes ready", Duration::from_secs(30))
+            .is_some()
+    );
+    assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
+    assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
+    signal(run.launcher_pid(), Signal::SIGINT);
+    let (status, s) = run.finish(Duration::from_secs(30));
+    assert!(status.success(), "{}", run.output.join("\n"));
+    assert!(run.output.iter().any(|l| l == "stopping on signal"));
+    for name in ["camera", "detector", "estimator", "planner"] {
+        assert_eq!(process_report(&s, name)["exit"], "exit code 0", "{name}");
+    }
+    assert_eq!(
+        u(&s, "measurements") + u(&s, "frames_dropped"),
+        u(&s, "frames")
+    );
+    assert_eq!(u(&s, "frames_dropped"), 0);
+    assert!(run.leftovers().is_empty());
+}
