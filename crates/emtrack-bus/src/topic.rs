@@ -79,6 +79,22 @@ fn event_pair(
         .map_err(|e| Error::iox(format!("event service {name}"), e))
 }
 
+/// The notifier of the event service paired with `name`.
+fn notifier(node: &Node<Ipc>, name: &ServiceName) -> Result<Notifier<Ipc>> {
+    event_pair(node, name)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| Error::iox(format!("notifier on {name}"), e))
+}
+
+/// A listener on the event service paired with `name`.
+fn listener(node: &Node<Ipc>, name: &ServiceName) -> Result<Listener<Ipc>> {
+    event_pair(node, name)?
+        .listener_builder()
+        .create()
+        .map_err(|e| Error::iox(format!("listener on {name}"), e))
+}
+
 /// Publishes `T` on a service and wakes its subscribers.
 #[derive(Debug)]
 pub struct Sender<T: ZeroCopySend + Copy + Debug + 'static> {
@@ -93,13 +109,9 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Sender<T> {
             .publisher_builder()
             .create()
             .map_err(|e| Error::iox(format!("publisher on {name}"), e))?;
-        let notifier = event_pair(node, name)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| Error::iox(format!("notifier on {name}"), e))?;
         Ok(Self {
             publisher,
-            notifier,
+            notifier: notifier(node, name)?,
         })
     }
 
@@ -119,25 +131,16 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Sender<T> {
 /// Receives `T` from a service; attach [`Receiver::listener`] to a WaitSet.
 #[derive(Debug)]
 pub struct Receiver<T: ZeroCopySend + Copy + Debug + 'static> {
-    subscriber: Subscriber<Ipc, T, ()>,
+    samples: Sampler<T>,
     listener: Listener<Ipc>,
 }
 
 impl<T: ZeroCopySend + Copy + Debug + 'static> Receiver<T> {
-    /// Opens (or creates) service `name` with `qos` and a subscriber on it.
+    /// Opens (or creates) service `name` with `qos`, a subscriber and a listener on it.
     pub fn open(node: &Node<Ipc>, name: &ServiceName, qos: Qos) -> Result<Self> {
-        let subscriber = pubsub_service::<T>(node, name, qos)?
-            .subscriber_builder()
-            .buffer_size(qos.buffer)
-            .create()
-            .map_err(|e| Error::iox(format!("subscriber on {name}"), e))?;
-        let listener = event_pair(node, name)?
-            .listener_builder()
-            .create()
-            .map_err(|e| Error::iox(format!("listener on {name}"), e))?;
         Ok(Self {
-            subscriber,
-            listener,
+            samples: Sampler::open(node, name, qos)?,
+            listener: listener(node, name)?,
         })
     }
 
@@ -148,7 +151,7 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Receiver<T> {
 
     /// Calls `f` on every sample received so far, oldest first; returns how many.
     pub fn drain(&self, f: impl FnMut(&T)) -> Result<usize> {
-        drain_subscriber(&self.subscriber, f)
+        self.samples.drain(f)
     }
 }
 
@@ -173,21 +176,18 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Sampler<T> {
     }
 
     /// Calls `f` on every sample received so far, oldest first; returns how many.
-    pub fn drain(&self, f: impl FnMut(&T)) -> Result<usize> {
-        drain_subscriber(&self.subscriber, f)
+    pub fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize> {
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| Error::iox("receive", e))?
+        {
+            f(sample.payload());
+            n += 1;
+        }
+        Ok(n)
     }
-}
-
-fn drain_subscriber<T: ZeroCopySend + Copy + Debug + 'static>(
-    subscriber: &Subscriber<Ipc, T, ()>,
-    mut f: impl FnMut(&T),
-) -> Result<usize> {
-    let mut n = 0;
-    while let Some(sample) = subscriber.receive().map_err(|e| Error::iox("receive", e))? {
-        f(sample.payload());
-        n += 1;
-    }
-    Ok(n)
 }
 
 fn pubsub_service<T: ZeroCopySend + Copy + Debug + 'static>(
@@ -244,13 +244,9 @@ impl FrameSender {
             .max_loaned_samples(1)
             .create()
             .map_err(|e| Error::iox(format!("frame publisher on {name}"), e))?;
-        let notifier = event_pair(node, name)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| Error::iox(format!("frame notifier on {name}"), e))?;
         Ok(Self {
             publisher,
-            notifier,
+            notifier: notifier(node, name)?,
             frame_len,
         })
     }
@@ -298,13 +294,9 @@ impl FrameReceiver {
             .buffer_size(frame_qos().buffer)
             .create()
             .map_err(|e| Error::iox(format!("frame subscriber on {name}"), e))?;
-        let listener = event_pair(node, name)?
-            .listener_builder()
-            .create()
-            .map_err(|e| Error::iox(format!("frame listener on {name}"), e))?;
         Ok(Self {
             subscriber,
-            listener,
+            listener: listener(node, name)?,
         })
     }
 

@@ -114,6 +114,22 @@ pub enum Observation {
     },
 }
 
+impl TrackOutput {
+    /// The output of a frame without a track.
+    pub fn lost(stamp_ns: u64) -> Self {
+        Self {
+            stamp_ns,
+            status: TrackStatus::Lost,
+            state: None,
+            covariance: None,
+            update: None,
+            observability: 0.0,
+            observable: false,
+            initialized: false,
+        }
+    }
+}
+
 impl Observation {
     /// Stamp of the frame.
     pub fn stamp_ns(&self) -> u64 {
@@ -354,16 +370,7 @@ impl Tracker {
     fn start(&mut self, obs: &Observation, init: InitConfig) -> Result<TrackOutput> {
         let Observation::Detected(m) = obs else {
             self.counters.missed += 1;
-            return Ok(TrackOutput {
-                stamp_ns: obs.stamp_ns(),
-                status: TrackStatus::Lost,
-                state: None,
-                covariance: None,
-                update: None,
-                observability: 0.0,
-                observable: false,
-                initialized: false,
-            });
+            return Ok(TrackOutput::lost(obs.stamp_ns()));
         };
         let prior = initial_belief(m, &init, &self.config.noise)?;
         let filter = new_estimator(self.config.filter, &prior, self.options)?;

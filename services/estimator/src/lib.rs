@@ -270,24 +270,11 @@ impl Fusion {
     fn refused(&mut self, measurement_seq: u64, stamp_ns: u64) -> Estimate {
         match self.last_output {
             Some(out) => self.estimate(&out, measurement_seq, ef::MEASUREMENT_REFUSED),
-            None => {
-                let mut e = self.estimate(
-                    &TrackOutput {
-                        stamp_ns,
-                        status: TrackStatus::Lost,
-                        state: None,
-                        covariance: None,
-                        update: None,
-                        observability: 0.0,
-                        observable: false,
-                        initialized: false,
-                    },
-                    measurement_seq,
-                    ef::MEASUREMENT_REFUSED,
-                );
-                e.stamp_ns = stamp_ns;
-                e
-            }
+            None => self.estimate(
+                &TrackOutput::lost(stamp_ns),
+                measurement_seq,
+                ef::MEASUREMENT_REFUSED,
+            ),
         }
     }
 
