@@ -79,7 +79,16 @@ pub fn config_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
 }
 
-/// `config/demo.toml`, parsed, with a unique namespace and iceoryx2 prefix.
+/// A free TCP port on loopback (bound and released: a small race, accepted in tests).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// `config/demo.toml`, parsed, with a unique namespace, iceoryx2 prefix and vehicle name, and
+/// the gateway on free loopback ports (see [`gateway_endpoints`]).
 pub fn demo_config() -> (toml::Table, String) {
     let text = std::fs::read_to_string(config_dir().join("demo.toml")).expect("config/demo.toml");
     let mut config: toml::Table = toml::from_str(&text).expect("demo.toml is valid TOML");
@@ -91,7 +100,69 @@ pub fn demo_config() -> (toml::Table, String) {
         .expect("[run]");
     run.insert("namespace".into(), format!("test{id}").into());
     run.insert("iceoryx2_prefix".into(), prefix.clone().into());
+    let (public, command) = (free_port(), free_port());
+    let gateway = process(&mut config, "gateway")["config"]
+        .as_table_mut()
+        .expect("gateway config");
+    gateway.insert("vehicle".into(), format!("t{id}").into());
+    let listen = |port: u16| {
+        let mut set = toml::Table::new();
+        set.insert(
+            "listen/endpoints".into(),
+            format!("[\"tcp/127.0.0.1:{port}\"]").into(),
+        );
+        toml::Value::Table(set)
+    };
+    gateway["zenoh"]
+        .as_table_mut()
+        .expect("[zenoh]")
+        .insert("set".into(), listen(public));
+    let command_link = gateway["command"].as_table_mut().expect("[command]");
+    command_link["zenoh"]
+        .as_table_mut()
+        .expect("[command.zenoh]")
+        .insert("set".into(), listen(command));
+    command_link.insert("endpoint".into(), format!("tcp/127.0.0.1:{command}").into());
     (config, prefix)
+}
+
+/// The gateway's vehicle name and its public and command endpoints in `config`.
+pub fn gateway_endpoints(config: &toml::Table) -> (String, String, String) {
+    let gateway = config["process"]
+        .as_array()
+        .and_then(|ps| ps.iter().find(|p| p["name"].as_str() == Some("gateway")))
+        .expect("a gateway process");
+    let g = &gateway["config"];
+    let endpoint = |v: &toml::Value| {
+        let list: Vec<String> =
+            serde_json::from_str(v["set"]["listen/endpoints"].as_str().expect("set"))
+                .expect("json");
+        list[0].clone()
+    };
+    (
+        g["vehicle"].as_str().expect("vehicle").to_owned(),
+        endpoint(&g["zenoh"]),
+        endpoint(&g["command"]["zenoh"]),
+    )
+}
+
+/// A Zenoh client config (JSON5) connecting to `endpoint`, with credentials if given, written
+/// to `dir/<name>.json5`.
+pub fn client_config(
+    dir: &Path,
+    name: &str,
+    endpoint: &str,
+    credentials: Option<(&str, &str)>,
+) -> PathBuf {
+    let auth = credentials.map_or(String::new(), |(u, p)| {
+        format!(r#", transport: {{ auth: {{ usrpwd: {{ user: "{u}", password: "{p}" }} }} }}"#)
+    });
+    let text = format!(
+        r#"{{ mode: "client", connect: {{ endpoints: ["{endpoint}"] }}, scouting: {{ multicast: {{ enabled: false }} }}{auth} }}"#
+    );
+    let path = dir.join(format!("{name}.json5"));
+    std::fs::write(&path, text).expect("client config");
+    path
 }
 
 /// The `[[process]]` table named `name`.
@@ -122,7 +193,12 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// Writes `config` (and camera.yaml beside it) to a temp dir and starts `emtrack run` on it
+    /// The directory the run config was written to (its processes' working directory).
+    pub fn dir(&self) -> &Path {
+        self._dir.path()
+    }
+
+    /// Writes `config` (and camera.yaml and zenoh/ beside it) to a temp dir and starts `emtrack run` on it
     /// for `duration_s`.
     pub fn start(config: &toml::Table, prefix: &str, duration_s: f64) -> Self {
         let dir = TempDir::new("pipeline");
@@ -131,6 +207,17 @@ impl Pipeline {
             dir.path().join("camera.yaml"),
         )
         .expect("copy camera.yaml");
+        std::fs::create_dir_all(dir.path().join("zenoh")).expect("zenoh dir");
+        for entry in std::fs::read_dir(config_dir().join("zenoh"))
+            .expect("config/zenoh")
+            .flatten()
+        {
+            std::fs::copy(
+                entry.path(),
+                dir.path().join("zenoh").join(entry.file_name()),
+            )
+            .expect("copy zenoh config");
+        }
         let config_path = dir.path().join("run.toml");
         std::fs::write(&config_path, toml::to_string(config).expect("serializable"))
             .expect("write run config");

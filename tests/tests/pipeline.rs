@@ -49,7 +49,7 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
     let (config, prefix) = demo_config();
     let mut run = Pipeline::start(&config, &prefix, 20.0);
     assert!(
-        run.wait_for("all 4 processes ready", Duration::from_secs(30))
+        run.wait_for("all 5 processes ready", Duration::from_secs(30))
             .is_some(),
         "{}",
         run.output.join("\n")
@@ -65,8 +65,8 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
     let error = f(&s, "final_position_error_m");
     assert!(error < 0.2, "final error {error} m");
     assert!(f(&s, "rmse_last_half_m") < 0.2);
-    assert_eq!(s["processes"].as_array().map(Vec::len), Some(4));
-    for name in ["camera", "detector", "estimator", "planner"] {
+    assert_eq!(s["processes"].as_array().map(Vec::len), Some(5));
+    for name in ["camera", "detector", "estimator", "planner", "gateway"] {
         let p = process_report(&s, name);
         assert_eq!(p["restarts"], 0, "{name}");
         assert_eq!(p["exit"], "exit code 0", "{name}");
@@ -145,7 +145,7 @@ fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
     let (config, prefix) = demo_config();
     let mut run = Pipeline::start(&config, &prefix, 14.0);
     assert!(
-        run.wait_for("all 4 processes ready", Duration::from_secs(30))
+        run.wait_for("all 5 processes ready", Duration::from_secs(30))
             .is_some()
     );
     // Wait five progress lines (five seconds of tracking) before the kill.
@@ -219,7 +219,7 @@ fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
         refused >= poses / 40 - 1 && refused <= poses / 40 + 1,
         "{refused} of {poses}"
     );
-    for name in ["camera", "detector", "estimator", "planner"] {
+    for name in ["camera", "detector", "estimator", "planner", "gateway"] {
         assert_eq!(process_report(&s, name)["restarts"], 0, "{name} crashed");
     }
     assert!(f(&s, "final_position_error_m") < 0.5);
@@ -300,7 +300,7 @@ fn sigint_stops_every_process_cleanly() {
     let (config, prefix) = demo_config();
     let mut run = Pipeline::start(&config, &prefix, 60.0);
     assert!(
-        run.wait_for("all 4 processes ready", Duration::from_secs(30))
+        run.wait_for("all 5 processes ready", Duration::from_secs(30))
             .is_some()
     );
     assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
@@ -317,5 +317,41 @@ fn sigint_stops_every_process_cleanly() {
         u(&s, "frames")
     );
     assert_eq!(u(&s, "frames_dropped"), 0);
+    assert!(run.leftovers().is_empty());
+}
+
+/// SIGSTOP then SIGCONT interrupts a WaitSet's wait (so does a debugger attaching). That is not
+/// a request to stop: every process carries on where it was, with no restart, and the frames the
+/// stopped detector missed are counted.
+#[test]
+fn a_stopped_and_continued_process_carries_on_without_a_restart() {
+    let _one = serial();
+    let (config, prefix) = demo_config();
+    let mut run = Pipeline::start(&config, &prefix, 12.0);
+    assert!(
+        run.wait_for("all 5 processes ready", Duration::from_secs(30))
+            .is_some()
+    );
+    let names = ["estimator", "detector", "gateway", "camera"];
+    let pids: Vec<u32> = names.iter().map(|n| run.pid(n).expect("started")).collect();
+    for &pid in &pids {
+        signal(pid, Signal::SIGSTOP);
+        // Held stopped for one progress line of the launcher (about a second).
+        assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
+        signal(pid, Signal::SIGCONT);
+    }
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}", run.output.join("\n"));
+    for (name, pid) in names.iter().zip(&pids) {
+        let report = process_report(&s, name);
+        assert_eq!(report["restarts"], 0, "{name}: {report}");
+        assert_eq!(report["pid"], *pid, "{name}");
+        assert_eq!(report["exit"], "exit code 0", "{name}");
+    }
+    assert_eq!(
+        u(&s, "measurements") + u(&s, "frames_dropped"),
+        u(&s, "frames")
+    );
+    assert!(f(&s, "final_position_error_m") < 0.5);
     assert!(run.leftovers().is_empty());
 }

@@ -65,7 +65,7 @@ pub fn load_config<T: DeserializeOwned>(path: &Path) -> Result<T> {
 /// log lines arrive through its `tracing` feature), every line tagged with the process name.
 pub fn init_logging(process: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

@@ -5,7 +5,8 @@ use std::time::Duration;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
-use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2::waitset::{WaitSetAttachmentId, WaitSetRunResult};
+use iceoryx2_bb_posix::signal::SignalHandler;
 
 use crate::Ipc;
 use crate::error::{Error, Result};
@@ -102,28 +103,42 @@ fn run_with(
         Flow::Continue => CallbackProgression::Continue,
         Flow::Stop => CallbackProgression::Stop,
     };
-    let result = waitset
-        .wait_and_process(|id| {
-            for (i, guard) in input_guards.iter().enumerate() {
-                if id.has_event_from(guard) {
-                    // Consume the notifications; the handler reads the samples.
-                    let _ = inputs[i].listener.try_wait(|_| {});
-                    return progression(on(Wake::Input(i)));
-                }
-                if id.has_missed_deadline(guard) {
-                    return progression(on(Wake::Silent(i)));
+    let mut dispatch = |id: WaitSetAttachmentId<Ipc>| {
+        for (i, guard) in input_guards.iter().enumerate() {
+            if id.has_event_from(guard) {
+                // Consume the notifications; the handler reads the samples.
+                let _ = inputs[i].listener.try_wait(|_| {});
+                return progression(on(Wake::Input(i)));
+            }
+            if id.has_missed_deadline(guard) {
+                return progression(on(Wake::Silent(i)));
+            }
+        }
+        for (i, guard) in tick_guards.iter().enumerate() {
+            if id.has_event_from(guard) {
+                return progression(on(Wake::Tick(i)));
+            }
+        }
+        CallbackProgression::Continue
+    };
+    loop {
+        let result = waitset
+            .wait_and_process(&mut dispatch)
+            .map_err(|e| Error::iox("WaitSet", e))?;
+        match result {
+            WaitSetRunResult::TerminationRequest => return Ok(Exit::Signal),
+            // Any signal interrupts the wait: SIGCHLD, SIGCONT after a SIGSTOP, a debugger or
+            // strace attaching. Only SIGINT/SIGTERM (which iceoryx2's handler records) end it.
+            WaitSetRunResult::Interrupt => {
+                if signals == SignalHandlingMode::HandleTerminationRequests
+                    && SignalHandler::termination_requested()
+                {
+                    return Ok(Exit::Signal);
                 }
             }
-            for (i, guard) in tick_guards.iter().enumerate() {
-                if id.has_event_from(guard) {
-                    return progression(on(Wake::Tick(i)));
-                }
+            WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {
+                return Ok(Exit::Stopped);
             }
-            CallbackProgression::Continue
-        })
-        .map_err(|e| Error::iox("WaitSet", e))?;
-    Ok(match result {
-        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Exit::Signal,
-        WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => Exit::Stopped,
-    })
+        }
+    }
 }

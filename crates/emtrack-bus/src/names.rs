@@ -50,6 +50,14 @@ impl Names {
     pub fn estimate(&self, target: &str) -> Result<ServiceName> {
         self.name(&[target, "estimate"])
     }
+    /// Commands to the estimator of a target.
+    pub fn command(&self, target: &str) -> Result<ServiceName> {
+        self.name(&[target, "command"])
+    }
+    /// The estimator's answers to those commands.
+    pub fn command_ack(&self, target: &str) -> Result<ServiceName> {
+        self.name(&[target, "command_ack"])
+    }
     /// Status of a process.
     pub fn status(&self, process: &str) -> Result<ServiceName> {
         self.name(&[process, "status"])

@@ -45,8 +45,32 @@ pub fn create_node(bus: &BusConfig, name: &str) -> Result<Node<Ipc>> {
 /// (`/tmp/iceoryx2`). Call it only when every process of the run has exited: iceoryx2 itself
 /// deliberately keeps a small management segment per prefix, and a crashed process may leave
 /// more. Returns the number of files removed.
+///
+/// A prefix can be shared on purpose (a vehicle's fixed prefix, with a logger or a second planner
+/// started outside the launcher). So while any node of the prefix is still alive, or cannot be
+/// told dead, nothing is removed: those files are still in use.
 pub fn remove_run_files(bus: &BusConfig) -> Result<usize> {
     let config = bus.iceoryx2_config()?;
+    let mut in_use = 0usize;
+    Node::<Ipc>::list(&config, |state| {
+        match state {
+            NodeState::Dead(view) => {
+                let _ = view.try_remove_stale_resources();
+            }
+            NodeState::Alive(_) | NodeState::Inaccessible(_) => in_use += 1,
+            NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| Error::iox("listing nodes", e))?;
+    if in_use > 0 {
+        tracing::info!(
+            prefix = %bus.iceoryx2_prefix,
+            nodes = in_use,
+            "iceoryx2 files left in place: other live nodes still use the prefix"
+        );
+        return Ok(0);
+    }
     let prefix = bus.iceoryx2_prefix.as_str();
     let root = std::path::PathBuf::from(config.global.root_path().to_string());
     let mut removed = 0;

@@ -150,6 +150,29 @@ fn frames_travel_in_place_with_their_header_and_have_a_fixed_size() {
 }
 
 #[test]
+fn files_still_used_by_a_live_node_of_the_prefix_are_left_in_place() {
+    let bus = bus("shared");
+    let _cleanup = Cleanup(bus.clone());
+    let names = Names::new(&bus.namespace);
+    let service = names.truth("cam").expect("name");
+    // A program outside the run, on the same prefix.
+    let other = create_node(&bus, "logger").expect("node");
+    let tx: Sender<Truth> = Sender::open(&other, &service, Qos::STREAM).expect("tx");
+    let rx: Receiver<Truth> = Receiver::open(&other, &service, Qos::STREAM).expect("rx");
+    {
+        let node = create_node(&bus, "run").expect("node");
+        let _rx: Receiver<Truth> = Receiver::open(&node, &service, Qos::STREAM).expect("rx");
+    }
+    // The run ended; the logger still runs.
+    assert_eq!(remove_run_files(&bus).expect("listing"), 0);
+    tx.send(truth(1)).expect("send");
+    let mut got = Vec::new();
+    rx.drain(|t| got.push(t.frame_seq))
+        .expect("the service still works");
+    assert_eq!(got, [1]);
+}
+
+#[test]
 fn a_finished_run_leaves_no_file_of_its_prefix() {
     let bus = bus("cleanup");
     {

@@ -2,11 +2,13 @@
 //!
 //! - `emtrack run <config>` launches and supervises the pipeline processes;
 //! - `emtrack sim` runs the estimators on Monte Carlo runs of a scenario and scores them against
-//!   the truth and the posterior Cramér–Rao bound.
+//!   the truth and the posterior Cramér–Rao bound;
+//! - `emtrack watch` and `emtrack query` are remote clients of a vehicle's gateway over Zenoh.
 
 #![forbid(unsafe_code)]
 
 mod plot;
+mod remote;
 mod run;
 mod sim;
 
@@ -29,13 +31,17 @@ enum Command {
     Run(run::RunArgs),
     /// Monte Carlo study of the estimators on a simulated scenario.
     Sim(sim::SimArgs),
+    /// Print a vehicle's estimates (or liveliness tokens) live, over Zenoh; Ctrl-C stops.
+    Watch(remote::WatchArgs),
+    /// Query a vehicle over Zenoh: latest estimate, health, config, or an operator command.
+    Query(remote::QueryArgs),
 }
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
         )
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
@@ -44,6 +50,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Run(args) => run::run(&args),
         Command::Sim(args) => sim::run(&args),
+        Command::Watch(args) => remote::watch(&args),
+        Command::Query(args) => remote::query(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

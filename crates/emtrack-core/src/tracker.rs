@@ -250,6 +250,20 @@ impl Tracker {
         &self.config
     }
 
+    /// Changes the configuration (an operator's command: new noise levels, a new prior) and
+    /// drops the track, so the next detection starts one under the new settings. An invalid
+    /// configuration is refused and the tracker left as it was.
+    pub fn reconfigure(&mut self, change: impl FnOnce(&mut TrackerConfig)) -> Result<()> {
+        let mut config = self.config;
+        change(&mut config);
+        let checked = Tracker::new(config)?;
+        self.options = checked.options;
+        self.config = config;
+        self.window = ObservabilityWindow::new(config.observability_window_ns);
+        self.reset();
+        Ok(())
+    }
+
     /// Drops the track (e.g. on an operator's reset); the next detection starts a new one.
     pub fn reset(&mut self) {
         if self.filter.take().is_some() {

@@ -6,6 +6,9 @@
 //! `tests/layout.rs` pins them. Each type has an explicit iceoryx2 type name
 //! (`emtrack::<Name>`): iceoryx2 matches services by that name, size and alignment.
 //!
+//! [`remote`] holds what leaves the vehicle: the JSON and bincode encodings the gateway puts on
+//! Zenoh, and the commands it accepts.
+//!
 //! Conventions: SI units; timestamps `u64` nanoseconds (CLOCK_MONOTONIC on a vehicle, the
 //! simulation clock in sim); world frame ENU; camera optical frame x right, y down, z forward;
 //! quaternions `[w, x, y, z]`, rotating sensor-frame vectors into the world frame; matrices
@@ -14,6 +17,8 @@
 #![forbid(unsafe_code)]
 
 use iceoryx2::prelude::ZeroCopySend;
+
+pub mod remote;
 
 /// Version of every message layout in this crate; a reader refuses other versions.
 pub const VERSION: u32 = 1;
@@ -200,6 +205,8 @@ pub struct Estimate {
     pub flags: u32,
     /// Estimator code: 0 bearing-only, 1 paper, 2 plkf, 3 bc-plkf, 4 ekf, 5 iekf.
     pub filter: u32,
+    /// When the estimator published it (CLOCK_MONOTONIC), ns: for latency measurements.
+    pub publish_ns: u64,
 }
 
 /// Truth of a simulated run, on `<ns>/<sensor>/truth`: for scoring only, never for estimation.
@@ -242,6 +249,48 @@ pub struct VelocityCommand {
     pub velocity: [f64; 3],
     /// Predicted time to intercept, s (∞ when not closing).
     pub time_to_go_s: f64,
+}
+
+/// What a [`TrackerCommand`] asks ([`TrackerCommand::kind`]).
+pub mod command_kind {
+    /// Drop the track; the next detection starts a new one.
+    pub const RESET: u32 = 1;
+    /// New range prior `[mean_m, sigma_m]` for the next track (applied with a reset).
+    pub const SET_PRIOR_RANGE: u32 = 2;
+    /// New noise `[bearing_sigma, sqrt_strength_sigma, accel_sigma, power_sigma]` (applied with
+    /// a reset).
+    pub const SET_NOISE: u32 = 3;
+}
+
+/// A command to the estimator, on `<ns>/<target>/command` (from the gateway, after it
+/// authenticated and authorized the remote peer).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("emtrack::TrackerCommand")]
+pub struct TrackerCommand {
+    /// [`VERSION`].
+    pub version: u32,
+    /// [`command_kind`].
+    pub kind: u32,
+    /// Id the answer carries back.
+    pub id: u64,
+    /// Parameters, by kind (unused ones 0).
+    pub values: [f64; 4],
+}
+
+/// The estimator's answer to a [`TrackerCommand`], on `<ns>/<target>/command_ack`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("emtrack::CommandAck")]
+pub struct CommandAck {
+    /// [`VERSION`].
+    pub version: u32,
+    /// 1 applied, 0 refused.
+    pub applied: u32,
+    /// The command's id.
+    pub id: u64,
+    /// Why, ASCII, NUL padded.
+    pub message: [u8; 64],
 }
 
 /// Process lifecycle codes of [`Status::state`].

@@ -37,10 +37,10 @@ fn measurement() {
 
 #[test]
 fn estimate() {
-    assert_layout!(Estimate, size 512,
+    assert_layout!(Estimate, size 520,
         version @ 0, status @ 4, seq @ 8, stamp_ns @ 16, measurement_seq @ 24, position @ 32,
         velocity @ 56, sqrt_power @ 80, covariance @ 88, nis @ 480, observability @ 488,
-        nis_dof @ 496, update @ 500, flags @ 504, filter @ 508);
+        nis_dof @ 496, update @ 500, flags @ 504, filter @ 508, publish_ns @ 512);
 }
 
 #[test]
@@ -54,6 +54,12 @@ fn truth() {
 fn velocity_command() {
     assert_layout!(VelocityCommand, size 56,
         version @ 0, valid @ 4, stamp_ns @ 8, estimate_seq @ 16, velocity @ 24, time_to_go_s @ 48);
+}
+
+#[test]
+fn commands() {
+    assert_layout!(TrackerCommand, size 48, version @ 0, kind @ 4, id @ 8, values @ 16);
+    assert_layout!(CommandAck, size 80, version @ 0, applied @ 4, id @ 8, message @ 16);
 }
 
 #[test]
@@ -77,6 +83,8 @@ fn type_names_are_explicit_and_stable() {
             Truth::type_name(),
             VelocityCommand::type_name(),
             Status::type_name(),
+            TrackerCommand::type_name(),
+            CommandAck::type_name(),
         ]
     };
     assert_eq!(
@@ -89,6 +97,8 @@ fn type_names_are_explicit_and_stable() {
             "emtrack::Truth",
             "emtrack::VelocityCommand",
             "emtrack::Status",
+            "emtrack::TrackerCommand",
+            "emtrack::CommandAck",
         ]
     );
 }

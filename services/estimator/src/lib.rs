@@ -25,8 +25,9 @@ use emtrack_core::geometry::{
 };
 use emtrack_core::tracker::{Observation, TrackOutput, TrackStatus, Tracker, TrackerConfig};
 use emtrack_msgs::{
-    Estimate, Measurement, SensorPose, VERSION, estimate_flags as ef, measurement_flags as mf,
-    process_state, track_status, update_kind,
+    CommandAck, Estimate, Measurement, SensorPose, TrackerCommand, VERSION, command_kind,
+    estimate_flags as ef, fixed_str, measurement_flags as mf, process_state, track_status,
+    update_kind,
 };
 use serde::Deserialize;
 
@@ -98,6 +99,10 @@ pub struct Counters {
     pub invalid: u64,
     /// Measurement sequence gaps (lost between detector and estimator).
     pub measurements_missed: u64,
+    /// Operator commands applied.
+    pub commands: u64,
+    /// Operator commands refused (invalid values).
+    pub commands_refused: u64,
 }
 
 impl Counters {
@@ -119,6 +124,7 @@ impl Counters {
             ("losses", t.losses),
             ("strength_rejected", t.strength_rejected),
             ("strength_lockouts", t.strength_lockouts),
+            ("commands", self.commands),
         ]
     }
 }
@@ -295,6 +301,7 @@ impl Fusion {
             update: update_kind::NONE,
             flags: extra,
             filter: filter_code(self.tracker.config().filter),
+            publish_ns: 0,
         };
         self.estimate_seq += 1;
         self.counters.estimates += 1;
@@ -327,6 +334,65 @@ impl Fusion {
         e
     }
 
+    /// Applies an operator's command (already authenticated and authorized by the gateway).
+    pub fn command(&mut self, c: &TrackerCommand) -> CommandAck {
+        let outcome = if c.version != VERSION {
+            Err(format!("command of layout version {}", c.version))
+        } else {
+            match c.kind {
+                command_kind::RESET => {
+                    self.tracker.reset();
+                    Ok("track reset".to_owned())
+                }
+                command_kind::SET_PRIOR_RANGE => {
+                    let (mean_m, sigma_m) = (c.values[0], c.values[1]);
+                    self.tracker
+                        .reconfigure(|t| {
+                            t.init.prior =
+                                emtrack_core::filter::RangePrior::Range { mean_m, sigma_m }
+                        })
+                        .map(|()| format!("prior range {mean_m} ± {sigma_m} m, track reset"))
+                        .map_err(|e| e.to_string())
+                }
+                command_kind::SET_NOISE => {
+                    let v = c.values;
+                    self.tracker
+                        .reconfigure(|t| {
+                            t.noise = emtrack_core::filter::NoiseModel {
+                                bearing_sigma: v[0],
+                                sqrt_strength_sigma: v[1],
+                                accel_sigma: v[2],
+                                power_sigma: v[3],
+                            }
+                        })
+                        .map(|()| "noise model replaced, track reset".to_owned())
+                        .map_err(|e| e.to_string())
+                }
+                other => Err(format!("unknown command kind {other}")),
+            }
+        };
+        match &outcome {
+            Ok(m) => {
+                self.counters.commands += 1;
+                tracing::info!(id = c.id, "command applied: {m}");
+            }
+            Err(m) => {
+                self.counters.commands_refused += 1;
+                tracing::warn!(id = c.id, "command refused: {m}");
+            }
+        }
+        let (applied, message) = match outcome {
+            Ok(m) => (1, m),
+            Err(m) => (0, m),
+        };
+        CommandAck {
+            version: VERSION,
+            applied,
+            id: c.id,
+            message: fixed_str(&message),
+        }
+    }
+
     /// Counters to report.
     pub fn counter_list(&self) -> Vec<(&'static str, u64)> {
         self.counters.list(&self.tracker)
@@ -345,24 +411,40 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let measurements: Receiver<Measurement> =
         Receiver::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
     let out: Sender<Estimate> = Sender::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?;
+    let commands: Receiver<TrackerCommand> =
+        Receiver::open(&node, &names.command(&config.target)?, Qos::LATEST)?;
+    let acks: Sender<CommandAck> =
+        Sender::open(&node, &names.command_ack(&config.target)?, Qos::LATEST)?;
     let mut fusion = Fusion::new(&config)?;
     tracing::info!(filter = %config.tracker.filter, sensor = %config.sensor, target = %config.target, "estimator up");
     status.ready(&fusion.counter_list())?;
     let mut failure = None;
     let mut silent = false;
     event_loop::run(
-        &[Input {
-            listener: measurements.listener(),
-            deadline: Some(Duration::from_millis(config.coast_period_ms)),
-        }],
+        &[
+            Input {
+                listener: measurements.listener(),
+                deadline: Some(Duration::from_millis(config.coast_period_ms)),
+            },
+            Input {
+                listener: commands.listener(),
+                deadline: None,
+            },
+        ],
         &[Duration::from_secs(1)],
         |wake| {
-            let mut send = |e: Estimate| {
+            let mut send = |mut e: Estimate| {
+                e.publish_ns = monotonic_ns();
                 if let Err(err) = out.send(e) {
                     failure = Some(err);
                 }
             };
             match wake {
+                Wake::Input(1) => {
+                    let _ = commands.drain(|c| {
+                        let _ = acks.send(fusion.command(c));
+                    });
+                }
                 Wake::Input(_) => {
                     silent = false;
                     // Poses first, so the newest bracket the measurements.

@@ -7,8 +7,11 @@
 //! `standoff_m`. A command is only marked valid while the track is tracking and observable:
 //! guidance on an unobservable range would fly the vehicle at a guess.
 //!
-//! [`Guidance`] holds the logic; the transport above it is iceoryx2 here and can be any other
-//! source of [`Estimate`]s.
+//! [`Guidance`] holds the logic, and the same code runs above either transport
+//! (`source = "iceoryx2"`, the default, on the vehicle; `source = "zenoh"` on another machine):
+//! over Zenoh the planner reads the gateway's bincode estimates and decimated pose, turns them
+//! back into the local [`Estimate`], and publishes its command as JSON on
+//! `emtrack/<vehicle>/cmd_vel`.
 
 #![forbid(unsafe_code)]
 
@@ -101,10 +104,39 @@ impl Guidance {
     }
 }
 
+/// Where the estimates come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    /// The local iceoryx2 services (on the vehicle).
+    #[default]
+    Iceoryx2,
+    /// A vehicle's gateway over Zenoh (anywhere).
+    Zenoh,
+}
+
+/// How a remote planner reaches the vehicle.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RemoteSource {
+    /// The vehicle's name in the Zenoh keys.
+    pub vehicle: String,
+    /// Endpoints to connect to (client mode, no scouting), e.g. `["tcp/127.0.0.1:7447"]`.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Or a Zenoh JSON5 config.
+    pub zenoh_config: Option<std::path::PathBuf>,
+}
+
 /// The planner process's configuration.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlannerConfig {
+    /// Where the estimates come from.
+    #[serde(default)]
+    pub source: Source,
+    /// The vehicle to follow when `source = "zenoh"`.
+    pub remote: Option<RemoteSource>,
     /// iceoryx2 prefix and namespace.
     #[serde(default)]
     pub bus: BusConfig,
@@ -135,6 +167,88 @@ fn default_vehicle() -> String {
 /// Runs the planner process until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: PlannerConfig = load_config(config_path)?;
+    match (config.source, &config.remote) {
+        (Source::Iceoryx2, _) => run_local(&config, name),
+        (Source::Zenoh, Some(remote)) => run_remote(&config, remote),
+        (Source::Zenoh, None) => anyhow::bail!(
+            "{}: `source = \"zenoh\"` needs a [remote] table",
+            config_path.display()
+        ),
+    }
+}
+
+/// The remote planner: the same guidance over a vehicle's gateway.
+fn run_remote(config: &PlannerConfig, remote: &RemoteSource) -> Result<()> {
+    use emtrack_msgs::remote::{RemoteEstimate, RemotePose, RemoteVelocityCommand, from_bincode};
+    let mut overrides = Vec::new();
+    if !remote.connect.is_empty() {
+        overrides.push(("mode", "\"client\"".to_owned()));
+        overrides.push(("connect/endpoints", serde_json::to_string(&remote.connect)?));
+        overrides.push(("scouting/multicast/enabled", "false".to_owned()));
+    }
+    let zenoh_config = emtrack_remote::session_config(remote.zenoh_config.as_deref(), &overrides)?;
+    let keys = emtrack_remote::Keys::new(&remote.vehicle);
+    emtrack_remote::runtime()?.block_on(async {
+        let session = zenoh::open(zenoh_config)
+            .await
+            .map_err(|e| anyhow::anyhow!("opening a Zenoh session: {e}"))?;
+        let zerr = |what: &'static str| move |e: zenoh::Error| anyhow::anyhow!("{what}: {e}");
+        let estimates = session
+            .declare_subscriber(keys.estimate_bincode(&config.target))
+            .await
+            .map_err(zerr("estimate subscriber"))?;
+        let poses = session
+            .declare_subscriber(keys.pose(&config.sensor))
+            .await
+            .map_err(zerr("pose subscriber"))?;
+        let out = session
+            .declare_publisher(keys.cmd_vel())
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+            .await
+            .map_err(zerr("command publisher"))?;
+        tracing::info!(vehicle = %remote.vehicle, "remote planner up");
+        let stop = emtrack_remote::stop_signal();
+        tokio::pin!(stop);
+        let (mut sensor, mut n_est, mut n_valid, mut bad) = (None, 0u64, 0u64, 0u64);
+        loop {
+            tokio::select! {
+                sample = poses.recv_async() => {
+                    let Ok(sample) = sample else { break };
+                    match serde_json::from_slice::<RemotePose>(&sample.payload().to_bytes()) {
+                        Ok(p) => sensor = Some(p.position),
+                        Err(_) => bad += 1,
+                    }
+                }
+                sample = estimates.recv_async() => {
+                    let Ok(sample) = sample else { break };
+                    let Ok(remote_estimate) =
+                        from_bincode::<RemoteEstimate>(&sample.payload().to_bytes())
+                    else {
+                        bad += 1;
+                        continue;
+                    };
+                    n_est += 1;
+                    let cmd = config.guidance.command(&Estimate::from(&remote_estimate), sensor);
+                    n_valid += u64::from(cmd.valid);
+                    let json = serde_json::to_vec(&RemoteVelocityCommand::from(&cmd))?;
+                    out.put(json).await.map_err(zerr("command put"))?;
+                }
+                _ = &mut stop => break,
+            }
+        }
+        tracing::info!(
+            estimates = n_est,
+            commands_valid = n_valid,
+            undecodable = bad,
+            "stopped"
+        );
+        session.close().await.map_err(zerr("closing the session"))?;
+        Ok(())
+    })
+}
+
+/// The local planner: estimates and pose from iceoryx2, commands to iceoryx2.
+fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;
     let status = StatusReporter::open(&node, &names, name)?;
@@ -205,6 +319,7 @@ mod tests {
             update: 1,
             flags: ef::HAS_STATE | ef::OBSERVABLE,
             filter: 4,
+            publish_ns: 0,
         }
     }
 

@@ -91,7 +91,7 @@ impl Supervised {
 
     /// Starts the process in its own process group (a terminal's Ctrl-C reaches only the
     /// launcher, which stops the children in order), in the run config's directory.
-    pub fn spawn(&mut self, dir: &Path, epoch_ns: u64) -> Result<u32> {
+    pub fn spawn(&mut self, dir: &Path, run_config: &Path, epoch_ns: u64) -> Result<u32> {
         let child = Command::new(&self.executable)
             .args(&self.spec.args)
             .arg("--config")
@@ -100,6 +100,7 @@ impl Supervised {
             .arg(&self.spec.name)
             .current_dir(dir)
             .env("EMTRACK_EPOCH_NS", epoch_ns.to_string())
+            .env("EMTRACK_RUN_CONFIG", run_config)
             .process_group(0)
             .spawn()
             .with_context(|| {

@@ -107,6 +107,10 @@ pub struct RunConfig {
     /// Directory of the config file: the working directory of every process.
     #[serde(skip)]
     pub dir: PathBuf,
+    /// The config file itself (handed to processes as `EMTRACK_RUN_CONFIG`, which the gateway
+    /// serves to remote peers).
+    #[serde(skip)]
+    pub path: PathBuf,
 }
 
 impl RunConfig {
@@ -123,6 +127,8 @@ impl RunConfig {
             dir
         })
         .with_context(|| format!("resolving the directory of {}", path.display()))?;
+        config.path =
+            std::fs::canonicalize(path).with_context(|| format!("resolving {}", path.display()))?;
         if config.processes.is_empty() {
             bail!("{}: no [[process]] to run", path.display());
         }

@@ -39,8 +39,11 @@ pub struct RunArgs {
     /// Run configuration (e.g. config/demo.toml).
     config: PathBuf,
     /// Stop after this many seconds (overrides `run.duration_s`).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "forever")]
     duration: Option<f64>,
+    /// Run until SIGINT/SIGTERM whatever `run.duration_s` says: for a service manager.
+    #[arg(long)]
+    forever: bool,
     /// Write the summary JSON to this file.
     #[arg(long)]
     summary: Option<PathBuf>,
@@ -171,7 +174,7 @@ impl Launcher {
     }
 
     fn spawn(&mut self, i: usize) -> Result<()> {
-        let pid = self.children[i].spawn(&self.config.dir, self.epoch_ns)?;
+        let pid = self.children[i].spawn(&self.config.dir, &self.config.path, self.epoch_ns)?;
         println!("started {} pid={pid}", self.children[i].spec.name);
         Ok(())
     }
@@ -342,7 +345,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if let Some(n) = &args.namespace {
         config.run.namespace = n.clone();
     }
-    let duration = args.duration.or(config.run.duration_s);
+    let duration = if args.forever {
+        None
+    } else {
+        args.duration.or(config.run.duration_s)
+    };
     if let Some(d) = duration
         && !(d.is_finite() && d > 0.0)
     {

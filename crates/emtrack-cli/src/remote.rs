@@ -1,0 +1,285 @@
+//! The remote commands: `emtrack watch` (subscribe to estimates, or watch liveliness tokens) and
+//! `emtrack query` (a Zenoh get, e.g. the latest estimate, health, or an operator command).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use emtrack_msgs::remote::RemoteEstimate;
+use serde_json::{Value, json};
+use zenoh::sample::{Sample, SampleKind};
+
+/// How to reach the vehicle.
+#[derive(Debug, Clone, Args)]
+pub struct Link {
+    /// Endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447; client mode, no scouting.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Zenoh JSON5 config (e.g. config/zenoh/ground.json5 or operator.json5).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+impl Link {
+    async fn open(&self) -> Result<zenoh::Session> {
+        let mut overrides = Vec::new();
+        if !self.connect.is_empty() {
+            overrides.push(("mode", "\"client\"".to_owned()));
+            overrides.push(("connect/endpoints", serde_json::to_string(&self.connect)?));
+            overrides.push(("scouting/multicast/enabled", "false".to_owned()));
+        } else if self.config.is_none() {
+            overrides.push(("mode", "\"client\"".to_owned()));
+            overrides.push(("connect/endpoints", r#"["tcp/127.0.0.1:7447"]"#.to_owned()));
+            overrides.push(("scouting/multicast/enabled", "false".to_owned()));
+        }
+        let config = emtrack_remote::session_config(self.config.as_deref(), &overrides)?;
+        zenoh::open(config)
+            .await
+            .map_err(|e| anyhow::anyhow!("opening a Zenoh session: {e}"))
+    }
+}
+
+/// Arguments of `emtrack watch`.
+#[derive(Debug, Args)]
+pub struct WatchArgs {
+    #[command(flatten)]
+    link: Link,
+    /// Key expression to subscribe to.
+    #[arg(long, default_value = "emtrack/*/*/estimate")]
+    key: String,
+    /// Print every payload as it arrived (JSON lines) instead of a summary line per estimate.
+    #[arg(long)]
+    json: bool,
+    /// Watch the liveliness tokens under this key expression instead (e.g. `emtrack/**`):
+    /// prints `alive <key>` and `gone <key>`.
+    #[arg(long)]
+    liveliness: Option<String>,
+    /// Stop after this many samples.
+    #[arg(long)]
+    count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// At exit, print the latency from the estimator's publish to this receipt (p50, p99,
+    /// max; valid only on the vehicle's own clock, i.e. on the same host).
+    #[arg(long)]
+    latency: bool,
+}
+
+/// Arguments of `emtrack query`.
+#[derive(Debug, Args)]
+pub struct QueryArgs {
+    #[command(flatten)]
+    link: Link,
+    /// Selector to query, e.g. `emtrack/**` or `emtrack/demo/target0/command`.
+    selector: String,
+    /// Payload of the query (a command, e.g. '"reset"').
+    #[arg(long)]
+    payload: Option<String>,
+    /// Seconds to wait for replies.
+    #[arg(long, default_value_t = 2.0)]
+    timeout: f64,
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    emtrack_remote::runtime().context("starting the async runtime")
+}
+
+use emtrack_remote::stop_signal;
+
+fn payload_value(sample_payload: &[u8]) -> Value {
+    serde_json::from_slice(sample_payload)
+        .unwrap_or_else(|_| Value::String(String::from_utf8_lossy(sample_payload).into_owned()))
+}
+
+fn describe_estimate(key: &str, bytes: &[u8]) -> String {
+    match serde_json::from_slice::<RemoteEstimate>(bytes) {
+        Ok(e) if e.has_state => {
+            let sigma = (e.covariance[0][0] + e.covariance[1][1] + e.covariance[2][2]).sqrt();
+            format!(
+                "{key} seq={} {:?} position=[{:.3}, {:.3}, {:.3}] m σ={sigma:.3} m power={:.1} nis={:.2} observability={:.1}",
+                e.seq,
+                e.status,
+                e.position[0],
+                e.position[1],
+                e.position[2],
+                e.power,
+                e.nis,
+                e.observability
+            )
+        }
+        Ok(e) => format!("{key} seq={} {:?} (no track)", e.seq, e.status),
+        Err(_) => format!("{key} {}", String::from_utf8_lossy(bytes)),
+    }
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i]
+}
+
+/// Runs `emtrack watch`.
+pub fn watch(args: &WatchArgs) -> Result<()> {
+    runtime()?.block_on(async {
+        let session = args.link.open().await?;
+        let started = Instant::now();
+        let deadline = args.seconds.map(|s| started + Duration::from_secs_f64(s));
+        let until = async {
+            match deadline {
+                Some(d) => tokio::time::sleep_until(d.into()).await,
+                None => std::future::pending::<()>().await,
+            }
+        };
+        tokio::pin!(until);
+        let stop = stop_signal();
+        tokio::pin!(stop);
+        let mut n = 0u64;
+        let mut latencies_us: Vec<f64> = Vec::new();
+        if let Some(key) = &args.liveliness {
+            let current = session
+                .liveliness()
+                .get(key.as_str())
+                .await
+                .map_err(|e| anyhow::anyhow!("liveliness get: {e}"))?;
+            while let Ok(reply) = current.recv_async().await {
+                if let Ok(sample) = reply.result() {
+                    println!("alive {}", sample.key_expr());
+                }
+            }
+            let subscriber = session
+                .liveliness()
+                .declare_subscriber(key.as_str())
+                .await
+                .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))?;
+            println!("watching liveliness of {key}");
+            loop {
+                tokio::select! {
+                    sample = subscriber.recv_async() => {
+                        let Ok(sample) = sample else { break };
+                        let word = if sample.kind() == SampleKind::Put { "alive" } else { "gone" };
+                        println!("{word} {}", sample.key_expr());
+                        n += 1;
+                        if args.count.is_some_and(|c| n >= c) { break; }
+                    }
+                    _ = &mut until => break,
+                    _ = &mut stop => break,
+                }
+            }
+        } else {
+            // Stamped on Zenoh's receiving thread, the moment the sample is delivered: the
+            // latency measured is the transport's, not this task's wake-up.
+            let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(u64, Sample)>();
+            let _subscriber = session
+                .declare_subscriber(args.key.as_str())
+                .callback(move |sample| {
+                    let _ = tx.send((emtrack_bus::monotonic_ns(), sample));
+                })
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", args.key))?;
+            eprintln!("subscribed to {}", args.key);
+            loop {
+                tokio::select! {
+                    sample = rx.recv() => {
+                        let Some((received, sample)) = sample else { break };
+                        let bytes = sample.payload().to_bytes();
+                        let key = sample.key_expr().to_string();
+                        if args.latency
+                            && let Ok(e) = serde_json::from_slice::<RemoteEstimate>(&bytes)
+                            && e.publish_ns > 0
+                            && received >= e.publish_ns
+                        {
+                            latencies_us.push((received - e.publish_ns) as f64 / 1e3);
+                        }
+                        if args.json {
+                            println!("{}", json!({
+                                "key": key,
+                                "encoding": sample.encoding().to_string(),
+                                "payload": payload_value(&bytes),
+                            }));
+                        } else {
+                            println!("{}", describe_estimate(&key, &bytes));
+                        }
+                        n += 1;
+                        if args.count.is_some_and(|c| n >= c) { break; }
+                    }
+                    _ = &mut until => break,
+                    _ = &mut stop => break,
+                }
+            }
+        }
+        let seconds = started.elapsed().as_secs_f64();
+        let mut summary =
+            json!({"samples": n, "seconds": seconds, "rate_hz": n as f64 / seconds.max(1e-9)});
+        if args.latency {
+            latencies_us.sort_by(f64::total_cmp);
+            summary["latency_us"] = json!({
+                "p50": percentile(&latencies_us, 0.5),
+                "p90": percentile(&latencies_us, 0.9),
+                "p99": percentile(&latencies_us, 0.99),
+                "max": latencies_us.last().copied().unwrap_or(f64::NAN),
+                "samples": latencies_us.len(),
+            });
+        }
+        println!("{summary}");
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+        Ok(())
+    })
+}
+
+/// Runs `emtrack query`; exits non-zero when no reply succeeded.
+pub fn query(args: &QueryArgs) -> Result<()> {
+    if !(args.timeout.is_finite() && args.timeout > 0.0) {
+        bail!("--timeout must be > 0");
+    }
+    runtime()?.block_on(async {
+        let session = args.link.open().await?;
+        let mut get = session
+            .get(args.selector.as_str())
+            .timeout(Duration::from_secs_f64(args.timeout));
+        if let Some(p) = &args.payload {
+            get = get.payload(p.clone());
+        }
+        let replies = get
+            .await
+            .map_err(|e| anyhow::anyhow!("query {}: {e}", args.selector))?;
+        let (mut ok, mut errors) = (0, 0);
+        while let Ok(reply) = replies.recv_async().await {
+            match reply.result() {
+                Ok(sample) => {
+                    ok += 1;
+                    let bytes = sample.payload().to_bytes();
+                    println!(
+                        "{}",
+                        json!({
+                            "ok": true,
+                            "key": sample.key_expr().to_string(),
+                            "encoding": sample.encoding().to_string(),
+                            "payload": payload_value(&bytes),
+                        })
+                    );
+                }
+                Err(err) => {
+                    errors += 1;
+                    let bytes = err.payload().to_bytes();
+                    println!("{}", json!({"ok": false, "error": payload_value(&bytes)}));
+                }
+            }
+        }
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+        match (ok, errors) {
+            (0, 0) => bail!("no reply to {} within {} s", args.selector, args.timeout),
+            (0, _) => bail!("every reply to {} was an error", args.selector),
+            _ => Ok(()),
+        }
+    })
+}

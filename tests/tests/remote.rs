@@ -1,0 +1,419 @@
+//! The remote interface end to end: the real pipeline with its gateway, and the real
+//! `emtrack watch` / `emtrack query` binaries as remote Zenoh clients on loopback, each test on
+//! its own ports, vehicle name, iceoryx2 prefix and namespace.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Output, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use emtrack_tests::{
+    Pipeline, binary, client_config, config_dir, demo_config, gateway_endpoints, process, signal,
+};
+use nix::sys::signal::Signal;
+use serde_json::Value;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn emtrack(args: &[&str]) -> Output {
+    Command::new(binary("emtrack"))
+        .args(args)
+        .output()
+        .expect("emtrack runs")
+}
+
+fn lines(o: &Output) -> Vec<Value> {
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect()
+}
+
+/// A demo pipeline with its gateway, past readiness and two seconds of tracking, holding the
+/// one-pipeline-at-a-time lock.
+struct Demo {
+    run: Pipeline,
+    vehicle: String,
+    public: String,
+    command: String,
+    _one: std::sync::MutexGuard<'static, ()>,
+}
+
+impl Demo {
+    fn start(seconds: f64) -> Self {
+        Self::start_with(seconds, |_, _, _| {})
+    }
+
+    /// `edit` may change the run config; it gets the vehicle name and public endpoint.
+    fn start_with(seconds: f64, edit: impl FnOnce(&mut toml::Table, &str, &str)) -> Self {
+        let one = serial();
+        let (mut config, prefix) = demo_config();
+        let (vehicle, public, command) = gateway_endpoints(&config);
+        edit(&mut config, &vehicle, &public);
+        let processes = config["process"].as_array().map_or(0, Vec::len);
+        let mut run = Pipeline::start(&config, &prefix, seconds);
+        assert!(
+            run.wait_for(
+                &format!("all {processes} processes ready"),
+                Duration::from_secs(30)
+            )
+            .is_some(),
+            "{}",
+            run.output.join("\n")
+        );
+        for _ in 0..2 {
+            assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
+        }
+        Self {
+            run,
+            vehicle,
+            public,
+            command,
+            _one: one,
+        }
+    }
+
+    /// Waits for the end of the run, which must be clean; returns the summary.
+    fn finish(&mut self) -> Value {
+        let (status, summary) = self.run.finish(Duration::from_secs(60));
+        assert!(status.success(), "{}", self.run.output.join("\n"));
+        summary
+    }
+}
+
+#[test]
+fn estimates_reach_a_remote_subscriber_at_the_full_rate() {
+    let mut demo = Demo::start(14.0);
+    let (vehicle, public) = (demo.vehicle.clone(), demo.public.clone());
+    let out = emtrack(&["watch", "--connect", &public, "--seconds", "5", "--latency"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = lines(&out).pop().expect("a summary line");
+    let rate = summary["rate_hz"].as_f64().expect("rate");
+    assert!(rate >= 0.8 * 50.0, "{rate} Hz of estimates over Zenoh");
+    let latency = &summary["latency_us"];
+    assert!(latency["samples"].as_u64().expect("samples") > 150);
+    eprintln!("remote latency (µs): {latency}");
+    assert!(latency["p50"].as_f64().expect("p50") < 5_000.0, "{latency}");
+    // The bincode twin carries its schema in the encoding.
+    let key = format!("emtrack/{vehicle}/target0/estimate/bincode");
+    let out = emtrack(&[
+        "watch",
+        "--connect",
+        &public,
+        "--key",
+        &key,
+        "--json",
+        "--count",
+        "3",
+    ]);
+    assert!(out.status.success());
+    let first = &lines(&out)[0];
+    assert_eq!(
+        first["encoding"],
+        "application/octet-stream;emtrack.Estimate.v1"
+    );
+    demo.finish();
+}
+
+#[test]
+fn a_get_returns_the_latest_estimate_the_health_and_the_config() {
+    let mut demo = Demo::start(12.0);
+    let (vehicle, public) = (demo.vehicle.clone(), demo.public.clone());
+    let out = emtrack(&["query", "emtrack/**", "--connect", &public]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let replies = lines(&out);
+    let by_key = |key: String| {
+        replies
+            .iter()
+            .find(|r| r["key"] == key.as_str())
+            .unwrap_or_else(|| panic!("no reply from {key} in {replies:?}"))
+    };
+    let estimate = by_key(format!("emtrack/{vehicle}/target0/estimate"));
+    assert_eq!(estimate["encoding"], "application/json");
+    assert_eq!(
+        estimate["payload"]["position"].as_array().map(Vec::len),
+        Some(3)
+    );
+    by_key(format!("emtrack/{vehicle}/target0/estimate/bincode"));
+    let health = by_key(format!("emtrack/{vehicle}/health"));
+    let processes = health["payload"]["processes"]
+        .as_array()
+        .expect("processes");
+    assert_eq!(processes.len(), 4);
+    assert!(
+        processes.iter().all(|p| p["alive"] == true),
+        "{processes:?}"
+    );
+    let config_reply = by_key(format!("emtrack/{vehicle}/config"));
+    assert!(
+        config_reply["payload"]
+            .as_str()
+            .is_some_and(|t| t.contains("[run]"))
+    );
+    assert!(
+        replies.iter().all(|r| r["ok"] == true),
+        "a read got an error: {replies:?}"
+    );
+    demo.finish();
+}
+
+#[test]
+fn a_killed_process_loses_its_liveliness_token_and_regains_it_on_restart() {
+    let mut demo = Demo::start(14.0);
+    let (vehicle, public) = (demo.vehicle.clone(), demo.public.clone());
+    let mut watch = Command::new(binary("emtrack"))
+        .args([
+            "watch",
+            "--connect",
+            &public,
+            "--seconds",
+            "9",
+            "--liveliness",
+        ])
+        .arg(format!("emtrack/{vehicle}/alive/**"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("watch starts");
+    let stdout = watch.stdout.take().expect("piped");
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let wait = |needle: &str, timeout: Duration| {
+        let end = Instant::now() + timeout;
+        while let Some(left) = end.checked_duration_since(Instant::now()) {
+            match rx.recv_timeout(left) {
+                Ok(line) if line.contains(needle) => return true,
+                Ok(_) => {}
+                Err(_) => return false,
+            }
+        }
+        false
+    };
+    let token = format!("emtrack/{vehicle}/alive/planner");
+    assert!(
+        wait(&format!("alive {token}"), Duration::from_secs(5)),
+        "planner token never seen"
+    );
+    assert!(wait("watching liveliness", Duration::from_secs(5)));
+    signal(
+        demo.run.pid("planner").expect("planner pid"),
+        Signal::SIGKILL,
+    );
+    let killed = Instant::now();
+    assert!(
+        wait(&format!("gone {token}"), Duration::from_secs(3)),
+        "token not withdrawn"
+    );
+    eprintln!("token withdrawn {:?} after the kill", killed.elapsed());
+    assert!(
+        wait(&format!("alive {token}"), Duration::from_secs(5)),
+        "token not back after the restart"
+    );
+    let _ = watch.wait();
+    let s = demo.finish();
+    let planner = s["processes"]
+        .as_array()
+        .and_then(|ps| ps.iter().find(|p| p["name"] == "planner"))
+        .expect("planner");
+    assert_eq!(planner["restarts"], 1);
+}
+
+#[test]
+fn commands_need_credentials_and_authorization_and_bad_ones_do_not_disturb_the_pipeline() {
+    let mut demo = Demo::start(14.0);
+    let (vehicle, public, command) = (
+        demo.vehicle.clone(),
+        demo.public.clone(),
+        demo.command.clone(),
+    );
+    let key = format!("emtrack/{vehicle}/target0/command");
+    // No credentials, on the public endpoint: refused with a reply naming the command endpoint.
+    let out = emtrack(&[
+        "query",
+        &key,
+        "--payload",
+        "\"reset\"",
+        "--connect",
+        &public,
+    ]);
+    assert!(!out.status.success());
+    let reply = &lines(&out)[0];
+    assert_eq!(reply["ok"], false);
+    assert!(
+        reply["error"]
+            .as_str()
+            .is_some_and(|e| e.contains(&command)),
+        "{reply}"
+    );
+    // No credentials, on the command endpoint: the link itself is refused.
+    let none = client_config(demo.run.dir(), "nobody", &command, None);
+    let out = emtrack(&[
+        "query",
+        &key,
+        "--payload",
+        "\"reset\"",
+        "--config",
+        none.to_str().expect("utf8"),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("Unable to connect"),
+        "{:?}",
+        out
+    );
+    // Authenticated but not authorized (the ACL lists operators only): no reply.
+    let observer = client_config(
+        demo.run.dir(),
+        "observer",
+        &command,
+        Some(("observer", "demo-observer-password")),
+    );
+    let out = emtrack(&[
+        "query",
+        &key,
+        "--payload",
+        "\"reset\"",
+        "--timeout",
+        "1",
+        "--config",
+        observer.to_str().expect("utf8"),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        lines(&out).is_empty(),
+        "the observer got a reply: {:?}",
+        lines(&out)
+    );
+    // The operator: applied, with the estimator's own answer.
+    let operator = client_config(
+        demo.run.dir(),
+        "operator",
+        &command,
+        Some(("operator", "demo-operator-password")),
+    );
+    let operator = operator.to_str().expect("utf8");
+    let out = emtrack(&[
+        "query",
+        &key,
+        "--payload",
+        "\"reset\"",
+        "--config",
+        operator,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(lines(&out)[0]["payload"]["applied"], true);
+    let out = emtrack(&[
+        "query",
+        &key,
+        "--payload",
+        r#"{"set_prior_range": {"mean_m": 6.0, "sigma_m": 3.0}}"#,
+        "--config",
+        operator,
+    ]);
+    assert!(out.status.success());
+    // Malformed, invalid and oversized commands are refused with a reason.
+    let oversized = format!("\"{}\"", "x".repeat(4096));
+    for bad in [
+        r#"{"launch": {}}"#,
+        r#"{"set_prior_range": {"mean_m": -1.0, "sigma_m": 3.0}}"#,
+        "not json",
+        &oversized,
+    ] {
+        let out = emtrack(&["query", &key, "--payload", bad, "--config", operator]);
+        assert!(!out.status.success(), "{bad:.40} was accepted");
+        assert_eq!(lines(&out)[0]["ok"], false);
+    }
+    let s = demo.finish();
+    let counter = |p: &str, c: &str| {
+        s["counters"][p][c]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{p}.{c}"))
+    };
+    assert_eq!(counter("estimator", "commands"), 2);
+    assert_eq!(counter("gateway", "commands_applied"), 2);
+    assert!(counter("gateway", "commands_refused") >= 4);
+    assert!(counter("gateway", "commands_unauthenticated") >= 1);
+    for p in s["processes"].as_array().expect("processes") {
+        assert_eq!(p["restarts"], 0, "{p}");
+    }
+    assert!(s["final_position_error_m"].as_f64().expect("error") < 0.5);
+}
+
+#[test]
+fn a_remote_planner_follows_the_vehicle_over_zenoh() {
+    // The shipped ground-station config, pointed at this test's vehicle and port.
+    let ground = std::fs::read_to_string(config_dir().join("ground.toml")).expect("ground.toml");
+    let ground: toml::Table = toml::from_str(&ground).expect("ground.toml is valid TOML");
+    let mut remote = ground["process"].as_array().expect("processes")[0]
+        .as_table()
+        .expect("a process")
+        .clone();
+    assert_eq!(
+        remote["config"]["remote"]["zenoh_config"].as_str(),
+        Some("zenoh/ground.json5")
+    );
+    let mut demo = Demo::start_with(12.0, |config, vehicle, public| {
+        let mut link = toml::Table::new();
+        link.insert("vehicle".into(), vehicle.into());
+        link.insert("connect".into(), vec![public.to_owned()].into());
+        remote["config"]
+            .as_table_mut()
+            .expect("[config]")
+            .insert("remote".into(), link.into());
+        config["process"]
+            .as_array_mut()
+            .expect("processes")
+            .push(toml::Value::Table(remote));
+        assert!(process(config, "remote-planner").contains_key("config"));
+    });
+    let (vehicle, public) = (demo.vehicle.clone(), demo.public.clone());
+    // Two more seconds, so the remote planner has a converged track to follow.
+    for _ in 0..2 {
+        assert!(demo.run.wait_for("t=", Duration::from_secs(5)).is_some());
+    }
+    let key = format!("emtrack/{vehicle}/cmd_vel");
+    let out = emtrack(&[
+        "watch",
+        "--connect",
+        &public,
+        "--key",
+        &key,
+        "--json",
+        "--seconds",
+        "5",
+    ]);
+    assert!(out.status.success());
+    // Five seconds span most of a radial sweep, so they include stretches where the track is
+    // observable (valid commands) whatever the phase at which the window starts.
+    let commands: Vec<Value> = lines(&out)
+        .into_iter()
+        .filter(|l| l.get("payload").is_some())
+        .collect();
+    assert!(commands.len() >= 200, "{} commands in 5 s", commands.len());
+    let valid = commands
+        .iter()
+        .filter(|c| c["payload"]["valid"] == true)
+        .count();
+    assert!(valid >= 10, "{valid} valid commands");
+    demo.finish();
+}
