@@ -22,9 +22,10 @@ use nix::unistd::Pid;
 /// Path of a workspace binary built in the same profile as the running test.
 ///
 /// The test executable lives in `target/<profile>/deps/`; the binaries one level up. Cargo
-/// builds every binary of the workspace for `cargo test --workspace` (the CLI and service crates
-/// have tests of their own), so a missing binary means the test was run on its own: build the
-/// workspace first.
+/// builds a package's binaries only for that package's own integration tests, so every service
+/// crate has one (`tests/command_line.rs`, see [`check_service_command_line`]): that is what makes
+/// `cargo test --workspace` on a clean clone build every binary this harness starts. A missing
+/// binary means the harness was run on its own: build the workspace first.
 pub fn binary(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("the test knows its own path");
     let dir = exe
@@ -384,4 +385,68 @@ impl Drop for Pipeline {
             }
         }
     }
+}
+
+/// Runs `exe` with a broken or absent configuration and checks the answer a deployer needs: a
+/// non-zero exit and a message naming the file and the key, never a panic. Also checks `--help`.
+///
+/// Every service crate calls this from its own integration test, which has a second purpose: it
+/// makes cargo build that service's binary for `cargo test --workspace` (see [`binary`]).
+pub fn check_service_command_line(exe: &str) {
+    let run = |args: &[&str]| {
+        let out = Command::new(exe)
+            .args(args)
+            .env("RUST_LOG", "error")
+            .output()
+            .unwrap_or_else(|e| panic!("starting {exe}: {e}"));
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            !text.contains("panicked"),
+            "{exe} {args:?} panicked:\n{text}"
+        );
+        (out.status, text)
+    };
+    let (status, text) = run(&["--help"]);
+    assert!(
+        status.success() && text.contains("--config"),
+        "{exe} --help: {status}\n{text}"
+    );
+
+    let dir = TempDir::new("command_line");
+    let cases = [
+        ("unknown_key.toml", "frobnicate = 1\n", "frobnicate"),
+        ("wrong_type.toml", "bus = 3\n", "bus"),
+        ("not_toml.toml", "bus = [\n", "line 1"),
+    ];
+    for (file, text_in, named) in cases {
+        let path = dir.path().join(file);
+        std::fs::write(&path, text_in).expect("write a config");
+        let path = path.to_str().expect("a UTF-8 temp path");
+        let (status, text) = run(&["--config", path]);
+        assert_eq!(
+            status.code(),
+            Some(1),
+            "{exe} with {file}: {status}\n{text}"
+        );
+        assert!(
+            text.contains(path) && text.contains(named),
+            "{exe}: the message for {file} names neither the file nor `{named}`:\n{text}"
+        );
+    }
+    let missing = dir.path().join("absent.toml");
+    let missing = missing.to_str().expect("a UTF-8 temp path");
+    let (status, text) = run(&["--config", missing]);
+    assert_eq!(
+        status.code(),
+        Some(1),
+        "{exe} with a missing config: {status}\n{text}"
+    );
+    assert!(
+        text.contains(missing),
+        "{exe}: the missing file is not named:\n{text}"
+    );
 }
