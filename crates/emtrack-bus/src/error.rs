@@ -39,6 +39,9 @@ pub enum Error {
         /// What was offered.
         got: usize,
     },
+    /// An operating-system call outside iceoryx2 failed (the loop's timerfd).
+    #[error("{0}")]
+    Os(String),
 }
 
 impl Error {

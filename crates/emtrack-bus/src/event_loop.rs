@@ -1,12 +1,17 @@
 //! The WaitSet loop every process runs: sleep until an input is notified, an input has been
 //! silent past its deadline, or a tick is due; never poll, never sleep to synchronize.
 
+use std::os::fd::{AsFd, AsRawFd};
 use std::time::Duration;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
 use iceoryx2::waitset::{WaitSetAttachmentId, WaitSetRunResult};
+use iceoryx2_bb_posix::file_descriptor::{FileDescriptor, FileDescriptorBased};
+use iceoryx2_bb_posix::file_descriptor_set::SynchronousMultiplexing;
 use iceoryx2_bb_posix::signal::SignalHandler;
+use nix::sys::time::TimeSpec;
+use nix::sys::timerfd::{ClockId, Expiration, TimerFd, TimerFlags, TimerSetTimeFlags};
 
 use crate::Ipc;
 use crate::error::{Error, Result};
@@ -72,6 +77,49 @@ pub fn run_ignoring_signals(
     run_with(inputs, ticks, SignalHandlingMode::Disabled, on)
 }
 
+/// A periodic tick the WaitSet wakes on: a timerfd, exact to the nanosecond. iceoryx2's own
+/// `attach_interval` is served through the epoll timeout, which it rounds up to whole
+/// milliseconds: a 500 µs tick fired every 1 ms and a 2 kHz camera sent its frames in bursts
+/// that overflowed the detector's buffer.
+#[derive(Debug)]
+struct Ticker {
+    timer: TimerFd,
+    fd: FileDescriptor,
+}
+
+impl Ticker {
+    fn new(period: Duration) -> Result<Self> {
+        let os = |what: &str, e: nix::Error| Error::Os(format!("{what}: {e}"));
+        let timer = TimerFd::new(
+            ClockId::CLOCK_MONOTONIC,
+            TimerFlags::TFD_NONBLOCK | TimerFlags::TFD_CLOEXEC,
+        )
+        .map_err(|e| os("creating a timerfd", e))?;
+        let period = TimeSpec::from_duration(period.max(Duration::from_micros(1)));
+        timer
+            .set(Expiration::Interval(period), TimerSetTimeFlags::empty())
+            .map_err(|e| os("arming a timerfd", e))?;
+        // Not owning: the TimerFd closes it.
+        let fd = FileDescriptor::non_owning_new(timer.as_fd().as_raw_fd())
+            .ok_or_else(|| Error::Os("the timerfd is not a valid descriptor".into()))?;
+        Ok(Self { timer, fd })
+    }
+
+    /// Consumes the expirations that made the descriptor readable.
+    fn acknowledge(&self) {
+        // Non-blocking: EAGAIN when a spurious wake found nothing to read.
+        let _ = self.timer.wait();
+    }
+}
+
+impl FileDescriptorBased for Ticker {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        &self.fd
+    }
+}
+
+impl SynchronousMultiplexing for Ticker {}
+
 fn run_with(
     inputs: &[Input<'_>],
     ticks: &[Duration],
@@ -91,12 +139,16 @@ fn run_with(
         .map_err(|e| Error::iox("attaching a listener", e))?;
         input_guards.push(guard);
     }
+    let tickers = ticks
+        .iter()
+        .map(|p| Ticker::new(*p))
+        .collect::<Result<Vec<_>>>()?;
     let mut tick_guards = Vec::with_capacity(ticks.len());
-    for period in ticks {
+    for ticker in &tickers {
         tick_guards.push(
             waitset
-                .attach_interval(*period)
-                .map_err(|e| Error::iox("attaching an interval", e))?,
+                .attach_notification(ticker)
+                .map_err(|e| Error::iox("attaching a tick", e))?,
         );
     }
     let progression = |flow| match flow {
@@ -116,6 +168,7 @@ fn run_with(
         }
         for (i, guard) in tick_guards.iter().enumerate() {
             if id.has_event_from(guard) {
+                tickers[i].acknowledge();
                 return progression(on(Wake::Tick(i)));
             }
         }

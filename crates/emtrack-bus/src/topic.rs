@@ -11,8 +11,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{AllocationStrategy, ServiceName, ZeroCopySend};
 
-use crate::Ipc;
 use crate::error::{Error, Result};
+use crate::{Ipc, monotonic_ns};
 
 /// Sizing of a publish-subscribe service. Creator and openers must use the same values (an
 /// opener's values are minimum requirements), so every topic's QoS is a constant here.
@@ -31,11 +31,13 @@ pub struct Qos {
 
 impl Qos {
     /// Per-frame streams (measurements, estimates, truth): deep buffers so a consumer that
-    /// wakes late loses nothing; losses still show as sequence gaps.
+    /// wakes late loses nothing; losses still show as sequence gaps. 512 samples cover the
+    /// launcher's 100 ms scoring drain up to 5 kHz (64 lost samples above 640 Hz and booked
+    /// measured frames as dropped).
     pub const STREAM: Qos = Qos {
         max_publishers: 2,
         max_subscribers: 6,
-        buffer: 64,
+        buffer: 512,
         history: 0,
     };
     /// The sensor pose at up to a few hundred Hz: the estimator drains it every frame.
@@ -54,15 +56,18 @@ impl Qos {
     };
 }
 
-/// Sizing of the frame service: at most 2 subscribers, each holding 2 buffered and 1 borrowed
-/// frame, and 1 frame loaned by the camera: `2 × (2 + 1) + 1 = 7` frames of shared memory per
-/// camera (2.15 MB at 640×480 mono8). A slow detector loses the oldest frame (counted as a
-/// sequence gap) and never blocks the camera.
+/// Sizing of the frame service: one subscriber (the detector; another detector replaces it
+/// rather than running beside it) holding up to 5 buffered and 1 borrowed frame, and 1 frame
+/// loaned by the camera: `1 × (5 + 1) + 1 = 7` frames of shared memory per camera (2.15 MB at
+/// 640×480 mono8). Five frames are 2.5 ms of slack at 2 kHz, 100 ms at 50 Hz: on a busy 2-core
+/// computer a detector is sometimes not scheduled for a millisecond, and with 2 buffered frames
+/// that lost 0.1–0.2 % of the frames at 2 kHz. A slow detector loses the oldest frame (counted
+/// as a sequence gap) and never blocks the camera.
 pub fn frame_qos() -> Qos {
     Qos {
         max_publishers: 1,
-        max_subscribers: 2,
-        buffer: 2,
+        max_subscribers: 1,
+        buffer: 5,
         history: 0,
     }
 }
@@ -258,8 +263,11 @@ impl FrameSender {
             .publisher
             .loan_slice(self.frame_len)
             .map_err(|e| Error::iox("loan frame", e))?;
-        *sample.user_header_mut() = header;
         fill(sample.payload_mut());
+        *sample.user_header_mut() = FrameHeader {
+            publish_ns: monotonic_ns(),
+            ..header
+        };
         let reached = sample.send().map_err(|e| Error::iox("send frame", e))?;
         self.notifier
             .notify()

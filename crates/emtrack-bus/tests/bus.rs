@@ -126,11 +126,14 @@ fn frames_travel_in_place_with_their_header_and_have_a_fixed_size() {
         height: 8,
         stride: 8,
         exposure_us: 1,
+        publish_ns: 0,
     };
+    let before = emtrack_bus::monotonic_ns();
     tx.send_with(header, |px| {
         px.iter_mut().enumerate().for_each(|(i, p)| *p = i as u8)
     })
     .expect("send");
+    let after = emtrack_bus::monotonic_ns();
     assert!(matches!(
         tx.send_copy(header, &[0; 63]),
         Err(Error::FrameSize {
@@ -141,7 +144,15 @@ fn frames_travel_in_place_with_their_header_and_have_a_fixed_size() {
     let mut seen = 0;
     rx.drain(|h, px| {
         seen += 1;
-        assert_eq!(*h, header);
+        // The bus stamps the publish time once the pixels are written.
+        assert!((before..=after).contains(&h.publish_ns), "{h:?}");
+        assert_eq!(
+            FrameHeader {
+                publish_ns: 0,
+                ..*h
+            },
+            header
+        );
         assert_eq!(px.len(), 64);
         assert_eq!(px[63], 63);
     })

@@ -3,10 +3,13 @@
 //! - `emtrack run <config>` launches and supervises the pipeline processes;
 //! - `emtrack sim` runs the estimators on Monte Carlo runs of a scenario and scores them against
 //!   the truth and the posterior Cramér–Rao bound;
-//! - `emtrack watch` and `emtrack query` are remote clients of a vehicle's gateway over Zenoh.
+//! - `emtrack watch` and `emtrack query` are remote clients of a vehicle's gateway over Zenoh;
+//! - `emtrack bench` measures the detector, the estimators, the pipeline and the remote link.
 
 #![forbid(unsafe_code)]
 
+mod bench;
+mod measure;
 mod plot;
 mod remote;
 mod run;
@@ -35,6 +38,8 @@ enum Command {
     Watch(remote::WatchArgs),
     /// Query a vehicle over Zenoh: latest estimate, health, config, or an operator command.
     Query(remote::QueryArgs),
+    /// Measure speed: detector, estimators, the pipeline's latency and rate, remote latency.
+    Bench(bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -52,6 +57,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => sim::run(&args),
         Command::Watch(args) => remote::watch(&args),
         Command::Query(args) => remote::query(&args),
+        Command::Bench(args) => bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

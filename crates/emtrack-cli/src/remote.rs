@@ -7,6 +7,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use emtrack_msgs::remote::RemoteEstimate;
+
+use crate::measure::Spread;
 use serde_json::{Value, json};
 use zenoh::sample::{Sample, SampleKind};
 
@@ -114,14 +116,6 @@ fn describe_estimate(key: &str, bytes: &[u8]) -> String {
     }
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i]
-}
-
 /// Runs `emtrack watch`.
 pub fn watch(args: &WatchArgs) -> Result<()> {
     runtime()?.block_on(async {
@@ -215,14 +209,7 @@ pub fn watch(args: &WatchArgs) -> Result<()> {
         let mut summary =
             json!({"samples": n, "seconds": seconds, "rate_hz": n as f64 / seconds.max(1e-9)});
         if args.latency {
-            latencies_us.sort_by(f64::total_cmp);
-            summary["latency_us"] = json!({
-                "p50": percentile(&latencies_us, 0.5),
-                "p90": percentile(&latencies_us, 0.9),
-                "p99": percentile(&latencies_us, 0.99),
-                "max": latencies_us.last().copied().unwrap_or(f64::NAN),
-                "samples": latencies_us.len(),
-            });
+            summary["latency_us"] = json!(Spread::of(&latencies_us));
         }
         println!("{summary}");
         session

@@ -2,26 +2,11 @@
 //! computing the maximum). Run with `cargo bench -p emtrack-detect`.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use emtrack_detect::{DetectorConfig, Frame, detect};
+use emtrack_detect::{DetectorConfig, Frame, benchmark_frame, detect};
 use std::hint::black_box;
 
-fn frame() -> Vec<u8> {
-    let (w, h) = (640usize, 480usize);
-    let mut state = 0x2545_f491_4f6c_dd1du64;
-    (0..w * h)
-        .map(|i| {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            let (x, y) = ((i % w) as f64, (i / w) as f64);
-            let spot = 150.0 * (-((x - 401.3).powi(2) + (y - 233.7).powi(2)) / 2.88).exp();
-            (10.0 + spot + (state % 5) as f64).min(255.0) as u8
-        })
-        .collect()
-}
-
 fn bench(c: &mut Criterion) {
-    let data = frame();
+    let data = benchmark_frame(640, 480);
     let f = Frame::new(&data, 640, 480, 640).expect("valid");
     let config = DetectorConfig::default();
     let mut group = c.benchmark_group("640x480");

@@ -2,10 +2,13 @@
 //! centroid and its photometry. Pure computation on `&[u8]`: the detector service hands it the
 //! frame in place in shared memory.
 //!
-//! 1. **Brightest pixel at memory speed.** The maximum is a `fold` over each row, which the
-//!    compiler vectorizes; its first occurrence (row-major, the tie rule of OpenCV's
-//!    `minMaxLoc`) is then found with `memchr`. The idiomatic
-//!    `iter().enumerate().max_by_key()` is hundreds of times slower and returns the *last* tie.
+//! 1. **Brightest pixel at memory speed.** One pass over the frame in 4 KiB blocks: each
+//!    block's maximum is a lane-wise `fold` the compiler vectorizes, and the first block that
+//!    holds the frame's maximum is remembered; its first occurrence (row-major, the tie rule of
+//!    OpenCV's `minMaxLoc`) is then found with `memchr` inside that block, still in L1. A second
+//!    pass over the frame for the position would cost a quarter of the frame's read time on
+//!    average. The idiomatic `iter().enumerate().max_by_key()` is hundreds of times slower and
+//!    returns the *last* tie.
 //! 2. **Background** is the median of the border of a small window around that pixel, and its
 //!    noise the MAD of the same ring (robust to the spot's own wings).
 //! 3. **Centroid** is intensity-weighted over the window's pixels above background + 3σ; a
@@ -87,10 +90,6 @@ impl<'a> Frame<'a> {
         &self.data[y * self.stride..y * self.stride + self.width]
     }
 
-    fn at(&self, x: usize, y: usize) -> u8 {
-        self.data[y * self.stride + x]
-    }
-
     /// The memory floor: one plain read pass computing the maximum. The detector's cost is
     /// measured against this.
     pub fn max_value(&self) -> u8 {
@@ -105,18 +104,42 @@ impl<'a> Frame<'a> {
 
     /// The brightest pixel `(x, y, value)`, first in row-major order among ties.
     pub fn argmax(&self) -> (usize, usize, u8) {
-        let max = self.max_value();
         if self.stride == self.width {
-            let i = memchr::memchr(max, &self.data[..self.width * self.height]).unwrap_or(0);
+            let (i, max) = first_max(&self.data[..self.width * self.height]);
             return (i % self.width, i / self.width, max);
         }
+        let (mut best, mut at) = (0u8, (0, 0));
         for y in 0..self.height {
-            if let Some(x) = memchr::memchr(max, self.row(y)) {
-                return (x, y, max);
+            let (x, max) = first_max(self.row(y));
+            if max > best || y == 0 {
+                (best, at) = (max, (x, y));
             }
         }
-        (0, 0, max)
+        (at.0, at.1, best)
     }
+}
+
+/// Bytes per block of [`first_max`]: small enough to be re-read from L1, large enough that the
+/// per-block horizontal reduction is noise.
+const BLOCK: usize = 4096;
+
+/// Index and value of the first maximum of `bytes` (index 0 for an empty slice), in one pass.
+fn first_max(bytes: &[u8]) -> (usize, u8) {
+    let (mut best, mut best_block) = (0u8, 0usize);
+    for (k, block) in bytes.chunks(BLOCK).enumerate() {
+        let m = fold_max(block);
+        // Strictly greater: the first block reaching the maximum holds its first occurrence.
+        if m > best {
+            (best, best_block) = (m, k);
+            if m == u8::MAX {
+                break;
+            }
+        }
+    }
+    let start = best_block * BLOCK;
+    let end = (start + BLOCK).min(bytes.len());
+    let offset = memchr::memchr(best, &bytes[start..end]).unwrap_or(0);
+    (start + offset, best)
 }
 
 /// Maximum of a byte slice: the per-lane maximum over 32-byte chunks, which vectorizes to
@@ -205,16 +228,50 @@ pub struct Detection {
     pub strength_valid: bool,
 }
 
-fn median(values: &mut [u8]) -> f64 {
-    if values.is_empty() {
-        return 0.0;
+/// Counts of byte values: the median of a few dozen pixels without sorting them.
+struct Histogram {
+    counts: [u32; 256],
+    n: u32,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Self {
+            counts: [0; 256],
+            n: 0,
+        }
     }
-    values.sort_unstable();
-    let n = values.len();
-    if n % 2 == 1 {
-        values[n / 2] as f64
-    } else {
-        0.5 * (values[n / 2 - 1] as f64 + values[n / 2] as f64)
+}
+
+impl Histogram {
+    fn add(&mut self, v: u8) {
+        self.add_n(v, 1);
+    }
+
+    fn add_n(&mut self, v: u8, n: u32) {
+        self.counts[v as usize] += n;
+        self.n += n;
+    }
+
+    /// The `k`-th smallest value (0-based); `k < n`.
+    fn nth(&self, k: u32) -> u8 {
+        let mut seen = 0;
+        for (v, c) in self.counts.iter().enumerate() {
+            seen += c;
+            if seen > k {
+                return v as u8;
+            }
+        }
+        u8::MAX
+    }
+
+    /// Median (mean of the two middle values for an even count); 0 when empty.
+    fn median(&self) -> f64 {
+        match self.n {
+            0 => 0.0,
+            n if n % 2 == 1 => self.nth(n / 2) as f64,
+            n => 0.5 * (self.nth(n / 2 - 1) as f64 + self.nth(n / 2) as f64),
+        }
     }
 }
 
@@ -225,28 +282,34 @@ pub fn detect(frame: &Frame<'_>, config: &DetectorConfig) -> Detection {
     let (x0, x1) = (ax.saturating_sub(r), (ax + r).min(frame.width - 1));
     let (y0, y1) = (ay.saturating_sub(r), (ay + r).min(frame.height - 1));
 
-    // Background from the window's border ring.
-    let mut ring: Vec<u8> = Vec::with_capacity(8 * r + 4);
+    // Background from the window's border ring, as a histogram: medians of bytes in O(n)
+    // without sorting or allocating.
+    let mut ring = Histogram::default();
     for y in y0..=y1 {
-        for x in x0..=x1 {
-            if y == y0 || y == y1 || x == x0 || x == x1 {
-                ring.push(frame.at(x, y));
-            }
+        let row = &frame.row(y)[x0..=x1];
+        if y == y0 || y == y1 {
+            row.iter().for_each(|v| ring.add(*v));
+        } else {
+            ring.add(row[0]);
+            ring.add(row[row.len() - 1]);
         }
     }
-    let background = median(&mut ring.clone());
-    let mut deviations: Vec<u8> = ring
-        .iter()
-        .map(|v| (*v as f64 - background).abs().round().min(255.0) as u8)
-        .collect();
-    let background_sigma = (1.4826 * median(&mut deviations)).max(0.5);
+    let background = ring.median();
+    // |v − median| rounded half up, in integers: the median is a multiple of ½ (and a
+    // libm `round` per histogram bin would cost more than the whole window).
+    let twice_background = (2.0 * background) as i32;
+    let mut deviations = Histogram::default();
+    for (value, count) in ring.counts.iter().enumerate().filter(|(_, c)| **c > 0) {
+        let twice = (2 * value as i32 - twice_background).unsigned_abs();
+        deviations.add_n(twice.div_ceil(2).min(255) as u8, *count);
+    }
+    let background_sigma = (1.4826 * deviations.median()).max(0.5);
 
     let cut = background + 3.0 * background_sigma;
     let (mut sw, mut su, mut sv, mut flux, mut saturated) = (0.0, 0.0, 0.0, 0.0, 0u32);
     let mut pixels = 0usize;
     for y in y0..=y1 {
-        for x in x0..=x1 {
-            let v = frame.at(x, y);
+        for (x, v) in (x0..=x1).zip(frame.row(y)[x0..=x1].iter().copied()) {
             let above = v as f64 - background;
             flux += above;
             pixels += 1;
@@ -302,6 +365,23 @@ pub fn detect(frame: &Frame<'_>, config: &DetectorConfig) -> Detection {
         strength_sigma,
         strength_valid,
     }
+}
+
+/// A deterministic `width × height` frame: one Gaussian spot (σ 1.2 px, 150 gray above a
+/// background of ~12) at (401.3, 233.7) on uniform noise. The input of every detector speed
+/// figure (criterion's bench and `emtrack bench`), so they time the same work.
+pub fn benchmark_frame(width: usize, height: usize) -> Vec<u8> {
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    (0..width * height)
+        .map(|i| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let (x, y) = ((i % width) as f64, (i / width) as f64);
+            let spot = 150.0 * (-((x - 401.3).powi(2) + (y - 233.7).powi(2)) / 2.88).exp();
+            (10.0 + spot + (state % 5) as f64).min(255.0) as u8
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -185,3 +185,49 @@ fn strided_frames_are_read_row_by_row() {
     assert_eq!(f.argmax(), (30, 20, 90));
     assert_eq!(f.max_value(), 90);
 }
+
+#[test]
+fn histogram_medians_equal_sorted_medians() {
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    for n in 1..=60usize {
+        let values: Vec<u8> = (0..n)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state % 40 + 100) as u8
+            })
+            .collect();
+        let mut sorted = values.clone();
+        sorted.sort_unstable();
+        let expected = if n % 2 == 1 {
+            sorted[n / 2] as f64
+        } else {
+            0.5 * (sorted[n / 2 - 1] as f64 + sorted[n / 2] as f64)
+        };
+        let mut h = Histogram::default();
+        values.iter().for_each(|v| h.add(*v));
+        assert_eq!(h.median(), expected, "{values:?}");
+    }
+    assert_eq!(Histogram::default().median(), 0.0);
+}
+
+#[test]
+fn ties_resolve_to_the_first_pixel_across_blocks_and_strides() {
+    // The maximum appears in two 4 KiB blocks and twice in a row: the first one wins.
+    let (w, h) = (640usize, 480usize);
+    let mut data = vec![7u8; w * h];
+    for i in [200 * w + 17, 200 * w + 300, 20 * w + 600, 400 * w + 5] {
+        data[i] = 99;
+    }
+    let f = Frame::new(&data, w, h, w).expect("valid");
+    assert_eq!(f.argmax(), (600, 20, 99));
+    // The same image with 64 bytes of row padding, padding brighter than any pixel.
+    let stride = w + 64;
+    let mut padded = vec![255u8; stride * h];
+    for y in 0..h {
+        padded[y * stride..y * stride + w].copy_from_slice(&data[y * w..(y + 1) * w]);
+    }
+    let f = Frame::new(&padded, w, h, stride).expect("valid");
+    assert_eq!(f.argmax(), (600, 20, 99));
+}

@@ -21,7 +21,7 @@ use iceoryx2::prelude::ZeroCopySend;
 pub mod remote;
 
 /// Version of every message layout in this crate; a reader refuses other versions.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// Pixel formats of a frame payload.
 pub mod pixel_format {
@@ -50,6 +50,9 @@ pub struct FrameHeader {
     pub stride: u32,
     /// Exposure time, µs (fixed: the strength is only linear in power at fixed exposure).
     pub exposure_us: u32,
+    /// When the frame was sent (CLOCK_MONOTONIC), ns: stamped by the bus after the pixels
+    /// are written, so latencies downstream start at the frame's publish, not its exposure.
+    pub publish_ns: u64,
 }
 
 /// Pose of the sensor (camera optical frame) in the world, on `<ns>/<sensor>/pose`.
@@ -132,6 +135,9 @@ pub struct Measurement {
     pub reject_reason: u32,
     /// Frames the detector knows it missed just before this one (camera seq gap).
     pub frames_missed_before: u64,
+    /// `publish_ns` of the frame (CLOCK_MONOTONIC, ns; 0 if the front end has no frames):
+    /// carried through so the frame-to-estimate latency can be measured downstream.
+    pub frame_publish_ns: u64,
 }
 
 /// Track status codes of [`Estimate::status`].
@@ -207,6 +213,9 @@ pub struct Estimate {
     pub filter: u32,
     /// When the estimator published it (CLOCK_MONOTONIC), ns: for latency measurements.
     pub publish_ns: u64,
+    /// `frame_publish_ns` of the measurement (0 if unknown): `publish_ns - frame_publish_ns`
+    /// is the vehicle pipeline's frame-to-estimate latency.
+    pub frame_publish_ns: u64,
 }
 
 /// Truth of a simulated run, on `<ns>/<sensor>/truth`: for scoring only, never for estimation.

@@ -15,6 +15,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Estimate, Status, TrackerCommand, VERSION, command_kind, estimate_flags, str_of};
 
+/// Version of the remote encodings (bincode layout and JSON fields), independent of the local
+/// messages' [`VERSION`]: local messages may gain fields (as `frame_publish_ns` did) without
+/// changing what remote clients decode.
+pub const REMOTE_VERSION: u32 = 1;
+
 /// Zenoh encoding of the JSON samples.
 pub const JSON: &str = "application/json";
 /// Schema (Zenoh `Encoding` suffix) of a bincode estimate.
@@ -64,7 +69,7 @@ pub enum Update {
 /// The estimate as remote clients see it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RemoteEstimate {
-    /// Layout version ([`VERSION`]).
+    /// Layout version ([`REMOTE_VERSION`]).
     pub version: u32,
     /// Estimate counter.
     pub seq: u64,
@@ -109,7 +114,7 @@ impl From<&Estimate> for RemoteEstimate {
             row.copy_from_slice(&e.covariance[r * 7..r * 7 + 7]);
         }
         Self {
-            version: VERSION,
+            version: REMOTE_VERSION,
             seq: e.seq,
             stamp_ns: e.stamp_ns,
             publish_ns: e.publish_ns,
@@ -177,6 +182,8 @@ impl From<&RemoteEstimate> for Estimate {
                 | flag(r.observable, estimate_flags::OBSERVABLE),
             filter: r.filter,
             publish_ns: r.publish_ns,
+            // The vehicle's frame clock means nothing off the vehicle: not sent remotely.
+            frame_publish_ns: 0,
         }
     }
 }
@@ -236,7 +243,7 @@ pub enum ProcessState {
 /// A process's health as remote clients see it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RemoteStatus {
-    /// Layout version ([`VERSION`]).
+    /// Layout version ([`REMOTE_VERSION`]).
     pub version: u32,
     /// Process name.
     pub process: String,
@@ -253,7 +260,7 @@ pub struct RemoteStatus {
 impl From<&Status> for RemoteStatus {
     fn from(s: &Status) -> Self {
         Self {
-            version: VERSION,
+            version: REMOTE_VERSION,
             process: s.name(),
             state: match s.state {
                 crate::process_state::STARTING => ProcessState::Starting,
@@ -439,6 +446,7 @@ mod tests {
             flags: estimate_flags::HAS_STATE | estimate_flags::OBSERVABLE,
             filter: 4,
             publish_ns: 120,
+            frame_publish_ns: 0,
         }
     }
 

@@ -16,9 +16,9 @@ macro_rules! assert_layout {
 
 #[test]
 fn frame_header() {
-    assert_layout!(FrameHeader, size 40,
+    assert_layout!(FrameHeader, size 48,
         version @ 0, pixel_format @ 4, seq @ 8, stamp_ns @ 16,
-        width @ 24, height @ 28, stride @ 32, exposure_us @ 36);
+        width @ 24, height @ 28, stride @ 32, exposure_us @ 36, publish_ns @ 40);
 }
 
 #[test]
@@ -29,18 +29,18 @@ fn sensor_pose() {
 
 #[test]
 fn measurement() {
-    assert_layout!(Measurement, size 120,
+    assert_layout!(Measurement, size 128,
         version @ 0, flags @ 4, frame_seq @ 8, stamp_ns @ 16, bearing @ 24, pixel @ 48,
         strength @ 64, strength_sigma @ 72, peak @ 80, flux @ 88, background @ 96,
-        saturated_pixels @ 104, reject_reason @ 108, frames_missed_before @ 112);
+        saturated_pixels @ 104, reject_reason @ 108, frames_missed_before @ 112, frame_publish_ns @ 120);
 }
 
 #[test]
 fn estimate() {
-    assert_layout!(Estimate, size 520,
+    assert_layout!(Estimate, size 528,
         version @ 0, status @ 4, seq @ 8, stamp_ns @ 16, measurement_seq @ 24, position @ 32,
         velocity @ 56, sqrt_power @ 80, covariance @ 88, nis @ 480, observability @ 488,
-        nis_dof @ 496, update @ 500, flags @ 504, filter @ 508, publish_ns @ 512);
+        nis_dof @ 496, update @ 500, flags @ 504, filter @ 508, publish_ns @ 512, frame_publish_ns @ 520);
 }
 
 #[test]

@@ -246,5 +246,6 @@ pub fn mono8_header(width: u32, height: u32, stamp_ns: u64, exposure_us: u32) ->
         height,
         stride: width,
         exposure_us,
+        publish_ns: 0,
     }
 }

@@ -111,6 +111,7 @@ fn rejected(header: &FrameHeader, reason: u32, missed: u64) -> Measurement {
         saturated_pixels: 0,
         reject_reason: reason,
         frames_missed_before: missed,
+        frame_publish_ns: header.publish_ns,
     }
 }
 
@@ -195,6 +196,7 @@ impl FrameDetector {
             saturated_pixels: d.saturated_pixels,
             reject_reason: reject_reason::NONE,
             frames_missed_before: missed,
+            frame_publish_ns: header.publish_ns,
         }
     }
 
@@ -344,6 +346,7 @@ mod tests {
             height: 48,
             stride: 64,
             exposure_us: 0,
+            publish_ns: 0,
         }
     }
 

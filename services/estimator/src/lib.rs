@@ -302,6 +302,7 @@ impl Fusion {
             flags: extra,
             filter: filter_code(self.tracker.config().filter),
             publish_ns: 0,
+            frame_publish_ns: 0,
         };
         self.estimate_seq += 1;
         self.counters.estimates += 1;
@@ -450,7 +451,11 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                     // Poses first, so the newest bracket the measurements.
                     let _ = poses.drain(|p| fusion.pose(p));
                     let now = monotonic_ns();
-                    let _ = measurements.drain(|m| send(fusion.measurement(m, now)));
+                    let _ = measurements.drain(|m| {
+                        let mut e = fusion.measurement(m, now);
+                        e.frame_publish_ns = m.frame_publish_ns;
+                        send(e)
+                    });
                 }
                 Wake::Silent(_) => {
                     if !silent {
@@ -527,6 +532,7 @@ mod tests {
             saturated_pixels: 0,
             reject_reason: 0,
             frames_missed_before: 0,
+            frame_publish_ns: 0,
         }
     }
 

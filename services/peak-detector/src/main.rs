@@ -73,6 +73,7 @@ fn measure(camera: &CameraModel, config: &Config, h: &FrameHeader, pixels: &[u8]
         saturated_pixels: 0,
         reject_reason: reject_reason::NONE,
         frames_missed_before: 0,
+        frame_publish_ns: h.publish_ns,
     };
     let (w, ht, s) = (h.width as usize, h.height as usize, h.stride as usize);
     let fits = h.version == VERSION

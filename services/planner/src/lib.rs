@@ -320,6 +320,7 @@ mod tests {
             flags: ef::HAS_STATE | ef::OBSERVABLE,
             filter: 4,
             publish_ns: 0,
+            frame_publish_ns: 0,
         }
     }
 

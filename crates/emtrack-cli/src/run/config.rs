@@ -33,6 +33,10 @@ pub struct RunSection {
     pub restart_reset_s: f64,
     /// Print a progress line every second.
     pub progress: bool,
+    /// Working directory of the processes, where relative paths of their configs (camera.yaml,
+    /// zenoh/…) resolve; relative to this file. Default: this file's directory. Lets a
+    /// generated config (e.g. `emtrack bench`'s, in a temp dir) use the files beside another.
+    pub working_dir: Option<PathBuf>,
 }
 
 impl Default for RunSection {
@@ -50,6 +54,7 @@ impl Default for RunSection {
             restart_backoff_max_ms: 5000,
             restart_reset_s: 10.0,
             progress: true,
+            working_dir: None,
         }
     }
 }
@@ -127,6 +132,16 @@ impl RunConfig {
             dir
         })
         .with_context(|| format!("resolving the directory of {}", path.display()))?;
+        if let Some(working) = &config.run.working_dir {
+            let joined = config.dir.join(working);
+            config.dir = std::fs::canonicalize(&joined).with_context(|| {
+                format!(
+                    "{}: `run.working_dir` {} does not exist",
+                    path.display(),
+                    joined.display()
+                )
+            })?;
+        }
         config.path =
             std::fs::canonicalize(path).with_context(|| format!("resolving {}", path.display()))?;
         if config.processes.is_empty() {

@@ -29,7 +29,8 @@ use emtrack_msgs::{Estimate, Measurement, Status, Truth, process_state};
 use nix::sys::signal::Signal;
 use serde::Serialize;
 
-use children::{ProcessReport, Supervised, cpu_seconds, describe};
+pub(crate) use children::cpu_seconds;
+use children::{ProcessReport, Supervised, describe};
 use config::RunConfig;
 use score::{Scoreboard, status_name};
 

@@ -26,6 +26,7 @@
 
 mod belief;
 mod ekf;
+pub mod fixture;
 mod init;
 mod pseudo_linear;
 

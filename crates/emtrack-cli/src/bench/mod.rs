@@ -1,0 +1,346 @@
+//! `emtrack bench`: emtrack's speed, measured in one run on this machine, every figure next to
+//! what it is compared with (the detector's same-run memory floor, the targets).
+//!
+//! 1. detector: ns per 640×480 frame, full detection against one plain read pass;
+//! 2. filters: ns per predict + update of every estimator;
+//! 3. pipeline: the real camera → detector → estimator processes at 50 Hz on a private iceoryx2
+//!    prefix, this process subscribed to the estimates: frame-publish-to-estimate latency, CPU %
+//!    and memory per process;
+//! 4. remote: the same plus the gateway, an `emtrack watch` process subscribed over Zenoh on
+//!    loopback: estimator-publish-to-remote-receipt latency;
+//! 5. the floor under those latencies: one bare iceoryx2 hop between two threads at 50 Hz;
+//! 6. the highest camera rate the pipeline sustains with every frame accounted for.
+//!
+//! Medians and percentiles only: this machine is shared and has 2 cores.
+
+mod hop;
+mod micro;
+mod pipeline;
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use clap::Args;
+use serde_json::{Value, json};
+
+use pipeline::{Derived, Plan, RunFigures};
+
+/// Arguments of `emtrack bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Short windows (about 40 s in all) instead of the full run (about 3 minutes, with a 60 s
+    /// pipeline window for the memory-growth figure).
+    #[arg(long)]
+    quick: bool,
+    /// Write every figure as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// The run config the pipeline runs are derived from (its processes' sections, camera.yaml
+    /// and zenoh/ beside it).
+    #[arg(long, default_value = "config/demo.toml")]
+    config: PathBuf,
+}
+
+/// Targets of the speed figures on a 2-core companion computer (BENCHMARKS.md).
+mod target {
+    pub const DETECTOR_RATIO: f64 = 1.3;
+    pub const FILTER_NS: f64 = 500.0;
+    pub const PIPELINE_P99_US: f64 = 250.0;
+    pub const MAX_FPS: f64 = 2000.0;
+    pub const REMOTE_P99_US: f64 = 1000.0;
+}
+
+struct Durations {
+    detector: Duration,
+    filter: Duration,
+    warmup: Duration,
+    pipeline: Duration,
+    remote: Duration,
+    hops: u64,
+    fps_window: Duration,
+    rates: &'static [f64],
+}
+
+impl Durations {
+    fn new(quick: bool) -> Self {
+        if quick {
+            Self {
+                detector: Duration::from_millis(1200),
+                filter: Duration::from_millis(200),
+                warmup: Duration::from_millis(1000),
+                pipeline: Duration::from_secs(6),
+                remote: Duration::from_secs(4),
+                hops: 150,
+                fps_window: Duration::from_millis(1500),
+                rates: &[2000.0, 3000.0, 4000.0],
+            }
+        } else {
+            Self {
+                detector: Duration::from_secs(5),
+                filter: Duration::from_secs(1),
+                warmup: Duration::from_secs(2),
+                pipeline: Duration::from_secs(60),
+                remote: Duration::from_secs(20),
+                hops: 1000,
+                fps_window: Duration::from_secs(5),
+                rates: &[1000.0, 2000.0, 3000.0, 4000.0, 5000.0, 6000.0, 8000.0],
+            }
+        }
+    }
+}
+
+const PIPELINE: &[&str] = &["estimator", "detector", "camera"];
+const REMOTE: &[&str] = &["estimator", "gateway", "detector", "camera"];
+
+fn verdict(ok: bool) -> &'static str {
+    if ok { "meets" } else { "MISSES" }
+}
+
+/// Runs `emtrack bench`.
+pub fn run(args: &BenchArgs) -> Result<()> {
+    let started = Instant::now();
+    let d = Durations::new(args.quick);
+    let id = std::process::id().to_string();
+
+    let det = micro::detector(d.detector)?;
+    println!(
+        "detector 640x480   full {:>7.2} µs   floor {:>7.2} µs   argmax {:>7.2} µs   full/floor {:.2} (target ≤ {}: {})",
+        det.ns_per_frame / 1e3,
+        det.floor_ns_per_frame / 1e3,
+        det.argmax_ns_per_frame / 1e3,
+        det.ratio_to_floor,
+        target::DETECTOR_RATIO,
+        verdict(det.ratio_to_floor <= target::DETECTOR_RATIO)
+    );
+    let filters = micro::filters(d.filter)?;
+    for (name, ns) in &filters.by_name {
+        println!("filter {name:<13} predict+update {ns:>8.0} ns");
+    }
+    println!(
+        "filter default ({}) {:.0} ns (target ≤ {}: {})",
+        filters.default,
+        filters.ns_per_update,
+        target::FILTER_NS,
+        verdict(filters.ns_per_update <= target::FILTER_NS)
+    );
+
+    let plan = |processes, rate, warmup, window| Plan {
+        base: &args.config,
+        processes,
+        frame_rate_hz: rate,
+        warmup,
+        window,
+    };
+    let (local, _) = pipeline::measure(
+        &plan(PIPELINE, 50.0, d.warmup, d.pipeline),
+        &format!("{id}_p"),
+        None,
+    )?;
+    print_run("pipeline @50 Hz", &local);
+    println!(
+        "pipeline p99 {:.0} µs (target ≤ {}: {})",
+        local.latency_us.p99,
+        target::PIPELINE_P99_US,
+        verdict(local.latency_us.p99 <= target::PIPELINE_P99_US)
+    );
+
+    let hop_bus = emtrack_bus::BusConfig {
+        iceoryx2_prefix: format!("emtrack_bench_{id}_hop_"),
+        namespace: format!("bench{id}hop"),
+    };
+    let floor = hop::measure(&hop_bus, 50.0, d.hops)?;
+    println!(
+        "iceoryx2 hop floor @50 Hz (send → WaitSet wake on another thread)   p50 {:.0} µs  p90 {:.0}  p99 {:.0}  max {:.0}   pipeline p50 / (3 × hop p50) = {:.2}",
+        floor.p50,
+        floor.p90,
+        floor.p99,
+        floor.max,
+        local.latency_us.p50 / (3.0 * floor.p50)
+    );
+
+    let watch = |derived: &Derived| remote_watch(derived, d.remote);
+    let (with_gateway, remote) = pipeline::measure(
+        &plan(REMOTE, 50.0, d.warmup, d.remote),
+        &format!("{id}_r"),
+        Some(&watch),
+    )?;
+    let remote = remote.ok_or_else(|| anyhow!("no remote figure"))?;
+    let remote_p99 = remote["latency_us"]["p99"].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "remote (gateway → Zenoh loopback → emtrack watch)   p50 {:.0} µs   p99 {:.0} µs   {} samples (target p99 ≤ {}: {})",
+        remote["latency_us"]["p50"].as_f64().unwrap_or(f64::NAN),
+        remote_p99,
+        remote["latency_us"]["samples"],
+        target::REMOTE_P99_US,
+        verdict(remote_p99 <= target::REMOTE_P99_US)
+    );
+
+    let mut max_fps = 0.0;
+    let mut rates = Vec::new();
+    for (k, rate) in d.rates.iter().enumerate() {
+        let (r, _) = pipeline::measure(
+            &plan(PIPELINE, *rate, d.warmup / 2, d.fps_window),
+            &format!("{id}_f{k}"),
+            None,
+        )?;
+        // Sustained: the camera kept its rate, at most 1 frame in 200 of the window went
+        // unmeasured, and the whole run's frames are all measured or counted as dropped.
+        let sustained = r.accounted()
+            && r.window_drop_fraction() <= 5e-3
+            && r.window_frame_rate() >= 0.97 * rate
+            && r.estimates_missed == 0;
+        println!(
+            "rate {rate:>5.0} Hz   window: {:.0} frames/s, {:.3} % unmeasured   run: frames {} dropped {} measurements {}   p50 {:.0} µs p99 {:.0} µs   {}",
+            r.window_frame_rate(),
+            100.0 * r.window_drop_fraction(),
+            r.summary["frames"],
+            r.summary["frames_dropped"],
+            r.summary["measurements"],
+            r.latency_us.p50,
+            r.latency_us.p99,
+            if sustained {
+                "sustained"
+            } else {
+                "NOT sustained"
+            }
+        );
+        rates.push(json!({
+            "frame_rate_hz": rate,
+            "sustained": sustained,
+            "estimates_per_s": r.estimates_per_s,
+            "estimates_missed": r.estimates_missed,
+            "window_frames": r.window_frames,
+            "window_measured": r.window_measured,
+            "frames": r.summary["frames"],
+            "frames_dropped": r.summary["frames_dropped"],
+            "measurements": r.summary["measurements"],
+            "latency_us": r.latency_us,
+            "cpu_percent": r.processes.iter().map(|(n, p)| (n.clone(), p.cpu_percent)).collect::<std::collections::BTreeMap<_, _>>(),
+        }));
+        if !sustained {
+            break;
+        }
+        max_fps = *rate;
+    }
+    println!(
+        "max sustained rate {max_fps:.0} frames/s (target ≥ {}: {})",
+        target::MAX_FPS,
+        verdict(max_fps >= target::MAX_FPS)
+    );
+    let elapsed = started.elapsed().as_secs_f64();
+    println!("bench took {elapsed:.1} s");
+
+    let report = json!({
+        "quick": args.quick,
+        "machine": machine(),
+        "seconds": elapsed,
+        "detector": det,
+        "filter": filters,
+        "pipeline": {
+            "frame_rate_hz": local.frame_rate_hz,
+            "window_s": local.window_s,
+            "latency_us": local.latency_us,
+            "in_pipeline_us": local.in_pipeline_us,
+            "last_hop_us": local.last_hop_us,
+            "estimates_per_s": local.estimates_per_s,
+            "estimates_missed": local.estimates_missed,
+            "processes": local.processes,
+            "shm_bytes": local.shm_bytes,
+            "frames": local.summary["frames"],
+            "frames_dropped": local.summary["frames_dropped"],
+            "measurements": local.summary["measurements"],
+            "max_fps": max_fps,
+            "rates": rates,
+        },
+        "hop_floor_us": floor,
+        "remote": {
+            "latency_us": remote["latency_us"],
+            "rate_hz": remote["rate_hz"],
+            "local_latency_us_with_gateway": with_gateway.latency_us,
+            "processes": with_gateway.processes,
+        },
+        "targets": {
+            "detector_ratio_to_floor": {"target": target::DETECTOR_RATIO, "measured": det.ratio_to_floor, "met": det.ratio_to_floor <= target::DETECTOR_RATIO},
+            "filter_ns_per_update": {"target": target::FILTER_NS, "measured": filters.ns_per_update, "met": filters.ns_per_update <= target::FILTER_NS},
+            "pipeline_p99_us": {"target": target::PIPELINE_P99_US, "measured": local.latency_us.p99, "met": local.latency_us.p99 <= target::PIPELINE_P99_US},
+            "max_fps": {"target": target::MAX_FPS, "measured": max_fps, "met": max_fps >= target::MAX_FPS},
+            "remote_p99_us": {"target": target::REMOTE_P99_US, "measured": remote_p99, "met": remote_p99 <= target::REMOTE_P99_US},
+        },
+    });
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn print_run(label: &str, r: &RunFigures) {
+    let l = &r.latency_us;
+    println!(
+        "{label}   frame → estimate p50 {:.0} µs  p90 {:.0}  p99 {:.0}  max {:.0}  ({} samples; in pipeline p50 {:.0} µs, last hop p50 {:.0} µs)",
+        l.p50, l.p90, l.p99, l.max, l.samples, r.in_pipeline_us.p50, r.last_hop_us.p50
+    );
+    for (name, p) in &r.processes {
+        println!(
+            "  {name:<10} cpu {:>5.2} %   rss {:>6} kB (shm {:>5} kB)   rss growth {:+} kB over {:.0} s",
+            p.cpu_percent, p.rss_kb, p.rss_shmem_kb, p.rss_growth_kb, r.window_s
+        );
+    }
+    println!(
+        "  cpu total {:.2} %   /dev/shm {:.1} MB   frames {} dropped {} measurements {}",
+        r.processes.values().map(|p| p.cpu_percent).sum::<f64>(),
+        r.shm_bytes as f64 / 1e6,
+        r.summary["frames"],
+        r.summary["frames_dropped"],
+        r.summary["measurements"],
+    );
+}
+
+/// `emtrack watch --latency` against the bench's gateway for `window`: a separate process, so
+/// the figure includes a real Zenoh client's receive path.
+fn remote_watch(derived: &Derived, window: Duration) -> Result<Value> {
+    let (vehicle, endpoint) = derived
+        .gateway
+        .as_ref()
+        .ok_or_else(|| anyhow!("no gateway in the remote run"))?;
+    let out = Command::new(std::env::current_exe()?)
+        .args(["watch", "--connect", endpoint, "--latency", "--seconds"])
+        .arg(
+            window
+                .saturating_sub(Duration::from_millis(500))
+                .as_secs_f64()
+                .to_string(),
+        )
+        .arg("--key")
+        .arg(format!("emtrack/{vehicle}/*/estimate"))
+        .env("RUST_LOG", "warn,zenoh=error")
+        .output()
+        .context("starting emtrack watch")?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let last = stdout.lines().last().unwrap_or("");
+    let value: Value = serde_json::from_str(last).map_err(|_| {
+        anyhow!(
+            "emtrack watch ({}) printed no summary; it said:\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })?;
+    Ok(value)
+}
+
+/// What this machine is: the figures mean nothing without it.
+fn machine() -> Value {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let model = cpuinfo
+        .lines()
+        .find_map(|l| l.strip_prefix("model name"))
+        .and_then(|l| l.split(':').nth(1))
+        .map(|m| m.trim().to_owned());
+    json!({
+        "cpu": model,
+        "cores": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
+        "kernel": std::fs::read_to_string("/proc/sys/kernel/osrelease").ok().map(|s| s.trim().to_owned()),
+    })
+}

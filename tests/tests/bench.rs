@@ -1,0 +1,90 @@
+//! `emtrack bench --quick` runs end to end on the real processes and writes every figure the
+//! benchmark report needs. No speed is asserted here (speed is for the benchmark to measure on
+//! a quiet machine, not for a test on a shared one): only that the figures exist, are sane, and
+//! that the runs accounted for every frame and left nothing behind.
+
+use std::path::Path;
+use std::process::Command;
+
+use emtrack_tests::{TempDir, binary, config_dir};
+
+fn number(v: &serde_json::Value, path: &str) -> f64 {
+    let mut at = v;
+    for key in path.split('.') {
+        at = &at[key];
+    }
+    at.as_f64()
+        .unwrap_or_else(|| panic!("`{path}` is not a number in the bench JSON: {at}"))
+}
+
+#[test]
+fn the_quick_bench_measures_everything_and_cleans_up() {
+    let dir = TempDir::new("bench");
+    let json = dir.path().join("bench.json");
+    let child = Command::new(binary("emtrack"))
+        .args(["bench", "--quick", "--json"])
+        .arg(&json)
+        .arg("--config")
+        .arg(config_dir().join("demo.toml"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("emtrack bench starts");
+    let pid = child.id();
+    let out = child.wait_with_output().expect("emtrack bench ends");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "emtrack bench failed: {}\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("bench JSON")).expect("JSON");
+    for key in [
+        "detector.ns_per_frame",
+        "detector.floor_ns_per_frame",
+        "filter.ns_per_update",
+        "pipeline.latency_us.p50",
+        "pipeline.latency_us.p90",
+        "pipeline.latency_us.p99",
+        "pipeline.latency_us.max",
+        "pipeline.max_fps",
+        "remote.latency_us.p50",
+        "remote.latency_us.p99",
+        "hop_floor_us.p50",
+    ] {
+        let v = number(&report, key);
+        assert!(v.is_finite() && v >= 0.0, "{key} = {v}");
+    }
+    for name in ["bearing-only", "paper", "ekf"] {
+        assert!(number(&report, &format!("filter.by_name.{name}")) > 0.0);
+    }
+    let p = &report["pipeline"];
+    // The 50 Hz run: every frame measured, an estimate for each seen here.
+    assert_eq!(p["frames_dropped"], 0, "{p}");
+    assert_eq!(p["frames"], p["measurements"]);
+    assert!(number(&report, "pipeline.estimates_per_s") > 45.0);
+    for name in ["camera", "detector", "estimator"] {
+        let cpu = number(p, &format!("processes.{name}.cpu_percent"));
+        assert!((0.0..100.0).contains(&cpu), "{name}: {cpu} %");
+        assert!(number(p, &format!("processes.{name}.rss_kb")) > 0.0);
+    }
+    // Every rate tried accounted for its frames, sustained or not.
+    for r in p["rates"].as_array().expect("rates") {
+        assert_eq!(
+            r["frames"].as_u64().expect("frames"),
+            r["measurements"].as_u64().expect("measurements")
+                + r["frames_dropped"].as_u64().expect("frames_dropped"),
+            "{r}"
+        );
+    }
+    let prefix = format!("emtrack_bench_{pid}_");
+    let left: Vec<_> = std::fs::read_dir(Path::new("/dev/shm"))
+        .expect("/dev/shm")
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .map(|e| e.file_name())
+        .collect();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
