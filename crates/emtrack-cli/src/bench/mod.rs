@@ -206,19 +206,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 "NOT sustained"
             }
         );
-        rates.push(json!({
-            "frame_rate_hz": rate,
-            "sustained": sustained,
-            "estimates_per_s": r.estimates_per_s,
-            "estimates_missed": r.estimates_missed,
-            "window_frames": r.window_frames,
-            "window_measured": r.window_measured,
-            "frames": r.summary["frames"],
-            "frames_dropped": r.summary["frames_dropped"],
-            "measurements": r.summary["measurements"],
-            "latency_us": r.latency_us,
-            "cpu_percent": r.processes.iter().map(|(n, p)| (n.clone(), p.cpu_percent)).collect::<std::collections::BTreeMap<_, _>>(),
-        }));
+        let mut entry = r.report();
+        entry["sustained"] = json!(sustained);
+        rates.push(entry);
         if !sustained {
             break;
         }
@@ -232,28 +222,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let elapsed = started.elapsed().as_secs_f64();
     println!("bench took {elapsed:.1} s");
 
+    let mut pipeline_report = local.report();
+    pipeline_report["max_fps"] = json!(max_fps);
+    pipeline_report["rates"] = json!(rates);
     let report = json!({
         "quick": args.quick,
         "machine": machine(),
         "seconds": elapsed,
         "detector": det,
         "filter": filters,
-        "pipeline": {
-            "frame_rate_hz": local.frame_rate_hz,
-            "window_s": local.window_s,
-            "latency_us": local.latency_us,
-            "in_pipeline_us": local.in_pipeline_us,
-            "last_hop_us": local.last_hop_us,
-            "estimates_per_s": local.estimates_per_s,
-            "estimates_missed": local.estimates_missed,
-            "processes": local.processes,
-            "shm_bytes": local.shm_bytes,
-            "frames": local.summary["frames"],
-            "frames_dropped": local.summary["frames_dropped"],
-            "measurements": local.summary["measurements"],
-            "max_fps": max_fps,
-            "rates": rates,
-        },
+        "pipeline": pipeline_report,
         "hop_floor_us": floor,
         "remote": {
             "latency_us": remote["latency_us"],
@@ -284,8 +262,13 @@ fn print_run(label: &str, r: &RunFigures) {
     );
     for (name, p) in &r.processes {
         println!(
-            "  {name:<10} cpu {:>5.2} %   rss {:>6} kB (shm {:>5} kB)   rss growth {:+} kB over {:.0} s",
-            p.cpu_percent, p.rss_kb, p.rss_shmem_kb, p.rss_growth_kb, r.window_s
+            "  {name:<10} cpu {:>5.2} %   rss {:>6} kB (shm {:>5} kB)   growth over {:.0} s: private {:+} kB, shm {:+} kB",
+            p.cpu_percent,
+            p.rss_kb,
+            p.rss_shmem_kb,
+            r.window_s,
+            p.private_growth_kb,
+            p.shmem_growth_kb
         );
     }
     println!(

@@ -46,8 +46,12 @@ pub struct ProcessFigures {
     pub rss_kb: u64,
     /// Of which shared memory (its share of the run's `/dev/shm`), kB.
     pub rss_shmem_kb: u64,
-    /// Resident set growth from the window's start to its end, kB.
-    pub rss_growth_kb: i64,
+    /// Growth of the private resident set (heap, stacks, file pages: `VmRSS − RssShmem`) from
+    /// the window's start to its end, kB: the leak figure.
+    pub private_growth_kb: i64,
+    /// Growth of the shared-memory pages mapped, kB: first touches of the preallocated iceoryx2
+    /// segments as publishers cycle through their sample slots, bounded by the segment sizes.
+    pub shmem_growth_kb: i64,
 }
 
 /// What one run measured.
@@ -96,6 +100,15 @@ impl RunFigures {
     /// Frames of the window that no estimate answered, over the window's frames.
     pub fn window_drop_fraction(&self) -> f64 {
         1.0 - self.window_measured as f64 / self.window_frames.max(1) as f64
+    }
+
+    /// Every figure as JSON, with the run's frame accounting from the launcher's summary.
+    pub fn report(&self) -> serde_json::Value {
+        let mut v = serde_json::to_value(self).unwrap_or_default();
+        for key in ["frames", "frames_dropped", "measurements"] {
+            v[key] = self.summary[key].clone();
+        }
+        v
     }
 
     /// Frames per second the camera published in the window.
@@ -412,7 +425,7 @@ pub fn measure(
     let mut frame_span: Option<(u64, u64)> = None;
     let warm_end = Instant::now() + plan.warmup;
     let window_end = warm_end + plan.window;
-    let mut at_start: BTreeMap<String, (f64, i64)> = BTreeMap::new();
+    let mut at_start: BTreeMap<String, (f64, i64, i64)> = BTreeMap::new();
     let mut at_end: BTreeMap<String, (f64, u64, u64)> = BTreeMap::new();
     let pids = launch.pids().clone();
     let mut started = false;
@@ -432,8 +445,8 @@ pub fn measure(
                     started = true;
                     for (name, pid) in &pids {
                         let cpu = cpu_seconds(*pid).unwrap_or(f64::NAN);
-                        let rss = rss_kb(*pid).map_or(0, |r| r.0 as i64);
-                        at_start.insert(name.clone(), (cpu, rss));
+                        let (rss, shm) = rss_kb(*pid).unwrap_or((0, 0));
+                        at_start.insert(name.clone(), (cpu, rss as i64, shm as i64));
                     }
                     if let Some(f) = during {
                         remote = Some(scope.spawn(move || f(derived)));
@@ -496,14 +509,16 @@ pub fn measure(
     let processes = at_end
         .iter()
         .map(|(name, (cpu1, rss1, shm))| {
-            let (cpu0, rss0) = at_start.get(name).copied().unwrap_or((f64::NAN, 0));
+            let (cpu0, rss0, shm0) = at_start.get(name).copied().unwrap_or((f64::NAN, 0, 0));
+            let (rss1, shm1) = (*rss1 as i64, *shm as i64);
             (
                 name.clone(),
                 ProcessFigures {
                     cpu_percent: 100.0 * (cpu1 - cpu0) / window_s,
-                    rss_kb: *rss1,
-                    rss_shmem_kb: *shm,
-                    rss_growth_kb: *rss1 as i64 - rss0,
+                    rss_kb: rss1 as u64,
+                    rss_shmem_kb: shm1 as u64,
+                    private_growth_kb: (rss1 - shm1) - (rss0 - shm0),
+                    shmem_growth_kb: shm1 - shm0,
                 },
             )
         })
