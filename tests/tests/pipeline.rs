@@ -138,6 +138,35 @@ fn a_different_detector_executable_is_swapped_in_by_config() {
     assert!(run.leftovers().is_empty());
 }
 
+/// SIGKILLs process `name` of `run` and waits (bounded) for the launcher to reap and restart
+/// it; returns the old and the new pid.
+fn kill_and_await_restart(run: &mut Pipeline, name: &str) -> (u32, u32) {
+    let first = run.pid(name).expect("the process was started");
+    signal(first, Signal::SIGKILL);
+    assert!(
+        run.wait_for(&format!("{name} exited (signal 9)"), Duration::from_secs(5))
+            .is_some(),
+        "{}",
+        run.output.join("\n")
+    );
+    assert!(
+        run.wait_for(&format!("started {name}"), Duration::from_secs(10))
+            .is_some(),
+        "{}",
+        run.output.join("\n")
+    );
+    let second = run.pid(name).expect("restarted");
+    assert_ne!(first, second);
+    (first, second)
+}
+
+/// Waits for `n` progress lines (one per second of the run).
+fn wait_seconds(run: &mut Pipeline, n: usize) {
+    for _ in 0..n {
+        assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
+    }
+}
+
 /// The detector is SIGKILLed mid-run: the launcher restarts it, the estimator coasts through
 /// the gap and then fuses the new detector's measurements.
 #[test]
@@ -149,24 +178,9 @@ fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
         run.wait_for("all 5 processes ready", Duration::from_secs(30))
             .is_some()
     );
-    // Wait five progress lines (five seconds of tracking) before the kill.
-    for _ in 0..5 {
-        assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
-    }
-    let first = run.pid("detector").expect("the detector was started");
-    signal(first, Signal::SIGKILL);
-    assert!(
-        run.wait_for("detector exited (signal 9)", Duration::from_secs(5))
-            .is_some(),
-        "{}",
-        run.output.join("\n")
-    );
-    assert!(
-        run.wait_for("started detector", Duration::from_secs(10))
-            .is_some()
-    );
-    let second = run.pid("detector").expect("restarted");
-    assert_ne!(first, second);
+    // Five seconds of tracking before the kill.
+    wait_seconds(&mut run, 5);
+    let (first, second) = kill_and_await_restart(&mut run, "detector");
     let (status, s) = run.finish(Duration::from_secs(60));
     assert!(status.success(), "{}", run.output.join("\n"));
     assert_eq!(process_report(&s, "detector")["restarts"], 1);
@@ -183,6 +197,42 @@ fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
     );
     assert!(f(&s, "final_position_error_m") < 0.5);
     assert!(!alive(first) && !alive(second));
+    assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
+}
+
+/// The demo for 24 s with the detector SIGKILLed at about 8 s and the estimator at about 14 s:
+/// both restarted, the new estimator starts a new track and converges again, every frame is
+/// measured or counted as dropped.
+#[test]
+fn the_detector_and_then_the_estimator_killed_mid_run_are_restarted_and_tracking_resumes() {
+    let _one = serial();
+    let (config, prefix) = demo_config();
+    let mut run = Pipeline::start(&config, &prefix, 24.0);
+    assert!(
+        run.wait_for("all 5 processes ready", Duration::from_secs(30))
+            .is_some()
+    );
+    wait_seconds(&mut run, 7);
+    let detectors = kill_and_await_restart(&mut run, "detector");
+    wait_seconds(&mut run, 5);
+    let estimators = kill_and_await_restart(&mut run, "estimator");
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}", run.output.join("\n"));
+    for name in ["detector", "estimator"] {
+        assert_eq!(process_report(&s, name)["restarts"], 1, "{name}");
+    }
+    for name in ["camera", "planner", "gateway"] {
+        assert_eq!(process_report(&s, name)["restarts"], 0, "{name}");
+    }
+    assert!(u(&s, "estimates_after_last_restart") >= 200, "{s}");
+    assert!(f(&s, "final_position_error_m") < 0.5, "{s}");
+    assert_eq!(
+        u(&s, "measurements") + u(&s, "frames_dropped"),
+        u(&s, "frames")
+    );
+    for pid in [detectors.0, detectors.1, estimators.0, estimators.1] {
+        assert!(!alive(pid));
+    }
     assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
 }
 
