@@ -236,6 +236,52 @@ fn the_detector_and_then_the_estimator_killed_mid_run_are_restarted_and_tracking
     assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
 }
 
+/// A hung process (SIGSTOPped and never continued) stops reporting status: the launcher's
+/// watchdog kills it after `run.hang_timeout_s` and restarts it, and tracking resumes.
+#[test]
+fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
+    let _one = serial();
+    let (mut config, prefix) = demo_config();
+    config["run"]
+        .as_table_mut()
+        .expect("[run]")
+        .insert("hang_timeout_s".into(), 2.0.into());
+    let mut run = Pipeline::start(&config, &prefix, 16.0);
+    assert!(
+        run.wait_for("all 5 processes ready", Duration::from_secs(30))
+            .is_some()
+    );
+    wait_seconds(&mut run, 3);
+    let first = run.pid("detector").expect("started");
+    signal(first, Signal::SIGSTOP);
+    let line = run
+        .wait_for("detector hung", Duration::from_secs(8))
+        .unwrap_or_else(|| panic!("no watchdog line:\n{}", run.output.join("\n")));
+    assert!(line.contains("no status for"), "{line}");
+    assert!(
+        run.wait_for("started detector", Duration::from_secs(10))
+            .is_some()
+    );
+    let second = run.pid("detector").expect("restarted");
+    assert_ne!(first, second);
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}", run.output.join("\n"));
+    let detector = process_report(&s, "detector");
+    assert_eq!(detector["hangs"], 1, "{detector}");
+    assert_eq!(detector["restarts"], 1, "{detector}");
+    for name in ["camera", "estimator", "planner", "gateway"] {
+        assert_eq!(process_report(&s, name)["hangs"], 0, "{name}");
+    }
+    assert!(u(&s, "estimates_after_last_restart") >= 200, "{s}");
+    assert!(f(&s, "final_position_error_m") < 0.5, "{s}");
+    assert_eq!(
+        u(&s, "measurements") + u(&s, "frames_dropped"),
+        u(&s, "frames")
+    );
+    assert!(!alive(first) && !alive(second));
+    assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
+}
+
 /// Bad frames (wrong size, wrong stride, unknown format) and bad poses (NaN, non-unit
 /// quaternion, stamps going back) are counted and refused, and nothing crashes.
 #[test]

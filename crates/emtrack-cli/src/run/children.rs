@@ -30,6 +30,12 @@ pub struct Supervised {
     wall_past_s: f64,
     /// When its current incarnation reported ready (or was started, for `Started`).
     pub ready: bool,
+    /// When its current incarnation last published a status (the watchdog's heartbeat).
+    last_heard: Option<Instant>,
+    /// Incarnations killed by the watchdog for not reporting (hung or stopped).
+    pub hangs: u32,
+    /// The watchdog killed the current incarnation; it is not yet reaped.
+    hang_killed: bool,
 }
 
 /// What the summary says of a process.
@@ -38,6 +44,8 @@ pub struct ProcessReport {
     pub name: String,
     pub pid: Option<u32>,
     pub restarts: u32,
+    /// Incarnations the watchdog killed because they stopped reporting.
+    pub hangs: u32,
     pub exit: String,
     pub cpu_percent: f64,
 }
@@ -82,6 +90,9 @@ impl Supervised {
             cpu_past_s: 0.0,
             wall_past_s: 0.0,
             ready: false,
+            last_heard: None,
+            hangs: 0,
+            hang_killed: false,
         }
     }
 
@@ -116,6 +127,8 @@ impl Supervised {
         self.started = Some(Instant::now());
         self.restart_at = None;
         self.ready = self.spec.ready == Readiness::Started;
+        self.last_heard = Some(Instant::now());
+        self.hang_killed = false;
         Ok(pid)
     }
 
@@ -168,6 +181,34 @@ impl Supervised {
         self.restart_at.is_some_and(|t| Instant::now() >= t)
     }
 
+    /// Its current incarnation published a status.
+    pub fn heard(&mut self) {
+        self.last_heard = Some(Instant::now());
+    }
+
+    /// The watchdog: a running, ready process that reports status (readiness `status`) and
+    /// has been silent for longer than `timeout` is hung (stopped, deadlocked, spinning in one
+    /// callback): it is SIGKILLed once, and the reap restarts it like any crash. Returns how
+    /// long it was silent when it was killed.
+    pub fn kill_if_hung(&mut self, timeout: Duration) -> Option<Duration> {
+        if timeout.is_zero()
+            || self.hang_killed
+            || !self.running()
+            || !self.ready
+            || self.spec.ready != Readiness::Status
+        {
+            return None;
+        }
+        let silent = self.last_heard?.elapsed();
+        if silent <= timeout {
+            return None;
+        }
+        self.signal(Signal::SIGKILL);
+        self.hang_killed = true;
+        self.hangs += 1;
+        Some(silent)
+    }
+
     pub fn uptime(&self) -> Duration {
         self.started.map_or(Duration::ZERO, |s| s.elapsed())
     }
@@ -199,6 +240,7 @@ impl Supervised {
             name: self.spec.name.clone(),
             pid: self.pid,
             restarts: self.restarts,
+            hangs: self.hangs,
             exit,
             cpu_percent: if self.wall_past_s > 0.0 {
                 100.0 * self.cpu_past_s / self.wall_past_s

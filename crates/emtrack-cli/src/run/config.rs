@@ -37,6 +37,11 @@ pub struct RunSection {
     /// zenoh/…) resolve; relative to this file. Default: this file's directory. Lets a
     /// generated config (e.g. `emtrack bench`'s, in a temp dir) use the files beside another.
     pub working_dir: Option<PathBuf>,
+    /// A ready process that publishes no status for this long is hung (SIGSTOPped, deadlocked,
+    /// stuck in one computation): the launcher SIGKILLs and restarts it, and counts it in the
+    /// summary's `hangs`. Processes report every second; 0 turns the watchdog off. Processes
+    /// with `ready = "started"` (no status service) are not watched.
+    pub hang_timeout_s: f64,
 }
 
 impl Default for RunSection {
@@ -55,6 +60,7 @@ impl Default for RunSection {
             restart_reset_s: 10.0,
             progress: true,
             working_dir: None,
+            hang_timeout_s: 5.0,
         }
     }
 }
@@ -173,6 +179,13 @@ impl RunConfig {
             }
         }
         let r = &config.run;
+        if !(r.hang_timeout_s.is_finite() && r.hang_timeout_s >= 0.0) {
+            bail!(
+                "{}: `run.hang_timeout_s` must be >= 0 (0 turns the watchdog off), got {}",
+                path.display(),
+                r.hang_timeout_s
+            );
+        }
         for (key, v) in [
             ("run.ready_timeout_s", r.ready_timeout_s),
             ("run.stop_timeout_s", r.stop_timeout_s),

@@ -145,6 +145,7 @@ impl Launcher {
                     tracing::info!(process = %child.spec.name, pid = s.pid, "ready");
                 }
                 if Some(s.pid) == child.pid {
+                    child.heard();
                     self.latest[i] = Some(*s);
                 }
             });
@@ -279,6 +280,17 @@ impl Launcher {
                 }
             }
             Phase::Running => {
+                let hang_timeout = Duration::from_secs_f64(run.hang_timeout_s);
+                for child in &mut self.children {
+                    if let Some(silent) = child.kill_if_hung(hang_timeout) {
+                        println!(
+                            "{} hung: no status for {:.1} s (hang_timeout_s {}), killing it",
+                            child.spec.name,
+                            silent.as_secs_f64(),
+                            run.hang_timeout_s
+                        );
+                    }
+                }
                 for i in 0..self.children.len() {
                     if !self.children[i].running() && self.children[i].restart_due() {
                         self.children[i].restarts += 1;
