@@ -200,40 +200,53 @@ fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
     assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
 }
 
-/// The demo for 24 s with the detector SIGKILLed at about 8 s and the estimator at about 14 s:
-/// both restarted, the new estimator starts a new track and converges again, every frame is
-/// measured or counted as dropped.
-#[test]
-fn the_detector_and_then_the_estimator_killed_mid_run_are_restarted_and_tracking_resumes() {
+/// Runs the demo for `duration_s`, SIGKILLs `first` after `wait_first` progress lines and
+/// `second` after `wait_second` more, and checks the run recovers: both restarted once, no other
+/// process restarted, >= 200 estimates after the last restart, final error < 0.5 m, every frame
+/// measured or counted as dropped, no process or iceoryx2 file left.
+fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize)) {
     let _one = serial();
     let (config, prefix) = demo_config();
-    let mut run = Pipeline::start(&config, &prefix, 24.0);
+    let mut run = Pipeline::start(&config, &prefix, duration_s);
     assert!(
         run.wait_for("all 5 processes ready", Duration::from_secs(30))
             .is_some()
     );
-    wait_seconds(&mut run, 7);
-    let detectors = kill_and_await_restart(&mut run, "detector");
-    wait_seconds(&mut run, 5);
-    let estimators = kill_and_await_restart(&mut run, "estimator");
+    let mut pids = Vec::new();
+    for (name, wait) in [first, second] {
+        wait_seconds(&mut run, wait);
+        let (old, new) = kill_and_await_restart(&mut run, name);
+        pids.extend([old, new]);
+    }
     let (status, s) = run.finish(Duration::from_secs(60));
     assert!(status.success(), "{}", run.output.join("\n"));
-    for name in ["detector", "estimator"] {
-        assert_eq!(process_report(&s, name)["restarts"], 1, "{name}");
-    }
-    for name in ["camera", "planner", "gateway"] {
-        assert_eq!(process_report(&s, name)["restarts"], 0, "{name}");
+    for name in ["camera", "detector", "estimator", "planner", "gateway"] {
+        let expected = u64::from(name == first.0 || name == second.0);
+        assert_eq!(process_report(&s, name)["restarts"], expected, "{name}");
     }
     assert!(u(&s, "estimates_after_last_restart") >= 200, "{s}");
     assert!(f(&s, "final_position_error_m") < 0.5, "{s}");
     assert_eq!(
         u(&s, "measurements") + u(&s, "frames_dropped"),
-        u(&s, "frames")
+        u(&s, "frames"),
+        "{s}"
     );
-    for pid in [detectors.0, detectors.1, estimators.0, estimators.1] {
-        assert!(!alive(pid));
-    }
+    assert!(pids.iter().all(|p| !alive(*p)));
     assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
+}
+
+/// The demo for 24 s with the detector SIGKILLed at about 8 s and the estimator at about 14 s:
+/// both restarted, the new estimator starts a new track and converges again.
+#[test]
+fn the_detector_and_then_the_estimator_killed_mid_run_are_restarted_and_tracking_resumes() {
+    two_kills_recover(24.0, ("detector", 7), ("estimator", 5));
+}
+
+/// The camera (whose replacement counts frames from 0 again) and then the gateway SIGKILLed
+/// mid-run: both restarted, estimates resume, the frame accounting spans both cameras.
+#[test]
+fn the_camera_and_then_the_gateway_killed_mid_run_are_restarted_and_tracking_resumes() {
+    two_kills_recover(20.0, ("camera", 4), ("gateway", 4));
 }
 
 /// A hung process (SIGSTOPped and never continued) stops reporting status: the launcher's

@@ -406,6 +406,28 @@ impl Status {
 }
 
 impl Measurement {
+    /// Frame `frame_seq` at `stamp_ns` with nothing detected and nothing refused: what a front
+    /// end fills in.
+    pub fn undetected(frame_seq: u64, stamp_ns: u64) -> Self {
+        Self {
+            version: VERSION,
+            flags: 0,
+            frame_seq,
+            stamp_ns,
+            bearing: [0.0; 3],
+            pixel: [0.0; 2],
+            strength: 0.0,
+            strength_sigma: 0.0,
+            peak: 0.0,
+            flux: 0.0,
+            background: 0.0,
+            saturated_pixels: 0,
+            reject_reason: 0,
+            frames_missed_before: 0,
+            frame_publish_ns: 0,
+        }
+    }
+
     /// Whether `flag` (one of [`measurement_flags`]) is set.
     pub fn has(&self, flag: u32) -> bool {
         self.flags & flag != 0

@@ -97,21 +97,11 @@ pub struct FrameDetector {
 
 fn rejected(header: &FrameHeader, reason: u32, missed: u64) -> Measurement {
     Measurement {
-        version: VERSION,
         flags: mf::FRAME_REJECTED,
-        frame_seq: header.seq,
-        stamp_ns: header.stamp_ns,
-        bearing: [0.0; 3],
-        pixel: [0.0; 2],
-        strength: 0.0,
-        strength_sigma: 0.0,
-        peak: 0.0,
-        flux: 0.0,
-        background: 0.0,
-        saturated_pixels: 0,
         reject_reason: reason,
         frames_missed_before: missed,
         frame_publish_ns: header.publish_ns,
+        ..Measurement::undetected(header.seq, header.stamp_ns)
     }
 }
 

@@ -518,21 +518,13 @@ mod tests {
 
     fn measurement(seq: u64, stamp_ns: u64) -> Measurement {
         Measurement {
-            version: VERSION,
             flags: measurement_flags::DETECTED | measurement_flags::STRENGTH_VALID,
-            frame_seq: seq,
-            stamp_ns,
             bearing: [0.0, 0.0, 1.0],
             pixel: [319.5, 239.5],
             strength: 0.04,
             strength_sigma: 0.002,
-            peak: 0.0,
             flux: 0.04,
-            background: 0.0,
-            saturated_pixels: 0,
-            reject_reason: 0,
-            frames_missed_before: 0,
-            frame_publish_ns: 0,
+            ..Measurement::undetected(seq, stamp_ns)
         }
     }
 

@@ -121,6 +121,8 @@ struct Launcher {
     failure: Option<anyhow::Error>,
     shm_bytes: u64,
     prefix: String,
+    /// `frames` of the camera incarnation retired last (the final one, once all have exited).
+    camera_frames_last_incarnation: u64,
 }
 
 fn shm_usage(prefix: &str) -> u64 {
@@ -159,6 +161,9 @@ impl Launcher {
     /// Folds the last status of an exited incarnation into the totals.
     fn retire(&mut self, i: usize) {
         if let Some(s) = self.latest[i].take() {
+            if self.children[i].spec.name == self.config.run.camera {
+                self.camera_frames_last_incarnation = s.counter("frames").unwrap_or(0);
+            }
             for c in s.counters.iter().take(s.counter_count as usize) {
                 *self.past[i]
                     .entry(emtrack_msgs::str_of(&c.name))
@@ -457,6 +462,7 @@ fn supervise(
         failure: None,
         shm_bytes: 0,
         prefix: bus.iceoryx2_prefix.clone(),
+        camera_frames_last_incarnation: 0,
     };
     launcher.spawn(0)?;
     let inputs: Vec<Input<'_>> = ports
@@ -499,7 +505,10 @@ fn summarize(l: &mut Launcher) -> Summary {
     for i in 0..l.children.len() {
         l.retire(i);
     }
-    let frames = l.counter(&l.config.run.camera, "frames");
+    // A killed camera's last status is up to a second old, so its frames are taken from what
+    // was measured of it; the last incarnation's count is its exact final one.
+    let current = l.camera_frames_last_incarnation;
+    let frames = l.board.earlier_frames + current;
     let mut counters = BTreeMap::new();
     for (i, c) in l.children.iter().enumerate() {
         counters.insert(c.spec.name.clone(), l.past[i].clone());
@@ -513,7 +522,7 @@ fn summarize(l: &mut Launcher) -> Summary {
             + 100.0 * launcher_cpu / total_wall,
         processes,
         frames,
-        frames_dropped: l.board.frames_dropped(frames),
+        frames_dropped: l.board.frames_dropped(current),
         measurements: l.board.measurements,
         estimates: l.board.estimates,
         estimates_after_last_restart: l.board.estimates_since_mark,

@@ -16,6 +16,11 @@ pub struct Scoreboard {
     truth_order: VecDeque<u64>,
     last_measured: Option<u64>,
     first_measured: Option<u64>,
+    /// Frames of the camera's earlier incarnations (a restarted camera counts from 0 again):
+    /// up to the last one measured, since a killed camera reports no final count.
+    pub earlier_frames: u64,
+    /// Of which never measured (before the first measured one, and gaps).
+    earlier_dropped: u64,
     pub measurements: u64,
     pub detections: u64,
     pub strength_valid: u64,
@@ -72,8 +77,13 @@ impl Scoreboard {
             None => self.first_measured = Some(m.frame_seq),
             Some(last) if m.frame_seq > last => self.measurement_gaps += m.frame_seq - last - 1,
             Some(last) if m.frame_seq == last => self.duplicate_measurements += 1,
-            // The camera restarted and counts from 0 again.
-            Some(_) => {}
+            // The camera restarted and counts from 0 again: close its earlier incarnation.
+            Some(last) => {
+                self.earlier_frames += last + 1;
+                self.earlier_dropped += self.first_measured.unwrap_or(0) + self.measurement_gaps;
+                self.measurement_gaps = 0;
+                self.first_measured = Some(m.frame_seq);
+            }
         }
         self.last_measured = Some(m.frame_seq);
     }
@@ -101,8 +111,9 @@ impl Scoreboard {
         self.estimates_since_mark = 0;
     }
 
-    /// Frames that were never measured, given how many the camera sent: gaps between measured
-    /// sequence numbers, before the first and after the last.
+    /// Frames that were never measured, given how many the camera's current incarnation sent:
+    /// gaps between measured sequence numbers, before the first and after the last, plus those
+    /// of its earlier incarnations.
     pub fn frames_dropped(&self, frames: u64) -> u64 {
         let lead = self
             .first_measured
@@ -111,7 +122,7 @@ impl Scoreboard {
             Some(last) => frames.saturating_sub(last + 1),
             None => frames,
         };
-        lead + self.measurement_gaps + trail
+        self.earlier_dropped + lead + self.measurement_gaps + trail
     }
 
     pub fn final_error(&self) -> Option<f64> {
@@ -136,5 +147,30 @@ impl Scoreboard {
     pub fn take_window(&mut self) -> Option<f64> {
         let (m, d) = std::mem::take(&mut self.window);
         (m > 0).then(|| d as f64 / m as f64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn measured(seq: u64) -> Measurement {
+        Measurement::undetected(seq, seq)
+    }
+
+    #[test]
+    fn frames_are_accounted_across_a_camera_restart() {
+        let mut board = Scoreboard::default();
+        // First camera: frames 0..=9 with frame 4 lost; killed after frame 9.
+        (0..10)
+            .filter(|s| *s != 4)
+            .for_each(|s| board.measurement(&measured(s)));
+        // Its replacement counts from 0: frames 0..=5 measured, 6 sent and never measured.
+        (0..6).for_each(|s| board.measurement(&measured(s)));
+        assert_eq!(board.earlier_frames, 10);
+        assert_eq!(board.measurements, 15);
+        let frames = board.earlier_frames + 7;
+        assert_eq!(board.frames_dropped(7), 2);
+        assert_eq!(board.measurements + board.frames_dropped(7), frames);
     }
 }
