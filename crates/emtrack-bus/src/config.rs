@@ -61,6 +61,20 @@ pub fn load_config<T: DeserializeOwned>(path: &Path) -> Result<T> {
     })
 }
 
+/// Reads the camera model of a front end from a ROS `camera_info` YAML file; a missing file,
+/// bad YAML or a missing or misspelled key is an error naming the file (and the key).
+pub fn load_camera_info(path: &Path) -> Result<emtrack_core::camera::CameraModel> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| Error::Config {
+        file: file.clone(),
+        message: format!("reading camera_info: {e}"),
+    })?;
+    emtrack_core::camera::CameraModel::from_camera_info_yaml(&text).map_err(|e| Error::Config {
+        file,
+        message: e.to_string(),
+    })
+}
+
 /// Logs to stderr through `tracing` (level from `RUST_LOG`, default `info`; iceoryx2's own
 /// log lines arrive through its `tracing` feature), every line tagged with the process name.
 pub fn init_logging(process: &str) {

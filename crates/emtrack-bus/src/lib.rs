@@ -24,7 +24,7 @@ mod service;
 mod status;
 mod topic;
 
-pub use config::{BusConfig, init_logging, load_config, monotonic_ns};
+pub use config::{BusConfig, init_logging, load_camera_info, load_config, monotonic_ns};
 pub use error::{Error, Result};
 pub use names::Names;
 pub use node::{create_node, remove_run_files};

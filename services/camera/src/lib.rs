@@ -16,13 +16,12 @@ pub mod sim;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use emtrack_bus::event_loop::{self, Exit, Flow, Wake};
 use emtrack_bus::{
-    BusConfig, FrameSender, Names, Qos, Sender, StatusReporter, create_node, load_config,
-    monotonic_ns,
+    BusConfig, FrameSender, Names, Qos, Sender, StatusReporter, create_node, load_camera_info,
+    load_config, monotonic_ns,
 };
-use emtrack_core::camera::CameraModel;
 use emtrack_msgs::{FrameHeader, SensorPose, Truth, VERSION, pixel_format};
 use serde::Deserialize;
 
@@ -137,11 +136,7 @@ impl SourceOutput for Publish {
 /// Runs the camera process until SIGINT/SIGTERM (or the end of a recording).
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: CameraConfig = load_config(config_path)?;
-    let camera = CameraModel::from_camera_info_yaml(
-        &std::fs::read_to_string(&config.camera_info)
-            .with_context(|| format!("reading camera_info {}", config.camera_info.display()))?,
-    )
-    .with_context(|| format!("in {}", config.camera_info.display()))?;
+    let camera = load_camera_info(&config.camera_info)?;
     let mut source: Box<dyn FrameSource> = match config.source {
         SourceKind::Sim => Box::new(sim::SimSource::new(&config.sim, camera.clone())?),
         SourceKind::Files => {

@@ -12,10 +12,11 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use emtrack_bus::event_loop::{self, Flow, Input, Wake};
 use emtrack_bus::{
-    BusConfig, FrameReceiver, Names, Qos, Sender, StatusReporter, create_node, load_config,
+    BusConfig, FrameReceiver, Names, Qos, Sender, StatusReporter, create_node, load_camera_info,
+    load_config,
 };
 use emtrack_core::camera::CameraModel;
 use emtrack_detect::{DetectorConfig, Frame, detect};
@@ -252,11 +253,7 @@ pub fn shm_mapping_containing(start: usize, end: usize) -> Option<(usize, usize)
 /// Runs the detector process until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: DetectorServiceConfig = load_config(config_path)?;
-    let camera = CameraModel::from_camera_info_yaml(
-        &std::fs::read_to_string(&config.camera_info)
-            .with_context(|| format!("reading camera_info {}", config.camera_info.display()))?,
-    )
-    .with_context(|| format!("in {}", config.camera_info.display()))?;
+    let camera = load_camera_info(&config.camera_info)?;
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;
     let status = StatusReporter::open(&node, &names, name)?;

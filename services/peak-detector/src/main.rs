@@ -10,10 +10,11 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use emtrack_bus::event_loop::{self, Flow, Input, Wake};
 use emtrack_bus::{
-    BusConfig, FrameReceiver, Names, Qos, Sender, StatusReporter, create_node, load_config,
+    BusConfig, FrameReceiver, Names, Qos, Sender, StatusReporter, create_node, load_camera_info,
+    load_config,
 };
 use emtrack_core::camera::CameraModel;
 use emtrack_msgs::{
@@ -120,10 +121,7 @@ fn measure(camera: &CameraModel, config: &Config, h: &FrameHeader, pixels: &[u8]
 
 fn run(config_path: &std::path::Path, name: &str) -> Result<()> {
     let config: Config = load_config(config_path)?;
-    let camera = CameraModel::from_camera_info_yaml(
-        &std::fs::read_to_string(&config.camera_info)
-            .with_context(|| format!("reading camera_info {}", config.camera_info.display()))?,
-    )?;
+    let camera = load_camera_info(&config.camera_info)?;
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;
     let status = StatusReporter::open(&node, &names, name)?;
