@@ -201,10 +201,17 @@ impl CameraModel {
                 }
             }
         };
-        Ok(Vector2::new(
+        let pixel = Vector2::new(
             self.fx * xd + self.skew * yd + self.cx,
             self.fy * yd + self.cy,
-        ))
+        );
+        // A finite point far off the axis (x/z near f64::MAX) overflows the distortion terms.
+        if !pixel.iter().all(|c| c.is_finite()) {
+            return Err(Error::Projection(
+                "point projects outside any representable pixel",
+            ));
+        }
+        Ok(pixel)
     }
 
     /// Whether pixel `(u, v)` lies on the sensor (centres of border pixels included).

@@ -175,6 +175,11 @@ pub struct TrackerCounters {
     pub power_clamped: u64,
     /// Tracks restarted because the gate kept refusing valid strengths.
     pub strength_lockouts: u64,
+    /// Tracks dropped because a predict or update left a non-finite state or a negative
+    /// variance (an absurd configuration or input the checks could not foresee): the track is
+    /// restarted from the next detection rather than published corrupted.
+    #[serde(default)]
+    pub numerical_failures: u64,
 }
 
 /// The result of one frame.
@@ -318,6 +323,22 @@ impl Tracker {
             }
         };
         let (x, p) = (filter.state(), filter.covariance());
+        if !(x.iter().all(|v| v.is_finite())
+            && p.iter().all(|v| v.is_finite())
+            && p.diagonal().iter().all(|v| *v >= 0.0))
+        {
+            self.counters.numerical_failures += 1;
+            self.reset();
+            return Err(Error::NotFinite {
+                what: "filter state after the update (track dropped)",
+                value: x
+                    .iter()
+                    .chain(p.diagonal().iter())
+                    .copied()
+                    .find(|v| !(v.is_finite() && *v >= 0.0))
+                    .unwrap_or(f64::NAN),
+            });
+        }
         let fused = update.is_some_and(|u| u.kind != UpdateKind::Rejected);
         if let Some(u) = update {
             match (u.kind, u.degradation) {

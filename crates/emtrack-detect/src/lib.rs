@@ -279,8 +279,14 @@ impl Histogram {
 pub fn detect(frame: &Frame<'_>, config: &DetectorConfig) -> Detection {
     let (ax, ay, peak) = frame.argmax();
     let r = config.window_radius.max(1);
-    let (x0, x1) = (ax.saturating_sub(r), (ax + r).min(frame.width - 1));
-    let (y0, y1) = (ay.saturating_sub(r), (ay + r).min(frame.height - 1));
+    let (x0, x1) = (
+        ax.saturating_sub(r),
+        ax.saturating_add(r).min(frame.width - 1),
+    );
+    let (y0, y1) = (
+        ay.saturating_sub(r),
+        ay.saturating_add(r).min(frame.height - 1),
+    );
 
     // Background from the window's border ring, as a histogram: medians of bytes in O(n)
     // without sorting or allocating.

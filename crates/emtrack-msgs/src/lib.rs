@@ -326,7 +326,7 @@ pub struct Counter {
 }
 
 /// Number of counter slots in a [`Status`].
-pub const STATUS_COUNTERS: usize = 16;
+pub const STATUS_COUNTERS: usize = 24;
 
 /// Health and counters of one process, on `<ns>/<process>/status`, at 1 Hz, on readiness and on
 /// exit.

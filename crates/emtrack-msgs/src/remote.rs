@@ -410,10 +410,20 @@ pub fn to_bincode<T: Serialize>(value: &T) -> Vec<u8> {
     bincode::serde::encode_to_vec(value, bincode_config()).unwrap_or_default()
 }
 
-/// Decodes the documented bincode layout; the error says why.
+/// Largest allocation a bincode decode may make, bytes. A length prefix is 8 bytes on the wire;
+/// without a limit a hostile sample claiming a string of 2^62 bytes makes the decoder ask for
+/// that much memory and the process aborts. Every emtrack message is far smaller.
+pub const MAX_BINCODE_DECODE_BYTES: usize = 1 << 20;
+
+/// Decodes the documented bincode layout; the error says why. Lengths are bounded by
+/// [`MAX_BINCODE_DECODE_BYTES`], so a hostile length prefix is an error, never an allocation.
 pub fn from_bincode<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, String> {
-    let (value, read) = bincode::serde::decode_from_slice(bytes, bincode_config())
-        .map_err(|e| format!("bincode: {e}"))?;
+    let config = bincode::config::standard()
+        .with_little_endian()
+        .with_fixed_int_encoding()
+        .with_limit::<MAX_BINCODE_DECODE_BYTES>();
+    let (value, read) =
+        bincode::serde::decode_from_slice(bytes, config).map_err(|e| format!("bincode: {e}"))?;
     if read != bytes.len() {
         return Err(format!("bincode: {} trailing bytes", bytes.len() - read));
     }
@@ -480,6 +490,18 @@ mod tests {
             r
         );
         assert!(from_bincode::<RemoteEstimate>(&bytes[..100]).is_err());
+        // A status whose process-name length claims 2^62 bytes: refused, not allocated.
+        let mut hostile = to_bincode(&RemoteStatus {
+            version: REMOTE_VERSION,
+            process: "x".into(),
+            state: ProcessState::Ready,
+            stamp_ns: 0,
+            pid: 0,
+            counters: vec![],
+        });
+        hostile[4..12].copy_from_slice(&(1u64 << 62).to_le_bytes());
+        let error = from_bincode::<RemoteStatus>(&hostile).expect_err("a 2^62-byte string");
+        assert!(error.contains("limit"), "{error}");
     }
 
     #[test]

@@ -65,7 +65,7 @@ fn commands() {
 #[test]
 fn status() {
     assert_layout!(Counter, size 32, name @ 0, value @ 24);
-    assert_layout!(Status, size 568,
+    assert_layout!(Status, size 824,
         version @ 0, state @ 4, stamp_ns @ 8, pid @ 16, counter_count @ 20, name @ 24,
         counters @ 56);
 }

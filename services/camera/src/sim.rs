@@ -97,9 +97,13 @@ impl SimSource {
     /// Checks the configuration and pre-generates the image noise.
     pub fn new(config: &SimConfig, camera: CameraModel) -> Result<Self> {
         let kind = ScenarioKind::parse(&config.scenario)?;
-        if !(config.frame_rate_hz > 0.0 && config.pose_rate_hz >= config.frame_rate_hz) {
+        // Bounded rates: a rate of 1e-300 Hz or 1e12 Hz would make periods that overflow the
+        // clock arithmetic or a source that never catches up.
+        if !((0.01..=100_000.0).contains(&config.frame_rate_hz)
+            && (config.frame_rate_hz..=1_000_000.0).contains(&config.pose_rate_hz))
+        {
             bail!(
-                "sim: need 0 < frame_rate_hz ({}) ≤ pose_rate_hz ({})",
+                "sim: need 0.01 ≤ frame_rate_hz ({}) ≤ pose_rate_hz ({}) ≤ 1e6",
                 config.frame_rate_hz,
                 config.pose_rate_hz
             );

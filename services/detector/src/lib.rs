@@ -129,7 +129,7 @@ impl FrameDetector {
             Some((seq, _)) if header.seq > seq => header.seq - seq - 1,
             _ => 0,
         };
-        self.counters.dropped += missed;
+        self.counters.dropped = self.counters.dropped.saturating_add(missed);
         let reason = self.check(header, pixels.len());
         if reason == reject_reason::NONE {
             self.last = Some((header.seq, header.stamp_ns));

@@ -125,6 +125,8 @@ impl Counters {
             ("strength_rejected", t.strength_rejected),
             ("strength_lockouts", t.strength_lockouts),
             ("commands", self.commands),
+            ("commands_refused", self.commands_refused),
+            ("numerical_failures", t.numerical_failures),
         ]
     }
 }
@@ -202,9 +204,11 @@ impl Fusion {
     pub fn measurement(&mut self, m: &Measurement, received_ns: u64) -> Estimate {
         self.counters.measurements += 1;
         if let Some((seq, _, _)) = self.last_measurement
-            && m.frame_seq > seq + 1
+            && m.frame_seq > seq
         {
-            self.counters.measurements_missed += m.frame_seq - seq - 1;
+            // Saturating: a sender that jumps its sequence to near u64::MAX must not overflow us.
+            self.counters.measurements_missed =
+                (self.counters.measurements_missed).saturating_add(m.frame_seq - seq - 1);
         }
         if m.version != VERSION {
             self.counters.invalid += 1;

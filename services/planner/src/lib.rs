@@ -52,7 +52,33 @@ impl Default for Guidance {
 }
 
 impl Guidance {
-    /// The command for estimate `e` seen from sensor position `sensor`.
+    /// The guidance if its numbers can fly a vehicle: a finite speed > 0, a finite standoff
+    /// >= 0 and a finite slow-down radius > 0. A NaN here would turn every command into NaN.
+    pub fn validated(self) -> Result<Self> {
+        let checks = [
+            ("guidance.speed_mps", self.speed_mps, self.speed_mps > 0.0),
+            (
+                "guidance.standoff_m",
+                self.standoff_m,
+                self.standoff_m >= 0.0,
+            ),
+            (
+                "guidance.slow_radius_m",
+                self.slow_radius_m,
+                self.slow_radius_m > 0.0,
+            ),
+        ];
+        for (key, value, ok) in checks {
+            anyhow::ensure!(
+                value.is_finite() && ok,
+                "`{key}` must be finite and positive, got {value}"
+            );
+        }
+        Ok(self)
+    }
+
+    /// The command for estimate `e` seen from sensor position `sensor`. An estimate or sensor
+    /// position that is not finite (a corrupted remote sample) gives an invalid (stop) command.
     pub fn command(&self, e: &Estimate, sensor: Option<[f64; 3]>) -> VelocityCommand {
         let mut cmd = VelocityCommand {
             version: VERSION,
@@ -62,8 +88,12 @@ impl Guidance {
             velocity: [0.0; 3],
             time_to_go_s: f64::INFINITY,
         };
-        let usable =
-            e.has(ef::HAS_STATE) && e.has(ef::OBSERVABLE) && e.status == track_status::TRACKING;
+        let finite = e.position.iter().chain(&e.velocity).all(|v| v.is_finite())
+            && sensor.is_some_and(|s| s.iter().all(|v| v.is_finite()));
+        let usable = finite
+            && e.has(ef::HAS_STATE)
+            && e.has(ef::OBSERVABLE)
+            && e.status == track_status::TRACKING;
         let Some(sensor) = sensor.filter(|_| usable) else {
             return cmd;
         };
@@ -99,7 +129,13 @@ impl Guidance {
             cmd.velocity = (dir * self.speed_mps * scale).into();
         }
         cmd.time_to_go_s = t.unwrap_or(f64::INFINITY);
-        cmd.valid = 1;
+        // Finite inputs can still overflow (positions near f64::MAX): never command NaN.
+        if cmd.velocity.iter().all(|v| v.is_finite()) && !cmd.time_to_go_s.is_nan() {
+            cmd.valid = 1;
+        } else {
+            cmd.velocity = [0.0; 3];
+            cmd.time_to_go_s = f64::INFINITY;
+        }
         cmd
     }
 }
@@ -167,6 +203,10 @@ fn default_vehicle() -> String {
 /// Runs the planner process until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: PlannerConfig = load_config(config_path)?;
+    config
+        .guidance
+        .validated()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
     match (config.source, &config.remote) {
         (Source::Iceoryx2, _) => run_local(&config, name),
         (Source::Zenoh, Some(remote)) => run_remote(&config, remote),

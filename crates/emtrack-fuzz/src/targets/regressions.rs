@@ -1,0 +1,110 @@
+//! The minimal inputs of every failure the fuzz targets found, replayed on each `cargo test`.
+
+use emtrack_detect::{DetectorConfig, Frame, detect};
+use emtrack_estimator::{EstimatorConfig, Fusion};
+use emtrack_msgs::remote::{RemotePose, RemoteStatus, from_bincode};
+use emtrack_planner::Guidance;
+
+use super::{Event, check_estimate, check_velocity, scenario_events, tracking_estimate};
+
+#[test]
+fn a_status_claiming_a_huge_string_is_refused_not_allocated() {
+    // Found by remote-decoders: the length prefix asked for 7e18 bytes and the process aborted.
+    let mut bytes = vec![1, 0, 0, 0];
+    bytes.extend_from_slice(&7_063_159_010_572_252_642u64.to_le_bytes());
+    bytes.extend_from_slice(&[0; 64]);
+    assert!(from_bincode::<RemoteStatus>(&bytes).is_err());
+}
+
+#[test]
+fn a_json_float_survives_a_round_trip() {
+    // Found by remote-decoders: without serde_json's float_roundtrip the value changed.
+    let text = br#"{"stamp_ns":5,"position":[1.0,2.0,3.0],"orientation_wxyz":[118446744073709551616.0,0.0,0.0,0.0]}"#;
+    let pose: RemotePose = serde_json::from_slice(text).unwrap();
+    let again: RemotePose = serde_json::from_slice(&serde_json::to_vec(&pose).unwrap()).unwrap();
+    assert_eq!(again, pose);
+}
+
+#[test]
+fn an_absurd_initial_velocity_sigma_drops_the_track_instead_of_publishing_it() {
+    // Found by config: velocity_sigma = 9.2e18 gave a negative covariance diagonal.
+    let mut config: EstimatorConfig = toml::from_str("").unwrap();
+    config.tracker.init.velocity_sigma = 9_223_372_036_854_775_807.0;
+    let mut fusion = Fusion::new(&config).unwrap();
+    for event in scenario_events(20) {
+        match event {
+            Event::Pose(p) => fusion.pose(&p),
+            Event::Measurement(m) => check_estimate(&fusion.measurement(&m, m.stamp_ns)).unwrap(),
+            _ => {}
+        }
+    }
+    let failures = fusion
+        .counter_list()
+        .into_iter()
+        .find(|(n, _)| *n == "numerical_failures");
+    assert!(failures.is_some_and(|(_, v)| v > 0), "{failures:?}");
+}
+
+#[test]
+fn a_frame_sequence_at_u64_max_is_counted_not_overflowed() {
+    // Found by fusion: `seq + 1` overflowed when a measurement carried frame_seq = u64::MAX.
+    let config: EstimatorConfig = toml::from_str("").unwrap();
+    let mut fusion = Fusion::new(&config).unwrap();
+    for (i, event) in scenario_events(4).into_iter().enumerate() {
+        match event {
+            Event::Pose(p) => fusion.pose(&p),
+            Event::Measurement(mut m) => {
+                m.frame_seq = if i < 3 { u64::MAX } else { 0 };
+                check_estimate(&fusion.measurement(&m, m.stamp_ns)).unwrap();
+                m.frame_seq = u64::MAX;
+                fusion.measurement(&m, m.stamp_ns);
+            }
+            _ => {}
+        }
+    }
+}
+
+#[test]
+fn the_planner_never_commands_nan() {
+    // Found by remote-decoders: a decoded estimate far away overflowed into a NaN velocity.
+    let guidance = Guidance::default();
+    let mut e = tracking_estimate();
+    for position in [
+        [1e308, -1e308, 1e308],
+        [f64::NAN, 0.0, 0.0],
+        [f64::INFINITY, 0.0, 0.0],
+    ] {
+        e.position = position;
+        for sensor in [Some([0.0; 3]), Some([-1e308, 1e308, 0.0])] {
+            check_velocity(&guidance.command(&e, sensor), guidance.speed_mps).unwrap();
+        }
+    }
+    assert!(
+        Guidance {
+            speed_mps: f64::NAN,
+            ..guidance
+        }
+        .validated()
+        .is_err()
+    );
+    assert!(
+        Guidance {
+            slow_radius_m: 0.0,
+            ..guidance
+        }
+        .validated()
+        .is_err()
+    );
+}
+
+#[test]
+fn a_window_radius_of_usize_max_is_clipped_to_the_frame() {
+    // Found by detector: `argmax + radius` overflowed.
+    let data = [0u8; 4];
+    let frame = Frame::new(&data, 1, 4, 1).unwrap();
+    let config = DetectorConfig {
+        window_radius: usize::MAX,
+        ..DetectorConfig::default()
+    };
+    assert!(!detect(&frame, &config).detected);
+}
