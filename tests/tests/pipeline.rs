@@ -42,7 +42,7 @@ fn counter(summary: &Value, process: &str, name: &str) -> u64 {
 }
 
 /// The demo as the README runs it: 20 s, every frame accounted for, converged, zero-copy,
-/// bounded shared memory, and nothing left behind.
+/// bounded shared memory, owner-only iceoryx2 files, and nothing left behind.
 #[test]
 fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind() {
     let _one = serial();
@@ -54,6 +54,22 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
         "{}",
         run.output.join("\n")
     );
+    // Every shared-memory segment, event socket and service file of the run is readable and
+    // writable by its owner only: another user on the vehicle can neither read the frames nor
+    // publish into the pipeline.
+    let live = run.leftovers();
+    assert!(live.len() >= 20, "the run's iceoryx2 files: {live:?}");
+    for path in &live {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::symlink_metadata(path).map_or(0o777, |m| m.permissions().mode());
+        assert_eq!(
+            mode & 0o077,
+            0,
+            "{} has mode {:o}",
+            path.display(),
+            mode & 0o777
+        );
+    }
     let (status, s) = run.finish(Duration::from_secs(60));
     assert!(status.success(), "{}", run.output.join("\n"));
 
@@ -202,8 +218,10 @@ fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
 
 /// Runs the demo for `duration_s`, SIGKILLs `first` after `wait_first` progress lines and
 /// `second` after `wait_second` more, and checks the run recovers: both restarted once, no other
-/// process restarted, >= 200 estimates after the last restart, final error < 0.5 m, every frame
-/// measured or counted as dropped, no process or iceoryx2 file left.
+/// process restarted, each restarted process's status says it is a restart, estimates answering
+/// new measurements resumed within 1 s of each restart, >= 200 estimates after the last
+/// restart, final error < 0.5 m, every frame measured or counted as dropped, no process or
+/// iceoryx2 file left.
 fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize)) {
     let _one = serial();
     let (config, prefix) = demo_config();
@@ -222,7 +240,22 @@ fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize
     assert!(status.success(), "{}", run.output.join("\n"));
     for name in ["camera", "detector", "estimator", "planner", "gateway"] {
         let expected = u64::from(name == first.0 || name == second.0);
-        assert_eq!(process_report(&s, name)["restarts"], expected, "{name}");
+        let report = process_report(&s, name);
+        assert_eq!(report["restarts"], expected, "{name}");
+        assert_eq!(
+            counter(&s, name, "restarted"),
+            expected,
+            "{name}: status of the restart"
+        );
+        if expected == 1 {
+            let resume = report["resume_s"].as_f64().unwrap_or(f64::NAN);
+            assert!(
+                resume <= 1.0,
+                "{name}: estimates resumed {resume} s after the restart"
+            );
+        } else {
+            assert!(report["resume_s"].is_null(), "{name}: {report}");
+        }
     }
     assert!(u(&s, "estimates_after_last_restart") >= 200, "{s}");
     assert!(f(&s, "final_position_error_m") < 0.5, "{s}");
@@ -428,6 +461,93 @@ fn sigint_stops_every_process_cleanly() {
     );
     assert_eq!(u(&s, "frames_dropped"), 0);
     assert!(run.leftovers().is_empty());
+}
+
+/// The number after `key` in a launcher progress line (`t=  5.0 s  frames    250 ...`).
+fn progress_number(line: &str, key: &str) -> u64 {
+    line.split_whitespace()
+        .skip_while(|w| *w != key)
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no `{key}` in progress line {line:?}"))
+}
+
+/// Stops `name` (SIGSTOP) for three progress lines and returns how far the launcher's `key`
+/// figure (camera frames, estimates seen) advanced meanwhile, per second.
+fn rate_while_stopped(run: &mut Pipeline, name: &str, key: &str) -> f64 {
+    let pid = run.pid(name).expect("started");
+    let before = run
+        .wait_for("t=", Duration::from_secs(5))
+        .expect("progress");
+    signal(pid, Signal::SIGSTOP);
+    let start = std::time::Instant::now();
+    let mut after = before.clone();
+    for _ in 0..3 {
+        after = run
+            .wait_for("t=", Duration::from_secs(5))
+            .expect("progress");
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    signal(pid, Signal::SIGCONT);
+    (progress_number(&after, key) - progress_number(&before, key)) as f64 / elapsed
+}
+
+/// A consumer that stops reading never blocks its producer: with the detector stopped the
+/// camera keeps publishing at its rate and the frames the detector never read are counted as
+/// dropped; with the planner stopped the estimator keeps publishing, and the planner, once
+/// continued, reads what its stream buffered and counts what it lost. No restarts (the stops
+/// are shorter than the watchdog's timeout), every frame accounted for.
+#[test]
+fn a_consumer_that_stops_reading_never_blocks_its_producer() {
+    let _one = serial();
+    let (config, prefix) = demo_config();
+    let mut run = Pipeline::start(&config, &prefix, 16.0);
+    assert!(
+        run.wait_for("all 5 processes ready", Duration::from_secs(30))
+            .is_some()
+    );
+    wait_seconds(&mut run, 2);
+    let frame_rate = rate_while_stopped(&mut run, "detector", "frames");
+    let estimate_rate = rate_while_stopped(&mut run, "planner", "estimates");
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}", run.output.join("\n"));
+    // The demo runs at 50 Hz; frames are read from 1 Hz statuses (±50 over the 3 s), and a
+    // blocked producer would show about 0.
+    assert!(
+        frame_rate > 30.0,
+        "camera published {frame_rate:.1} frames/s while the detector was stopped"
+    );
+    assert!(
+        estimate_rate > 30.0,
+        "estimator published {estimate_rate:.1} estimates/s while the planner was stopped"
+    );
+    for name in ["camera", "detector", "estimator", "planner", "gateway"] {
+        assert_eq!(process_report(&s, name)["restarts"], 0, "{name}");
+    }
+    // About 3 s of frames (150) never read by the stopped detector, minus its 5-frame buffer.
+    let dropped = counter(&s, "detector", "dropped");
+    assert!(dropped >= 100, "detector counted {dropped} dropped frames");
+    assert!(u(&s, "frames_dropped") >= dropped, "{s}");
+    assert_eq!(
+        u(&s, "measurements") + u(&s, "frames_dropped"),
+        u(&s, "frames"),
+        "{s}"
+    );
+    // The planner's 512-deep estimate stream holds 10 s at 50 Hz: 3 s stopped loses nothing,
+    // and whatever it had lost would be counted.
+    let (read, missed) = (
+        counter(&s, "planner", "estimates"),
+        counter(&s, "planner", "estimates_missed"),
+    );
+    let published = counter(&s, "estimator", "estimates");
+    assert_eq!(missed, 0, "{s}");
+    // The planner stops before the estimator at the end of the run, which may still coast a
+    // few estimates (one per 100 ms) after it.
+    assert!(
+        read <= published && read + 20 >= published,
+        "read {read} of {published}"
+    );
+    assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
 }
 
 /// SIGSTOP then SIGCONT interrupts a WaitSet's wait (so does a debugger attaching). That is not

@@ -29,7 +29,7 @@ pub use error::{Error, Result};
 pub use names::Names;
 pub use node::{create_node, remove_run_files};
 pub use service::{ServiceArgs, service_main};
-pub use status::StatusReporter;
+pub use status::{RESTART_ENV, StatusReporter};
 pub use topic::{FrameReceiver, FrameSender, Qos, Receiver, Sampler, Sender, frame_qos};
 
 /// The iceoryx2 service flavour every emtrack process uses (inter-process, single-threaded).

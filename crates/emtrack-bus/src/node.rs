@@ -7,6 +7,33 @@ use crate::Ipc;
 use crate::config::BusConfig;
 use crate::error::{Error, Result};
 
+/// Makes the run's iceoryx2 global management segment owner-only. iceoryx2 creates it
+/// readable and writable by everyone (0666: it holds the node counter of the whole domain, which
+/// processes of other users may share); an emtrack run's processes all run as one user, and a
+/// world-writable segment would let any local user corrupt the counter. Every process calls
+/// this after creating its node; it is idempotent, and a failure is logged, not fatal.
+fn restrict_global_segment(prefix: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with(prefix) && name.ends_with(".global_mgmt")) {
+            continue;
+        }
+        let path = entry.path();
+        let Ok(meta) = entry.metadata() else { continue };
+        if meta.permissions().mode() & 0o077 == 0 {
+            continue;
+        }
+        if let Err(e) = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)) {
+            tracing::warn!(path = %path.display(), "cannot make the segment owner-only: {e}");
+        }
+    }
+}
+
 /// Creates the node of process `name` on `bus`, after removing the resources of any node of
 /// this bus whose process died without cleaning up (a SIGKILLed predecessor, typically), so a
 /// restarted process can re-create its ports.
@@ -33,12 +60,14 @@ pub fn create_node(bus: &BusConfig, name: &str) -> Result<Node<Ipc>> {
         value: name.to_owned(),
         detail: format!("{e:?}"),
     })?;
-    NodeBuilder::new()
+    let node = NodeBuilder::new()
         .name(&node_name)
         .config(&config)
         .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
         .create::<Ipc>()
-        .map_err(|e| Error::iox(format!("creating node {name}"), e))
+        .map_err(|e| Error::iox(format!("creating node {name}"), e))?;
+    restrict_global_segment(&bus.iceoryx2_prefix);
+    Ok(node)
 }
 
 /// Removes every file of a run's prefix from `/dev/shm` and from iceoryx2's root directory

@@ -40,6 +40,9 @@ enum Command {
     Query(remote::QueryArgs),
     /// Measure speed: detector, estimators, the pipeline's latency and rate, remote latency.
     Bench(bench::BenchArgs),
+    /// Soak: a million frames at the highest sustained rate; every frame accounted for, no
+    /// process growing.
+    Soak(bench::soak::SoakArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,6 +61,7 @@ fn main() -> ExitCode {
         Command::Watch(args) => remote::watch(&args),
         Command::Query(args) => remote::query(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Soak(args) => bench::soak::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -52,26 +52,31 @@ impl Default for Guidance {
 }
 
 impl Guidance {
-    /// The guidance if its numbers can fly a vehicle: a finite speed > 0, a finite standoff
-    /// >= 0 and a finite slow-down radius > 0. A NaN here would turn every command into NaN.
+    /// The guidance if its numbers can fly a vehicle: 0 < speed ≤ 1000 m/s, 0 ≤ standoff ≤
+    /// 10 km, 0 < slow-down radius ≤ 10 km. A NaN here would turn every command into NaN, and a
+    /// speed of 1e200 m/s into an overflow.
     pub fn validated(self) -> Result<Self> {
         let checks = [
-            ("guidance.speed_mps", self.speed_mps, self.speed_mps > 0.0),
+            (
+                "guidance.speed_mps",
+                self.speed_mps,
+                self.speed_mps > 0.0 && self.speed_mps <= 1000.0,
+            ),
             (
                 "guidance.standoff_m",
                 self.standoff_m,
-                self.standoff_m >= 0.0,
+                (0.0..=1e4).contains(&self.standoff_m),
             ),
             (
                 "guidance.slow_radius_m",
                 self.slow_radius_m,
-                self.slow_radius_m > 0.0,
+                self.slow_radius_m > 0.0 && self.slow_radius_m <= 1e4,
             ),
         ];
         for (key, value, ok) in checks {
             anyhow::ensure!(
-                value.is_finite() && ok,
-                "`{key}` must be finite and positive, got {value}"
+                ok,
+                "`{key}` out of range (speed (0, 1000] m/s, standoff [0, 10 km], radius (0, 10 km]): got {value}"
             );
         }
         Ok(self)
@@ -297,9 +302,14 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
     let poses: Sampler<SensorPose> = Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
     let out: Sender<VelocityCommand> =
         Sender::open(&node, &names.cmd_vel(&config.vehicle)?, Qos::LATEST)?;
-    let (mut n_est, mut n_valid) = (0u64, 0u64);
+    let (mut n_est, mut n_valid, mut n_missed) = (0u64, 0u64, 0u64);
+    let mut last_seq: Option<u64> = None;
     let mut sensor = None;
-    status.ready(&[("estimates", 0), ("commands_valid", 0)])?;
+    status.ready(&[
+        ("estimates", 0),
+        ("commands_valid", 0),
+        ("estimates_missed", 0),
+    ])?;
     let mut failure = None;
     event_loop::run(
         &[Input {
@@ -313,6 +323,14 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
                     let _ = poses.drain(|p| sensor = Some(p.position));
                     let _ = estimates.drain(|e| {
                         n_est += 1;
+                        // A planner that fell more than the stream's buffer behind (stopped,
+                        // starved) loses the oldest estimates: counted from the seq gaps.
+                        if let Some(s) = last_seq
+                            && e.seq > s
+                        {
+                            n_missed = n_missed.saturating_add(e.seq - s - 1);
+                        }
+                        last_seq = Some(e.seq);
                         let cmd = config.guidance.command(e, sensor);
                         n_valid += u64::from(cmd.valid);
                         if let Err(err) = out.send(cmd) {
@@ -323,7 +341,11 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
                 _ => {
                     let _ = status.report(
                         emtrack_msgs::process_state::READY,
-                        &[("estimates", n_est), ("commands_valid", n_valid)],
+                        &[
+                            ("estimates", n_est),
+                            ("commands_valid", n_valid),
+                            ("estimates_missed", n_missed),
+                        ],
                     );
                 }
             }
@@ -334,7 +356,11 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
             }
         },
     )?;
-    status.stopped(&[("estimates", n_est), ("commands_valid", n_valid)])?;
+    status.stopped(&[
+        ("estimates", n_est),
+        ("commands_valid", n_valid),
+        ("estimates_missed", n_missed),
+    ])?;
     failure.map_or(Ok(()), |e| Err(e.into()))
 }
 

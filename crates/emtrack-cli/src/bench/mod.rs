@@ -16,6 +16,7 @@
 mod hop;
 mod micro;
 mod pipeline;
+pub mod soak;
 
 use std::path::PathBuf;
 use std::process::Command;

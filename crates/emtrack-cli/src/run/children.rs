@@ -36,6 +36,11 @@ pub struct Supervised {
     pub hangs: u32,
     /// The watchdog killed the current incarnation; it is not yet reaped.
     hang_killed: bool,
+    /// CLOCK_MONOTONIC when the current incarnation was restarted, until the first estimate
+    /// answering a measurement is published after it.
+    pub awaiting_resume_since_ns: Option<u64>,
+    /// Longest restart → first measurement-answering estimate, s, over this process's restarts.
+    pub resume_s: Option<f64>,
 }
 
 /// What the summary says of a process.
@@ -46,6 +51,9 @@ pub struct ProcessReport {
     pub restarts: u32,
     /// Incarnations the watchdog killed because they stopped reporting.
     pub hangs: u32,
+    /// Longest time from a restart of this process to the first estimate answering a new
+    /// measurement, s (`null` if never restarted, or estimates never resumed).
+    pub resume_s: Option<f64>,
     pub exit: String,
     pub cpu_percent: f64,
 }
@@ -93,6 +101,8 @@ impl Supervised {
             last_heard: None,
             hangs: 0,
             hang_killed: false,
+            awaiting_resume_since_ns: None,
+            resume_s: None,
         }
     }
 
@@ -112,6 +122,7 @@ impl Supervised {
             .current_dir(dir)
             .env("EMTRACK_EPOCH_NS", epoch_ns.to_string())
             .env("EMTRACK_RUN_CONFIG", run_config)
+            .env(emtrack_bus::RESTART_ENV, self.restarts.to_string())
             .process_group(0)
             .spawn()
             .with_context(|| {
@@ -129,6 +140,9 @@ impl Supervised {
         self.ready = self.spec.ready == Readiness::Started;
         self.last_heard = Some(Instant::now());
         self.hang_killed = false;
+        if self.restarts > 0 {
+            self.awaiting_resume_since_ns = Some(emtrack_bus::monotonic_ns());
+        }
         Ok(pid)
     }
 
@@ -241,6 +255,7 @@ impl Supervised {
             pid: self.pid,
             restarts: self.restarts,
             hangs: self.hangs,
+            resume_s: self.resume_s,
             exit,
             cpu_percent: if self.wall_past_s > 0.0 {
                 100.0 * self.cpu_past_s / self.wall_past_s

@@ -153,9 +153,31 @@ impl Launcher {
             });
         }
         let board = &mut self.board;
+        let children = &mut self.children;
         let _ = ports.truth.drain(|t| board.truth(t));
         let _ = ports.measurements.drain(|m| board.measurement(m));
-        let _ = ports.estimates.drain(|e| board.estimate(e));
+        let _ = ports.estimates.drain(|e| {
+            board.estimate(e);
+            // Tracking resumed after a restart: the first estimate answering a measurement
+            // published after the restarted process was started.
+            if e.measurement_seq == u64::MAX {
+                return;
+            }
+            for c in children.iter_mut() {
+                if let Some(since) = c.awaiting_resume_since_ns
+                    && e.publish_ns >= since
+                {
+                    let s = (e.publish_ns - since) as f64 / 1e9;
+                    c.resume_s = Some(c.resume_s.map_or(s, |r| r.max(s)));
+                    c.awaiting_resume_since_ns = None;
+                    println!(
+                        "{}: estimates resumed {:.0} ms after the restart",
+                        c.spec.name,
+                        s * 1e3
+                    );
+                }
+            }
+        });
     }
 
     /// Folds the last status of an exited incarnation into the totals.

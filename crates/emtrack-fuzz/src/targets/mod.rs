@@ -224,7 +224,7 @@ pub(crate) fn check_velocity(
             v.iter().all(|c| c.is_finite()),
             "valid command with velocity {v:?}"
         );
-        let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let norm = v[0].hypot(v[1]).hypot(v[2]);
         prop_assert!(norm <= speed * (1.0 + 1e-9), "speed {norm} above {speed}");
         prop_assert!(!cmd.time_to_go_s.is_nan(), "time to go NaN");
     }

@@ -1,0 +1,128 @@
+//! `emtrack soak`: the pipeline at its highest sustained rate for a million frames, to show that
+//! every frame is accounted for and that no process grows.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, bail};
+use clap::Args;
+use serde_json::json;
+
+use super::pipeline::{self, Derived, Plan};
+use super::{PIPELINE, REMOTE, machine, print_run, remote_watch};
+
+/// Largest private-memory growth allowed per process after warm-up, kB.
+const MAX_GROWTH_KB: i64 = 1024;
+
+/// Arguments of `emtrack soak`.
+#[derive(Debug, Args)]
+pub struct SoakArgs {
+    /// Frames to run (warm-up included).
+    #[arg(long, default_value_t = 1_000_000)]
+    frames: u64,
+    /// Camera rate, Hz: the highest sustained rate `emtrack bench` measured on this machine.
+    #[arg(long, default_value_t = 4000.0)]
+    rate: f64,
+    /// Warm-up before the memory baseline is taken, s.
+    #[arg(long, default_value_t = 10.0)]
+    warmup: f64,
+    /// Also run the gateway with a remote Zenoh subscriber (`emtrack watch`) for the whole
+    /// window, so the gateway's memory is soaked with a client attached.
+    #[arg(long)]
+    remote: bool,
+    /// Write the figures as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// The run config the soak is derived from.
+    #[arg(long, default_value = "config/demo.toml")]
+    config: PathBuf,
+}
+
+/// Runs the soak; fails (non-zero exit) if a frame is unaccounted for or a process grew more
+/// than [`MAX_GROWTH_KB`] after warm-up.
+pub fn run(args: &SoakArgs) -> Result<()> {
+    if !(args.rate.is_finite() && args.rate > 0.0 && args.warmup >= 0.0) || args.frames == 0 {
+        bail!("--rate must be > 0, --warmup >= 0 and --frames > 0");
+    }
+    let total_s = args.frames as f64 / args.rate;
+    if total_s <= args.warmup + 1.0 {
+        bail!(
+            "{} frames at {} Hz do not outlast a {} s warm-up",
+            args.frames,
+            args.rate,
+            args.warmup
+        );
+    }
+    let warmup = Duration::from_secs_f64(args.warmup);
+    // One second more than the frames need: the camera starts before the window is timed.
+    let window = Duration::from_secs_f64(total_s - args.warmup + 1.0);
+    let plan = Plan {
+        base: &args.config,
+        processes: if args.remote { REMOTE } else { PIPELINE },
+        frame_rate_hz: args.rate,
+        warmup,
+        window,
+    };
+    println!(
+        "soak: {} frames at {} Hz ({:.0} s), memory baseline after {} s{}",
+        args.frames,
+        args.rate,
+        total_s,
+        args.warmup,
+        if args.remote {
+            ", gateway with a remote subscriber"
+        } else {
+            ""
+        }
+    );
+    let started = Instant::now();
+    let watch = |derived: &Derived| remote_watch(derived, window);
+    let id = format!("soak{}", std::process::id());
+    let (figures, remote) =
+        pipeline::measure(&plan, &id, if args.remote { Some(&watch) } else { None })?;
+    print_run("soak", &figures);
+    let frames = figures.summary["frames"].as_u64().unwrap_or(0);
+    let grown: Vec<String> = figures
+        .processes
+        .iter()
+        .filter(|(_, p)| p.private_growth_kb > MAX_GROWTH_KB)
+        .map(|(name, p)| format!("{name} +{} kB", p.private_growth_kb))
+        .collect();
+    let accounted = figures.accounted();
+    println!(
+        "soak: {frames} frames, every frame accounted for: {}; private growth after warm-up ≤ {MAX_GROWTH_KB} kB per process: {}; {:.0} s",
+        if accounted { "yes" } else { "NO" },
+        if grown.is_empty() {
+            "yes".to_owned()
+        } else {
+            format!("NO ({})", grown.join(", "))
+        },
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(path) = &args.json {
+        let report = json!({
+            "machine": machine(),
+            "frames_requested": args.frames,
+            "rate_hz": args.rate,
+            "warmup_s": args.warmup,
+            "accounted": accounted,
+            "max_growth_kb": MAX_GROWTH_KB,
+            "run": figures.report(),
+            "remote": remote,
+        });
+        std::fs::write(path, format!("{report:#}\n"))?;
+    }
+    if !accounted {
+        bail!("frames unaccounted for: {}", figures.summary);
+    }
+    if frames < args.frames {
+        bail!(
+            "the camera published {frames} frames, fewer than the {} asked for",
+            args.frames
+        );
+    }
+    if !grown.is_empty() {
+        bail!("memory grew after warm-up: {}", grown.join(", "));
+    }
+    Ok(())
+}
