@@ -79,6 +79,20 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
             "{r}"
         );
     }
+    // The command flood: both links were flooded, the gateway counted every refusal, and no
+    // more commands reached the estimator than its rate limit lets through (5 a second, with a
+    // burst of 5), while estimates kept their rate.
+    let flood = &report["flood"];
+    assert!(number(flood, "pushed.unauthenticated.sent") > 100.0, "{flood}");
+    assert!(number(flood, "pushed.authenticated.sent") > 100.0, "{flood}");
+    assert!(number(flood, "commands_unauthenticated") > 100.0, "{flood}");
+    assert!(number(flood, "commands_rate_limited") > 100.0, "{flood}");
+    let applied = number(flood, "commands_applied");
+    assert!(
+        applied >= 1.0 && applied <= 5.0 * number(flood, "run_s") + 5.0,
+        "{flood}"
+    );
+    assert!(number(flood, "estimates_per_s_with") > 45.0, "{flood}");
     let prefix = format!("emtrack_bench_{pid}_");
     let left: Vec<_> = std::fs::read_dir(Path::new("/dev/shm"))
         .expect("/dev/shm")

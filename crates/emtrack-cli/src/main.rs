@@ -43,6 +43,10 @@ enum Command {
     /// Soak: a million frames at the highest sustained rate; every frame accounted for, no
     /// process growing.
     Soak(bench::soak::SoakArgs),
+    /// Flood a vehicle's command key over its public and command links (a measuring tool:
+    /// `emtrack bench` runs it against its own gateway).
+    #[command(hide = true)]
+    Flood(bench::flood::FloodArgs),
 }
 
 fn main() -> ExitCode {
@@ -62,6 +66,7 @@ fn main() -> ExitCode {
         Command::Query(args) => remote::query(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Soak(args) => bench::soak::run(&args),
+        Command::Flood(args) => bench::flood::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -225,6 +225,53 @@ fn reply_json<T: serde::Serialize>(query: &Query, key: &str, value: &T) {
     }
 }
 
+/// Refusals answered (and logged) per second on each link; the rest of a flood is counted and
+/// dropped unanswered, so a flooding peer costs the gateway a counter increment per query
+/// instead of a reply and a log line.
+const REFUSALS_REPLIED_PER_SECOND: u32 = 20;
+
+/// At most `per_second` answers in each one-second window; logs how many went unanswered.
+struct ReplyBudget {
+    per_second: u32,
+    window: Instant,
+    used: u32,
+    dropped: u64,
+}
+
+impl ReplyBudget {
+    fn new(per_second: u32) -> Self {
+        Self {
+            per_second,
+            window: Instant::now(),
+            used: 0,
+            dropped: 0,
+        }
+    }
+
+    /// Whether a refusal at `now` may be answered.
+    fn take(&mut self, now: Instant) -> bool {
+        if now.duration_since(self.window) >= Duration::from_secs(1) {
+            if self.dropped > 0 {
+                tracing::warn!(
+                    unanswered = self.dropped,
+                    "command flood: refusals beyond {} a second dropped unanswered",
+                    self.per_second
+                );
+            }
+            self.window = now;
+            self.used = 0;
+            self.dropped = 0;
+        }
+        if self.used < self.per_second {
+            self.used += 1;
+            true
+        } else {
+            self.dropped += 1;
+            false
+        }
+    }
+}
+
 /// Runs the gateway until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: GatewayConfig = load_config(config_path)?;
@@ -342,6 +389,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .as_ref()
         .map_or("(commands disabled)".to_owned(), |c| c.endpoint.clone());
     let refused_counter = refused_public.clone();
+    let refusals = Mutex::new(ReplyBudget::new(REFUSALS_REPLIED_PER_SECOND));
     let _q_refuse = public
         .declare_queryable(keys.command(&config.target))
         .callback(move |q: Query| {
@@ -350,12 +398,17 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                 return;
             }
             refused_counter.fetch_add(1, Ordering::Relaxed);
-            tracing::warn!(key = %q.key_expr(), "command refused: unauthenticated link");
-            let _ = q
-                .reply_err(format!(
-                    "commands need an authenticated link: connect with credentials to {command_endpoint}"
-                ))
-                .wait();
+            // A flood is counted in full but answered (and logged) only up to the budget:
+            // beyond it the query is dropped unanswered, which costs Zenoh a final reply only.
+            let answer = refusals.lock().is_ok_and(|mut b| b.take(Instant::now()));
+            if answer {
+                tracing::warn!(key = %q.key_expr(), "command refused: unauthenticated link");
+                let _ = q
+                    .reply_err(format!(
+                        "commands need an authenticated link: connect with credentials to {command_endpoint}"
+                    ))
+                    .wait();
+            }
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("command refusal queryable: {e}"))?;
@@ -384,6 +437,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .map_or((Duration::from_millis(500), 5.0), |c| {
             (Duration::from_millis(c.timeout_ms), c.max_per_second)
         });
+    let mut limited_replies = ReplyBudget::new(REFUSALS_REPLIED_PER_SECOND);
     let mut limiter = RateLimit {
         tokens: rate.max(1.0),
         per_second: rate,
@@ -534,7 +588,10 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                         while let Ok(Some(query)) = queries.try_recv() {
                             if !limiter.allow() {
                                 counters.commands_rate_limited += 1;
-                                let _ = query.reply_err("rate limited: too many commands").wait();
+                                if limited_replies.take(Instant::now()) {
+                                    let _ =
+                                        query.reply_err("rate limited: too many commands").wait();
+                                }
                                 continue;
                             }
                             let payload = query

@@ -13,6 +13,7 @@
 //!
 //! Medians and percentiles only: this machine is shared and has 2 cores.
 
+pub mod flood;
 mod hop;
 mod micro;
 mod pipeline;
@@ -178,6 +179,47 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         verdict(remote_p99 <= target::REMOTE_P99_US)
     );
 
+    // The same run with a peer flooding the command key over both links.
+    let flooder = |derived: &Derived| flood::flood(derived, &args.config, d.remote);
+    let (flooded, pushed) = pipeline::measure(
+        &plan(REMOTE, 50.0, d.warmup, d.remote),
+        &format!("{id}_c"),
+        Some(&flooder),
+    )?;
+    let pushed = pushed.ok_or_else(|| anyhow!("no flood figure"))?;
+    let count = |r: &RunFigures, process: &str, name: &str| {
+        r.summary["counters"][process][name].as_u64().unwrap_or(0)
+    };
+    let applied = count(&flooded, "estimator", "commands");
+    let cpu = |r: &RunFigures, p: &str| r.processes.get(p).map_or(f64::NAN, |f| f.cpu_percent);
+    println!(
+        "command flood: {:.0} queries/s unauthenticated + {:.0}/s authenticated for {:.0} s → refused unauthenticated {}, rate-limited {}, applied by the estimator {} ({:.1}/s)",
+        pushed["unauthenticated"]["sent_per_s"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
+        pushed["authenticated"]["sent_per_s"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
+        pushed["seconds"].as_f64().unwrap_or(f64::NAN),
+        count(&flooded, "gateway", "commands_unauthenticated"),
+        count(&flooded, "gateway", "commands_rate_limited"),
+        applied,
+        applied as f64 / flooded.summary["duration_s"].as_f64().unwrap_or(f64::NAN),
+    );
+    println!(
+        "  estimator under the flood: frame → estimate p50 {:.0} → {:.0} µs, p99 {:.0} → {:.0} µs, {:.1} → {:.1} estimates/s, estimator cpu {:.2} → {:.2} %, gateway cpu {:.2} → {:.2} %",
+        with_gateway.latency_us.p50,
+        flooded.latency_us.p50,
+        with_gateway.latency_us.p99,
+        flooded.latency_us.p99,
+        with_gateway.estimates_per_s,
+        flooded.estimates_per_s,
+        cpu(&with_gateway, "estimator"),
+        cpu(&flooded, "estimator"),
+        cpu(&with_gateway, "gateway"),
+        cpu(&flooded, "gateway"),
+    );
+
     let mut max_fps = 0.0;
     let mut rates = Vec::new();
     for (k, rate) in d.rates.iter().enumerate() {
@@ -239,6 +281,19 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "rate_hz": remote["rate_hz"],
             "local_latency_us_with_gateway": with_gateway.latency_us,
             "processes": with_gateway.processes,
+        },
+        "flood": {
+            "pushed": pushed,
+            "commands_unauthenticated": count(&flooded, "gateway", "commands_unauthenticated"),
+            "commands_rate_limited": count(&flooded, "gateway", "commands_rate_limited"),
+            "commands_applied": applied,
+            "run_s": flooded.summary["duration_s"],
+            "latency_us_without": with_gateway.latency_us,
+            "latency_us_with": flooded.latency_us,
+            "estimates_per_s_without": with_gateway.estimates_per_s,
+            "estimates_per_s_with": flooded.estimates_per_s,
+            "processes_without": with_gateway.processes,
+            "processes_with": flooded.processes,
         },
         "targets": {
             "detector_ratio_to_floor": {"target": target::DETECTOR_RATIO, "measured": det.ratio_to_floor, "met": det.ratio_to_floor <= target::DETECTOR_RATIO},

@@ -160,6 +160,8 @@ pub struct Derived {
     pub target: String,
     /// `(vehicle, endpoint)` of the gateway, if kept.
     pub gateway: Option<(String, String)>,
+    /// The gateway's authenticated command endpoint, if kept.
+    pub command_endpoint: Option<String>,
 }
 
 /// Derives the bench's run config from `plan.base`.
@@ -222,6 +224,7 @@ pub fn derive(plan: &Plan<'_>, id: &str) -> Result<Derived> {
             ),
         ]);
     let mut gateway = None;
+    let mut command_endpoint = None;
     if plan.processes.contains(&"gateway") {
         let (public, command) = (free_port()?, free_port()?);
         let g = process_table(&mut config, "gateway")?;
@@ -256,12 +259,14 @@ pub fn derive(plan: &Plan<'_>, id: &str) -> Result<Derived> {
             .ok_or_else(|| anyhow!("the gateway has no [process.config.command.zenoh]"))?
             .insert("set".into(), listen(command));
         gateway = Some((vehicle, format!("tcp/127.0.0.1:{public}")));
+        command_endpoint = Some(format!("tcp/127.0.0.1:{command}"));
     }
     Ok(Derived {
         text: toml::to_string(&config)?,
         bus,
         target,
         gateway,
+        command_endpoint,
     })
 }
 

@@ -113,7 +113,17 @@ impl Supervised {
     /// Starts the process in its own process group (a terminal's Ctrl-C reaches only the
     /// launcher, which stops the children in order), in the run config's directory.
     pub fn spawn(&mut self, dir: &Path, run_config: &Path, epoch_ns: u64) -> Result<u32> {
-        let child = Command::new(&self.executable)
+        // `nice -n N exe` execs exe: the pid the launcher supervises is the process's own.
+        let mut command = if self.spec.nice > 0 {
+            let mut c = Command::new("nice");
+            c.arg("-n")
+                .arg(self.spec.nice.to_string())
+                .arg(&self.executable);
+            c
+        } else {
+            Command::new(&self.executable)
+        };
+        let child = command
             .args(&self.spec.args)
             .arg("--config")
             .arg(&self.config_file)

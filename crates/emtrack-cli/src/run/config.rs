@@ -94,6 +94,11 @@ pub struct ProcessSpec {
     /// Restart the process when it exits unexpectedly.
     #[serde(default = "yes")]
     pub restart: bool,
+    /// Scheduling niceness, 0 (default) to 19: a process that serves the outside (the gateway)
+    /// runs nicer than the hot path, so a flood of remote queries it has to refuse takes CPU
+    /// from nothing but itself when the cores are contended. Applied with `nice(1)`.
+    #[serde(default)]
+    pub nice: u8,
     /// The process's own configuration; the launcher adds the `[bus]` table and hands it over
     /// as a file.
     #[serde(default)]
@@ -165,6 +170,14 @@ impl RunConfig {
                     "{}: process name `{}` must be ASCII letters, digits, - or _",
                     path.display(),
                     p.name
+                );
+            }
+            if p.nice > 19 {
+                bail!(
+                    "{}: process `{}`: `nice` must be 0 to 19, got {}",
+                    path.display(),
+                    p.name,
+                    p.nice
                 );
             }
             if !seen.insert(p.name.clone()) {
