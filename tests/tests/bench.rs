@@ -83,8 +83,14 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
     // more commands reached the estimator than its rate limit lets through (5 a second, with a
     // burst of 5), while estimates kept their rate.
     let flood = &report["flood"];
-    assert!(number(flood, "pushed.unauthenticated.sent") > 100.0, "{flood}");
-    assert!(number(flood, "pushed.authenticated.sent") > 100.0, "{flood}");
+    assert!(
+        number(flood, "pushed.unauthenticated.sent") > 100.0,
+        "{flood}"
+    );
+    assert!(
+        number(flood, "pushed.authenticated.sent") > 100.0,
+        "{flood}"
+    );
     assert!(number(flood, "commands_unauthenticated") > 100.0, "{flood}");
     assert!(number(flood, "commands_rate_limited") > 100.0, "{flood}");
     let applied = number(flood, "commands_applied");
@@ -101,4 +107,42 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
         .map(|e| e.file_name())
         .collect();
     assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
+
+/// `emtrack soak`, shortened (20 000 frames at 2 kHz): it runs the real pipeline, accounts for
+/// every frame and checks memory growth, and writes its figures. The 10^6-frame soak is a
+/// separate command (RELIABILITY.md).
+#[test]
+fn a_short_soak_accounts_for_every_frame_and_reports_memory() {
+    let dir = TempDir::new("soak");
+    let json = dir.path().join("soak.json");
+    let out = Command::new(binary("emtrack"))
+        .args([
+            "soak", "--frames", "20000", "--rate", "2000", "--warmup", "2", "--json",
+        ])
+        .arg(&json)
+        .arg("--config")
+        .arg(config_dir().join("demo.toml"))
+        .output()
+        .expect("emtrack soak runs");
+    assert!(
+        out.status.success(),
+        "emtrack soak failed: {}\n{}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("soak JSON")).expect("JSON");
+    assert_eq!(report["accounted"], true, "{report}");
+    let run = &report["run"];
+    assert!(number(run, "frames") >= 20000.0, "{run}");
+    assert_eq!(
+        number(run, "frames"),
+        number(run, "measurements") + number(run, "frames_dropped")
+    );
+    for name in ["camera", "detector", "estimator"] {
+        let growth = number(run, &format!("processes.{name}.private_growth_kb"));
+        assert!(growth <= 1024.0, "{name} grew {growth} kB");
+    }
 }

@@ -57,6 +57,14 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
     // Every shared-memory segment, event socket and service file of the run is readable and
     // writable by its owner only: another user on the vehicle can neither read the frames nor
     // publish into the pipeline.
+    // The gateway, which serves the outside, runs nicer than the hot path (`nice = 10`).
+    let nice = |pid: u32| {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("stat");
+        let fields: Vec<&str> = stat[stat.rfind(')').expect(")") + 2..].split(' ').collect();
+        fields[16].parse::<i32>().expect("niceness")
+    };
+    assert_eq!(nice(run.pid("gateway").expect("gateway")), 10);
+    assert_eq!(nice(run.pid("estimator").expect("estimator")), 0);
     let live = run.leftovers();
     assert!(live.len() >= 20, "the run's iceoryx2 files: {live:?}");
     for path in &live {

@@ -417,3 +417,164 @@ fn a_remote_planner_follows_the_vehicle_over_zenoh() {
     assert!(valid >= 10, "{valid} valid commands");
     demo.finish();
 }
+
+/// A CA and a certificate for `localhost` signed by it, made with `openssl` in `dir`.
+fn tls_certificates(dir: &std::path::Path) {
+    let openssl = |args: &[&str]| {
+        let out = Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .expect("openssl runs");
+        assert!(
+            out.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let ec = [
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+    ];
+    openssl(
+        &[
+            &["req", "-x509"][..],
+            &ec,
+            &[
+                "-keyout",
+                "ca.key",
+                "-out",
+                "ca.crt",
+                "-days",
+                "2",
+                "-subj",
+                "/CN=emtrack test CA",
+            ],
+        ]
+        .concat(),
+    );
+    openssl(
+        &[
+            &["req"][..],
+            &ec,
+            &[
+                "-keyout",
+                "vehicle.key",
+                "-out",
+                "vehicle.csr",
+                "-subj",
+                "/CN=localhost",
+            ],
+        ]
+        .concat(),
+    );
+    std::fs::write(
+        dir.join("san.cnf"),
+        "subjectAltName=DNS:localhost,IP:127.0.0.1\n",
+    )
+    .expect("san.cnf");
+    openssl(&[
+        "x509",
+        "-req",
+        "-in",
+        "vehicle.csr",
+        "-CA",
+        "ca.crt",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-out",
+        "vehicle.crt",
+        "-days",
+        "2",
+        "-extfile",
+        "san.cnf",
+    ]);
+}
+
+/// The public session over TLS, from the shipped `config/zenoh/remote-tls.json5` with the test's
+/// certificates: a client that trusts the CA receives the estimates; a plain TCP client gets
+/// nothing from the TLS port.
+#[test]
+fn estimates_reach_a_client_over_tls_and_plain_tcp_is_refused() {
+    let dir = emtrack_tests::TempDir::new("tls");
+    tls_certificates(dir.path());
+    let port = emtrack_tests::free_port();
+    let path = |f: &str| dir.path().join(f).display().to_string();
+    let (key, cert, ca) = (path("vehicle.key"), path("vehicle.crt"), path("ca.crt"));
+    let mut demo = Demo::start_with(14.0, |config, _, _| {
+        let gateway = process(config, "gateway")["config"]
+            .as_table_mut()
+            .expect("config");
+        let mut set = toml::Table::new();
+        for (k, v) in [
+            ("listen/endpoints", format!("[\"tls/localhost:{port}\"]")),
+            (
+                "transport/link/tls/listen_private_key",
+                format!("\"{key}\""),
+            ),
+            (
+                "transport/link/tls/listen_certificate",
+                format!("\"{cert}\""),
+            ),
+            (
+                "transport/link/tls/root_ca_certificate",
+                format!("\"{ca}\""),
+            ),
+        ] {
+            set.insert(k.into(), v.into());
+        }
+        let zenoh = gateway["zenoh"].as_table_mut().expect("[zenoh]");
+        zenoh.insert("config".into(), "zenoh/remote-tls.json5".into());
+        zenoh.insert("set".into(), set.into());
+    });
+    let client = dir.path().join("client-tls.json5");
+    std::fs::write(
+        &client,
+        format!(
+            r#"{{ mode: "client", connect: {{ endpoints: ["tls/localhost:{port}"] }},
+               scouting: {{ multicast: {{ enabled: false }} }},
+               transport: {{ link: {{ tls: {{ root_ca_certificate: "{ca}", verify_name_on_connect: true }} }} }} }}"#
+        ),
+    )
+    .expect("client config");
+    let client = client.display().to_string();
+    let out = emtrack(&[
+        "watch",
+        "--config",
+        &client,
+        "--count",
+        "20",
+        "--seconds",
+        "8",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let estimates = lines(&out)
+        .iter()
+        .filter(|l| l["key"].as_str().is_some_and(|k| k.ends_with("/estimate")))
+        .count();
+    assert_eq!(estimates, 20, "estimates over TLS");
+    // The same port without TLS: no session, no estimate.
+    let plain = format!("tcp/127.0.0.1:{port}");
+    let out = emtrack(&[
+        "watch",
+        "--connect",
+        &plain,
+        "--count",
+        "1",
+        "--seconds",
+        "3",
+        "--json",
+    ]);
+    let read = lines(&out).iter().filter(|l| l["key"].is_string()).count();
+    assert_eq!(read, 0, "plain TCP read estimates from the TLS port");
+    demo.finish();
+}

@@ -47,7 +47,8 @@ pub struct ProcessFigures {
     /// Of which shared memory (its share of the run's `/dev/shm`), kB.
     pub rss_shmem_kb: u64,
     /// Growth of the private resident set (heap, stacks, file pages: `VmRSS − RssShmem`) from
-    /// the window's start to its end, kB: the leak figure.
+    /// the baseline (the window's start; with a remote client, once it has been receiving for
+    /// a quarter of the window, at most 10 s) to the window's end, kB: the leak figure.
     pub private_growth_kb: i64,
     /// Growth of the shared-memory pages mapped, kB: first touches of the preallocated iceoryx2
     /// segments as publishers cycle through their sample slots, bounded by the segment sizes.
@@ -430,6 +431,16 @@ pub fn measure(
     let mut frame_span: Option<(u64, u64)> = None;
     let warm_end = Instant::now() + plan.warmup;
     let window_end = warm_end + plan.window;
+    // With a remote client, the memory and CPU baseline waits until it has been connected and
+    // receiving for a while: a Zenoh session grows its buffers once when a client connects,
+    // which is warm-up, not a leak.
+    let baseline_at = warm_end
+        + if during.is_some() {
+            (plan.window / 4).min(Duration::from_secs(10))
+        } else {
+            Duration::ZERO
+        };
+    let mut baseline_instant = None;
     let mut at_start: BTreeMap<String, (f64, i64, i64)> = BTreeMap::new();
     let mut at_end: BTreeMap<String, (f64, u64, u64)> = BTreeMap::new();
     let pids = launch.pids().clone();
@@ -448,13 +459,16 @@ pub fn measure(
                 let now = Instant::now();
                 if !started && now >= warm_end {
                     started = true;
+                    if let Some(f) = during {
+                        remote = Some(scope.spawn(move || f(derived)));
+                    }
+                }
+                if baseline_instant.is_none() && now >= baseline_at {
+                    baseline_instant = Some(now);
                     for (name, pid) in &pids {
                         let cpu = cpu_seconds(*pid).unwrap_or(f64::NAN);
                         let (rss, shm) = rss_kb(*pid).unwrap_or((0, 0));
                         at_start.insert(name.clone(), (cpu, rss as i64, shm as i64));
-                    }
-                    if let Some(f) = during {
-                        remote = Some(scope.spawn(move || f(derived)));
                     }
                 }
                 if let Wake::Input(_) = wake {
@@ -511,6 +525,9 @@ pub fn measure(
     drop(node);
     let summary = launch.stop()?;
     let window_s = plan.window.as_secs_f64();
+    // CPU and memory are measured from the baseline to the window's end.
+    let baseline_s =
+        baseline_instant.map_or(window_s, |b| (window_end - b).as_secs_f64().max(1e-3));
     let processes = at_end
         .iter()
         .map(|(name, (cpu1, rss1, shm))| {
@@ -519,7 +536,7 @@ pub fn measure(
             (
                 name.clone(),
                 ProcessFigures {
-                    cpu_percent: 100.0 * (cpu1 - cpu0) / window_s,
+                    cpu_percent: 100.0 * (cpu1 - cpu0) / baseline_s,
                     rss_kb: rss1 as u64,
                     rss_shmem_kb: shm1 as u64,
                     private_growth_kb: (rss1 - shm1) - (rss0 - shm0),
