@@ -501,7 +501,7 @@ mod tests {
         });
         hostile[4..12].copy_from_slice(&(1u64 << 62).to_le_bytes());
         let error = from_bincode::<RemoteStatus>(&hostile).expect_err("a 2^62-byte string");
-        assert!(error.contains("limit"), "{error}");
+        assert!(error.to_lowercase().contains("limit"), "{error}");
     }
 
     #[test]
