@@ -7,7 +7,7 @@ use emtrack_msgs::remote::{MAX_COMMAND_BYTES, RemoteCommand};
 use proptest::prelude::*;
 use proptest::test_runner::TestRunner;
 
-use super::{Event, check_estimate, scenario_events};
+use super::{check_estimate, feed, scenario_events};
 use crate::describe;
 use crate::mutate::{Bytes, hostile_bytes};
 
@@ -49,17 +49,8 @@ pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
                 let ack = fusion.command(&command.to_tracker_command(7));
                 prop_assert_eq!(ack.id, 7);
             }
-            match event {
-                Event::Pose(p) => fusion.pose(p),
-                Event::Measurement(m) => check_estimate(&fusion.measurement(m, m.stamp_ns))?,
-                Event::Coast(t) => {
-                    if let Some(e) = fusion.coast(*t) {
-                        check_estimate(&e)?;
-                    }
-                }
-                Event::Command(c) => {
-                    fusion.command(c);
-                }
+            if let Some(e) = feed(&mut fusion, event) {
+                check_estimate(&e)?;
             }
         }
         Ok(())

@@ -13,7 +13,7 @@ use emtrack_planner::PlannerConfig;
 use proptest::prelude::*;
 use proptest::test_runner::{TestCaseError, TestRunner};
 
-use super::{Event, camera_model, scenario_events};
+use super::{camera_model, feed, scenario_events};
 use crate::describe;
 use crate::mutate::{Edit, TOKENS, apply, apply_toml, toml_changes};
 
@@ -89,22 +89,9 @@ fn exercise(process: &str, text: &str) -> Result<(), TestCaseError> {
                 return Ok(());
             };
             for event in scenario_events(12) {
-                let e = match event {
-                    Event::Pose(p) => {
-                        fusion.pose(&p);
-                        continue;
-                    }
-                    Event::Measurement(m) => fusion.measurement(&m, m.stamp_ns),
-                    Event::Coast(now) => match fusion.coast(now) {
-                        Some(e) => e,
-                        None => continue,
-                    },
-                    Event::Command(c) => {
-                        fusion.command(&c);
-                        continue;
-                    }
-                };
-                super::check_estimate(&e)?;
+                if let Some(e) = feed(&mut fusion, &event) {
+                    super::check_estimate(&e)?;
+                }
             }
         }
         "detector" => {

@@ -11,7 +11,7 @@ use emtrack_planner::Guidance;
 use proptest::prelude::*;
 use proptest::test_runner::TestRunner;
 
-use super::{Event, check_estimate, check_velocity, scenario_events};
+use super::{Event, check_estimate, check_velocity, feed, scenario_events};
 use crate::describe;
 use crate::mutate::{edge_f64, edge_u64};
 
@@ -162,23 +162,9 @@ pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
         }
         let mut offered = 0u64;
         for event in &events {
-            let estimate = match event {
-                Event::Pose(p) => {
-                    fusion.pose(p);
-                    continue;
-                }
-                Event::Measurement(m) => {
-                    offered += 1;
-                    fusion.measurement(m, m.stamp_ns)
-                }
-                Event::Coast(t) => match fusion.coast(*t) {
-                    Some(e) => e,
-                    None => continue,
-                },
-                Event::Command(c) => {
-                    fusion.command(c);
-                    continue;
-                }
+            offered += u64::from(matches!(event, Event::Measurement(_)));
+            let Some(estimate) = feed(&mut fusion, event) else {
+                continue;
             };
             check_estimate(&estimate)?;
             prop_assert_eq!(

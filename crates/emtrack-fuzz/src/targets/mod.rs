@@ -74,6 +74,23 @@ pub(crate) enum Event {
     Command(TrackerCommand),
 }
 
+/// Feeds `event` to `fusion` as the estimator's loop does; returns the estimate it publishes,
+/// if any (measurements always publish one, coasting ticks sometimes, poses and commands never).
+pub(crate) fn feed(fusion: &mut emtrack_estimator::Fusion, event: &Event) -> Option<Estimate> {
+    match event {
+        Event::Pose(p) => {
+            fusion.pose(p);
+            None
+        }
+        Event::Measurement(m) => Some(fusion.measurement(m, m.stamp_ns)),
+        Event::Coast(t) => fusion.coast(*t),
+        Event::Command(c) => {
+            fusion.command(c);
+            None
+        }
+    }
+}
+
 /// Frame period of [`scenario_events`], ns.
 const PERIOD_NS: u64 = 20_000_000;
 
