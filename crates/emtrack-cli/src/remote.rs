@@ -23,19 +23,32 @@ pub struct Link {
     config: Option<PathBuf>,
 }
 
+/// A Zenoh client config: `file` (if any), and when `endpoints` is not empty, client mode
+/// connecting to them with multicast scouting off.
+pub fn client_config(
+    file: Option<&std::path::Path>,
+    endpoints: &[String],
+) -> Result<zenoh::Config> {
+    let mut overrides = Vec::new();
+    if !endpoints.is_empty() {
+        overrides.push(("mode", "\"client\"".to_owned()));
+        overrides.push(("connect/endpoints", serde_json::to_string(endpoints)?));
+        overrides.push(("scouting/multicast/enabled", "false".to_owned()));
+    }
+    Ok(emtrack_remote::session_config(file, &overrides)?)
+}
+
 impl Link {
     async fn open(&self) -> Result<zenoh::Session> {
-        let mut overrides = Vec::new();
-        if !self.connect.is_empty() {
-            overrides.push(("mode", "\"client\"".to_owned()));
-            overrides.push(("connect/endpoints", serde_json::to_string(&self.connect)?));
-            overrides.push(("scouting/multicast/enabled", "false".to_owned()));
+        let default = ["tcp/127.0.0.1:7447".to_owned()];
+        let endpoints: &[String] = if !self.connect.is_empty() {
+            &self.connect
         } else if self.config.is_none() {
-            overrides.push(("mode", "\"client\"".to_owned()));
-            overrides.push(("connect/endpoints", r#"["tcp/127.0.0.1:7447"]"#.to_owned()));
-            overrides.push(("scouting/multicast/enabled", "false".to_owned()));
-        }
-        let config = emtrack_remote::session_config(self.config.as_deref(), &overrides)?;
+            &default
+        } else {
+            &[]
+        };
+        let config = client_config(self.config.as_deref(), endpoints)?;
         zenoh::open(config)
             .await
             .map_err(|e| anyhow::anyhow!("opening a Zenoh session: {e}"))

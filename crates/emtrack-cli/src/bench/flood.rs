@@ -14,6 +14,7 @@ use clap::Args;
 use serde_json::{Value, json};
 
 use super::pipeline::Derived;
+use crate::remote::client_config;
 
 /// Queries in flight per link before the flooder waits for answers (its own memory bound).
 const IN_FLIGHT: u64 = 512;
@@ -108,16 +109,8 @@ pub fn run(args: &FloodArgs) -> Result<()> {
     if !(args.seconds.is_finite() && args.seconds > 0.0) {
         anyhow::bail!("--seconds must be > 0");
     }
-    let client = |file: Option<&Path>, endpoint: &str| -> Result<zenoh::Config> {
-        let overrides = [
-            ("mode", "\"client\"".to_owned()),
-            ("connect/endpoints", serde_json::to_string(&[endpoint])?),
-            ("scouting/multicast/enabled", "false".to_owned()),
-        ];
-        Ok(emtrack_remote::session_config(file, &overrides)?)
-    };
-    let anonymous = client(None, &args.public)?;
-    let authenticated = client(Some(&args.operator), &args.command)?;
+    let anonymous = client_config(None, std::slice::from_ref(&args.public))?;
+    let authenticated = client_config(Some(&args.operator), std::slice::from_ref(&args.command))?;
     let window = Duration::from_secs_f64(args.seconds);
     let key = args.key.as_str();
     let report = emtrack_remote::runtime()?.block_on(async {
