@@ -1,7 +1,7 @@
 //! Predict + update cost of every estimator on a converged track (`filter::fixture`: the
 //! paper's radial geometry, range ~5 m, 50 Hz, the paper's noise), each iteration one 20 ms
 //! predict and one update, the filter created once and stepped as the estimator service steps it.
-//! Run with `cargo bench -p emtrack-core --bench filters`; `emtrack bench` times the same case.
+//! Run with `cd bench/criterion && cargo bench --bench filters`; `emtrack bench` times the same case.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use emtrack_core::filter::fixture::{FRAME_NS, converged_prior, measurement};

@@ -1,5 +1,5 @@
 //! Full detection on a 640×480 frame against the same-run memory floor (one plain read pass
-//! computing the maximum). Run with `cargo bench -p emtrack-detect`.
+//! computing the maximum). Run with `cd bench/criterion && cargo bench --bench detect`.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use emtrack_detect::{DetectorConfig, Frame, benchmark_frame, detect};
