@@ -49,35 +49,45 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
         "pipeline.latency_us.p90",
         "pipeline.latency_us.p99",
         "pipeline.latency_us.max",
-        "pipeline.max_fps",
         "remote.latency_us.p50",
         "remote.latency_us.p99",
         "hop_floor_us.p50",
+        "restart_resume_s.detector",
+        "restart_resume_s.estimator",
     ] {
+        // A time of 0 cannot be measured: it would mean the figure was never taken.
         let v = number(&report, key);
-        assert!(v.is_finite() && v >= 0.0, "{key} = {v}");
+        assert!(v.is_finite() && v > 0.0, "{key} = {v}");
     }
+    // The highest sustained rate may be 0 on a starved machine (it is a speed figure), but it is
+    // one of the rates tried.
+    let max_fps = number(&report, "pipeline.max_fps");
+    assert!(
+        max_fps == 0.0
+            || report["pipeline"]["rates"]
+                .as_array()
+                .expect("rates")
+                .iter()
+                .any(|r| r["frame_rate_hz"] == max_fps),
+        "{max_fps}"
+    );
     for name in ["bearing-only", "paper", "ekf"] {
         assert!(number(&report, &format!("filter.by_name.{name}")) > 0.0);
     }
     let p = &report["pipeline"];
-    // The 50 Hz run: every frame measured, an estimate for each seen here.
-    assert_eq!(p["frames_dropped"], 0, "{p}");
-    assert_eq!(p["frames"], p["measurements"]);
+    // The 50 Hz run: every frame accounted for by the processes' own counts, none lost.
+    assert_eq!(p["accounting"]["reconciled"], true, "{p}");
+    assert_eq!(p["accounting"]["lost"], serde_json::json!({}), "{p}");
     assert!(number(&report, "pipeline.estimates_per_s") > 45.0);
     for name in ["camera", "detector", "estimator"] {
         let cpu = number(p, &format!("processes.{name}.cpu_percent"));
         assert!((0.0..100.0).contains(&cpu), "{name}: {cpu} %");
         assert!(number(p, &format!("processes.{name}.rss_kb")) > 0.0);
     }
-    // Every rate tried accounted for its frames, sustained or not.
+    // Every rate tried accounted for its frames, sustained or not: what it lost was counted by
+    // the process that lost it.
     for r in p["rates"].as_array().expect("rates") {
-        assert_eq!(
-            r["frames"].as_u64().expect("frames"),
-            r["measurements"].as_u64().expect("measurements")
-                + r["frames_dropped"].as_u64().expect("frames_dropped"),
-            "{r}"
-        );
+        assert_eq!(r["accounting"]["reconciled"], true, "{r}");
     }
     // The command flood: both links were flooded, the gateway counted every refusal, and no
     // more commands reached the estimator than its rate limit lets through (5 a second, with a
@@ -137,10 +147,8 @@ fn a_short_soak_accounts_for_every_frame_and_reports_memory() {
     assert_eq!(report["accounted"], true, "{report}");
     let run = &report["run"];
     assert!(number(run, "frames") >= 20000.0, "{run}");
-    assert_eq!(
-        number(run, "frames"),
-        number(run, "measurements") + number(run, "frames_dropped")
-    );
+    assert_eq!(run["accounting"]["reconciled"], true, "{run}");
+    assert!(number(run, "accounting.loss_rate") <= 1e-3, "{run}");
     for name in ["camera", "detector", "estimator"] {
         let growth = number(run, &format!("processes.{name}.private_growth_kb"));
         assert!(growth <= 1024.0, "{name} grew {growth} kB");

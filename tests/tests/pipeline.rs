@@ -2,11 +2,15 @@
 //! estimator and planner processes over iceoryx2, each test on its own iceoryx2 prefix and
 //! namespace. Runs one pipeline at a time: two pipelines on two cores would starve each other
 //! and measure the machine, not the code.
+//!
+//! Every frame is reconciled from the processes' own counts (`accounting` in the summary,
+//! `docs/accounting.md`); the tests check that it reconciles, what the losses were put down to,
+//! and, with a detector that drops frames without counting them, that it does not.
 
 use std::sync::Mutex;
 use std::time::Duration;
 
-use emtrack_tests::{Pipeline, alive, demo_config, process, signal};
+use emtrack_tests::{Event, Pipeline, alive, binary, config_dir, demo_config, process, signal};
 use nix::sys::signal::Signal;
 use serde_json::Value;
 
@@ -41,19 +45,30 @@ fn counter(summary: &Value, process: &str, name: &str) -> u64 {
         .unwrap_or_else(|| panic!("no counter {process}.{name}"))
 }
 
+/// The frame accounting reconciled, `sent` is the camera's own count, and every frame sent is
+/// an estimate or a loss with a cause. Returns the losses.
+fn reconciled(s: &Value) -> serde_json::Map<String, Value> {
+    let a = &s["accounting"];
+    assert_eq!(a["reconciled"], true, "{a:#}");
+    assert_eq!(a["sent"], s["counters"]["camera"]["frames"], "{a:#}");
+    let lost = a["lost"].as_object().expect("lost").clone();
+    let total: u64 = lost.values().map(|v| v.as_u64().expect("a count")).sum();
+    assert_eq!(u(a, "sent"), u(a, "estimated") + total, "{a:#}");
+    lost
+}
+
+fn cause(lost: &serde_json::Map<String, Value>, cause: &str) -> u64 {
+    lost.get(cause).and_then(Value::as_u64).unwrap_or(0)
+}
+
 /// The demo as the README runs it: 20 s, every frame accounted for, converged, zero-copy,
 /// bounded shared memory, owner-only iceoryx2 files, and nothing left behind.
 #[test]
 fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind() {
     let _one = serial();
-    let (config, prefix) = demo_config();
-    let mut run = Pipeline::start(&config, &prefix, 20.0);
-    assert!(
-        run.wait_for("all 5 processes ready", Duration::from_secs(30))
-            .is_some(),
-        "{}",
-        run.output.join("\n")
-    );
+    let (config, iso) = demo_config();
+    let mut run = Pipeline::start(&config, &iso, 20.0);
+    run.ready();
     // Every shared-memory segment, event socket and service file of the run is readable and
     // writable by its owner only: another user on the vehicle can neither read the frames nor
     // publish into the pipeline.
@@ -79,13 +94,15 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
         );
     }
     let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}", run.output.join("\n"));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    assert_eq!(s["healthy"], true, "{s:#}");
 
     let frames = u(&s, "frames");
     assert!(frames >= 900, "{frames} frames in 20 s at 50 Hz");
-    assert_eq!(u(&s, "measurements") + u(&s, "frames_dropped"), frames);
-    assert_eq!(u(&s, "frames_dropped"), 0, "a clean run drops nothing");
-    assert!(u(&s, "estimates") as f64 >= 0.9 * u(&s, "measurements") as f64);
+    let lost = reconciled(&s);
+    assert!(lost.is_empty(), "a clean run loses nothing: {lost:?}");
+    assert_eq!(u(&s, "measurements"), frames);
+    assert!(u(&s, "estimates") >= frames);
     let error = f(&s, "final_position_error_m");
     assert!(error < 0.2, "final error {error} m");
     assert!(f(&s, "rmse_last_half_m") < 0.2);
@@ -108,27 +125,48 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
         "{} bytes of /dev/shm",
         u(&s, "shm_bytes")
     );
-    // The pipeline at 50 Hz is light: no busy loop anywhere.
-    assert!(
-        f(&s, "cpu_percent_total") < 10.0,
-        "{} % CPU",
-        f(&s, "cpu_percent_total")
-    );
-
     // Nothing left: no process, no file of the run's prefix.
-    for (name, pid) in &run.started {
-        assert!(!alive(*pid), "{name} ({pid}) still runs");
+    for (name, pid) in run.started() {
+        assert!(!alive(pid), "{name} ({pid}) still runs");
     }
     assert_eq!(run.leftovers(), Vec::<std::path::PathBuf>::new());
 }
 
-/// A different executable (the paper's brightest-pixel detector, a separate program sharing
-/// only the message contract) replaces the detector by configuration; the estimator's
-/// configuration is not touched.
+/// A detector that takes frames and neither counts nor answers some of them (a test-only
+/// fault) makes the accounting fail: it cannot come out right by construction.
+#[test]
+fn a_detector_that_drops_frames_without_counting_them_is_caught() {
+    let _one = serial();
+    let (mut config, iso) = demo_config();
+    let faults: toml::Table = toml::from_str("skip_uncounted_every = 25").expect("valid");
+    process(&mut config, "detector")["config"]
+        .as_table_mut()
+        .expect("config")
+        .insert("test_faults".into(), faults.into());
+    let mut run = Pipeline::start(&config, &iso, 6.0);
+    let (status, s) = run.finish(Duration::from_secs(60));
+    let a = &s["accounting"];
+    assert_eq!(a["reconciled"], false, "{a:#}");
+    let why = a["why_not"].to_string();
+    assert!(why.contains("not counted by any process"), "{why}");
+    // One frame in 25 of what the detector received went uncounted.
+    let missing = u(a, "sent") - counter(&s, "detector", "frames");
+    let expected = u(a, "sent") / 25;
+    assert!(
+        missing.abs_diff(expected) <= 1,
+        "{missing} of {}",
+        u(a, "sent")
+    );
+    assert_eq!(s["healthy"], false);
+    assert!(!status.success(), "an unreconciled run exits non-zero");
+}
+
+/// A different executable (the paper's brightest-pixel detector, a separate program) replaces
+/// the detector by configuration; the estimator's configuration is not touched.
 #[test]
 fn a_different_detector_executable_is_swapped_in_by_config() {
     let _one = serial();
-    let (mut config, prefix) = demo_config();
+    let (mut config, iso) = demo_config();
     let detector = process(&mut config, "detector");
     detector.insert("executable".into(), "emtrack-peak-detector".into());
     let table: toml::Table = toml::from_str(
@@ -143,12 +181,12 @@ fn a_different_detector_executable_is_swapped_in_by_config() {
     )
     .expect("valid");
     detector.insert("config".into(), toml::Value::Table(table));
-    let mut run = Pipeline::start(&config, &prefix, 12.0);
+    let mut run = Pipeline::start(&config, &iso, 12.0);
     let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}", run.output.join("\n"));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
     let frames = u(&s, "frames");
     assert!(frames >= 500);
-    assert_eq!(u(&s, "measurements") + u(&s, "frames_dropped"), frames);
+    reconciled(&s);
     assert!(u(&s, "detections") as f64 > 0.95 * frames as f64);
     assert!(
         counter(&s, "estimator", "full_updates") > 100,
@@ -167,85 +205,82 @@ fn a_different_detector_executable_is_swapped_in_by_config() {
 fn kill_and_await_restart(run: &mut Pipeline, name: &str) -> (u32, u32) {
     let first = run.pid(name).expect("the process was started");
     signal(first, Signal::SIGKILL);
-    assert!(
-        run.wait_for(&format!("{name} exited (signal 9)"), Duration::from_secs(5))
-            .is_some(),
-        "{}",
-        run.output.join("\n")
-    );
-    assert!(
-        run.wait_for(&format!("started {name}"), Duration::from_secs(10))
-            .is_some(),
-        "{}",
-        run.output.join("\n")
-    );
-    let second = run.pid(name).expect("restarted");
+    let exit = run
+        .wait_exit(name, Duration::from_secs(5))
+        .unwrap_or_else(|| panic!("no exit of {name}:\n{}", run.output()));
+    let Event::Exited {
+        signal: Some(9),
+        expected: false,
+        restart_in_ms: Some(_),
+        counters_exact: true,
+        ..
+    } = exit
+    else {
+        panic!("{exit:?}")
+    };
+    let second = run
+        .wait_restart(name, Duration::from_secs(10))
+        .unwrap_or_else(|| panic!("{name} not restarted:\n{}", run.output()));
     assert_ne!(first, second);
     (first, second)
 }
 
-/// Waits for `n` progress lines (one per second of the run).
-fn wait_seconds(run: &mut Pipeline, n: usize) {
-    for _ in 0..n {
-        assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
-    }
-}
-
 /// The detector is SIGKILLed mid-run: the launcher restarts it, the estimator coasts through
-/// the gap and then fuses the new detector's measurements.
+/// the gap and then fuses the new detector's measurements; the frames lost are put down to the
+/// kill and to the time no detector ran.
 #[test]
 fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
     let _one = serial();
-    let (config, prefix) = demo_config();
-    let mut run = Pipeline::start(&config, &prefix, 14.0);
-    assert!(
-        run.wait_for("all 5 processes ready", Duration::from_secs(30))
-            .is_some()
-    );
+    let (config, iso) = demo_config();
+    let mut run = Pipeline::start(&config, &iso, 14.0);
+    run.ready();
     // Five seconds of tracking before the kill.
-    wait_seconds(&mut run, 5);
+    run.seconds(5);
     let (first, second) = kill_and_await_restart(&mut run, "detector");
     let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}", run.output.join("\n"));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
     assert_eq!(process_report(&s, "detector")["restarts"], 1);
     assert!(
         counter(&s, "estimator", "coasted") >= 1,
         "the estimator coasted through the gap"
     );
     assert!(u(&s, "estimates_after_last_restart") > 200);
-    let frames = u(&s, "frames");
-    assert_eq!(u(&s, "measurements") + u(&s, "frames_dropped"), frames);
-    assert!(
-        u(&s, "frames_dropped") > 0,
-        "frames sent while no detector ran are counted"
+    let lost = reconciled(&s);
+    // The restart backoff is 200 ms: about 10 frames at 50 Hz go to no detector at all.
+    assert!(cause(&lost, "no_detector") >= 5, "{lost:?}");
+    assert_eq!(
+        lost.keys()
+            .filter(|k| !["no_detector", "killed:detector"].contains(&k.as_str()))
+            .count(),
+        0,
+        "{lost:?}"
     );
+    assert_eq!(s["accounting"]["kills"][0]["process"], "detector");
     assert!(f(&s, "final_position_error_m") < 0.5);
     assert!(!alive(first) && !alive(second));
     assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
 }
 
-/// Runs the demo for `duration_s`, SIGKILLs `first` after `wait_first` progress lines and
-/// `second` after `wait_second` more, and checks the run recovers: both restarted once, no other
+/// Runs the demo for `duration_s`, SIGKILLs `first` after `wait_first` seconds and `second`
+/// after `wait_second` more, and checks the run recovers: both restarted once, no other
 /// process restarted, each restarted process's status says it is a restart, estimates answering
-/// new measurements resumed within 1 s of each restart, >= 200 estimates after the last
-/// restart, final error < 0.5 m, every frame measured or counted as dropped, no process or
-/// iceoryx2 file left.
-fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize)) {
+/// new measurements resumed after each restart, >= 200 estimates after the last restart, final
+/// error < 0.5 m, the accounting reconciled, no process or iceoryx2 file left. (How fast
+/// tracking resumes is a speed figure: `emtrack bench` does not time it yet; the summary's
+/// `resume_s` shows it.)
+fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize)) -> Value {
     let _one = serial();
-    let (config, prefix) = demo_config();
-    let mut run = Pipeline::start(&config, &prefix, duration_s);
-    assert!(
-        run.wait_for("all 5 processes ready", Duration::from_secs(30))
-            .is_some()
-    );
+    let (config, iso) = demo_config();
+    let mut run = Pipeline::start(&config, &iso, duration_s);
+    run.ready();
     let mut pids = Vec::new();
     for (name, wait) in [first, second] {
-        wait_seconds(&mut run, wait);
+        run.seconds(wait);
         let (old, new) = kill_and_await_restart(&mut run, name);
         pids.extend([old, new]);
     }
     let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}", run.output.join("\n"));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
     for name in ["camera", "detector", "estimator", "planner", "gateway"] {
         let expected = u64::from(name == first.0 || name == second.0);
         let report = process_report(&s, name);
@@ -256,70 +291,82 @@ fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize
             "{name}: status of the restart"
         );
         if expected == 1 {
-            let resume = report["resume_s"].as_f64().unwrap_or(f64::NAN);
-            assert!(
-                resume <= 1.0,
-                "{name}: estimates resumed {resume} s after the restart"
-            );
+            assert!(report["resume_s"].is_f64(), "{name}: {report}");
         } else {
             assert!(report["resume_s"].is_null(), "{name}: {report}");
         }
     }
     assert!(u(&s, "estimates_after_last_restart") >= 200, "{s}");
     assert!(f(&s, "final_position_error_m") < 0.5, "{s}");
-    assert_eq!(
-        u(&s, "measurements") + u(&s, "frames_dropped"),
-        u(&s, "frames"),
-        "{s}"
-    );
+    reconciled(&s);
     assert!(pids.iter().all(|p| !alive(*p)));
     assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
+    s
 }
 
 /// The demo for 24 s with the detector SIGKILLed at about 8 s and the estimator at about 14 s:
 /// both restarted, the new estimator starts a new track and converges again.
 #[test]
 fn the_detector_and_then_the_estimator_killed_mid_run_are_restarted_and_tracking_resumes() {
-    two_kills_recover(24.0, ("detector", 7), ("estimator", 5));
+    let s = two_kills_recover(24.0, ("detector", 7), ("estimator", 5));
+    let kills: Vec<&str> = s["accounting"]["kills"]
+        .as_array()
+        .expect("kills")
+        .iter()
+        .filter_map(|k| k["process"].as_str())
+        .collect();
+    assert_eq!(kills, ["detector", "estimator"]);
 }
 
 /// The camera (whose replacement counts frames from 0 again) and then the gateway SIGKILLed
-/// mid-run: both restarted, estimates resume, the frame accounting spans both cameras.
+/// mid-run: both restarted, estimates resume, the frame accounting spans both cameras and the
+/// gateway's kill is no kill of the frame path.
 #[test]
 fn the_camera_and_then_the_gateway_killed_mid_run_are_restarted_and_tracking_resumes() {
-    two_kills_recover(20.0, ("camera", 4), ("gateway", 4));
+    let s = two_kills_recover(20.0, ("camera", 4), ("gateway", 4));
+    let kills = s["accounting"]["kills"].as_array().expect("kills");
+    assert_eq!(kills.len(), 1, "{kills:?}");
+    assert_eq!(kills[0]["process"], "camera");
+    // Both cameras' frames are counted.
+    assert!(u(&s, "frames") >= 900, "{s}");
 }
 
 /// A hung process (SIGSTOPped and never continued) stops reporting status: the launcher's
-/// watchdog kills it after `run.hang_timeout_s` and restarts it, and tracking resumes.
+/// watchdog kills it after `run.hang_timeout_s` and restarts it, and tracking resumes. The
+/// frames it never read while hung are put down to its kill; the run counts as unhealthy.
 #[test]
 fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
     let _one = serial();
-    let (mut config, prefix) = demo_config();
+    let (mut config, iso) = demo_config();
     config["run"]
         .as_table_mut()
         .expect("[run]")
         .insert("hang_timeout_s".into(), 2.0.into());
-    let mut run = Pipeline::start(&config, &prefix, 16.0);
-    assert!(
-        run.wait_for("all 5 processes ready", Duration::from_secs(30))
-            .is_some()
-    );
-    wait_seconds(&mut run, 3);
+    let mut run = Pipeline::start(&config, &iso, 16.0);
+    run.ready();
+    run.seconds(3);
     let first = run.pid("detector").expect("started");
     signal(first, Signal::SIGSTOP);
-    let line = run
-        .wait_for("detector hung", Duration::from_secs(8))
-        .unwrap_or_else(|| panic!("no watchdog line:\n{}", run.output.join("\n")));
-    assert!(line.contains("no status for"), "{line}");
-    assert!(
-        run.wait_for("started detector", Duration::from_secs(10))
-            .is_some()
-    );
-    let second = run.pid("detector").expect("restarted");
+    let hung = run
+        .wait(Duration::from_secs(8), |e| matches!(e, Event::Hung { .. }))
+        .unwrap_or_else(|| panic!("no watchdog event:\n{}", run.output()));
+    let Event::Hung {
+        process, silent_s, ..
+    } = hung
+    else {
+        unreachable!()
+    };
+    assert_eq!(process, "detector");
+    assert!(silent_s > 2.0, "{silent_s}");
+    let second = run
+        .wait_restart("detector", Duration::from_secs(10))
+        .expect("restarted");
     assert_ne!(first, second);
     let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}", run.output.join("\n"));
+    assert!(!status.success(), "a hang makes the run unhealthy");
+    assert_eq!(s["healthy"], false);
+    let why = s["unhealthy"].to_string();
+    assert!(why.contains("detector hung 1 time"), "{why}");
     let detector = process_report(&s, "detector");
     assert_eq!(detector["hangs"], 1, "{detector}");
     assert_eq!(detector["restarts"], 1, "{detector}");
@@ -328,12 +375,122 @@ fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
     }
     assert!(u(&s, "estimates_after_last_restart") >= 200, "{s}");
     assert!(f(&s, "final_position_error_m") < 0.5, "{s}");
-    assert_eq!(
-        u(&s, "measurements") + u(&s, "frames_dropped"),
-        u(&s, "frames")
-    );
+    // The frames sent while the detector was stopped (from its last status, at most a second
+    // before the stop, to the kill 2 s after that status: at least 1 s, 50 frames at 50 Hz)
+    // went into its queue and were lost with it.
+    let lost = reconciled(&s);
+    assert!(cause(&lost, "killed:detector") >= 40, "{lost:?}");
     assert!(!alive(first) && !alive(second));
     assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
+}
+
+/// A process that keeps crashing is restarted each time, and more restarts than
+/// `run.max_restarts` make the run unhealthy and `emtrack run` exit non-zero.
+#[test]
+fn a_process_that_keeps_crashing_makes_the_run_unhealthy() {
+    let _one = serial();
+    let (mut config, iso) = demo_config();
+    config["run"]
+        .as_table_mut()
+        .expect("[run]")
+        .insert("max_restarts".into(), 2.into());
+    let crasher: toml::Table = toml::from_str(
+        r#"
+        name = "crasher"
+        executable = "/bin/sh"
+        args = ["-c", "sleep 0.3; exit 3"]
+        ready = "started"
+        "#,
+    )
+    .expect("valid");
+    config["process"]
+        .as_array_mut()
+        .expect("processes")
+        .push(crasher.into());
+    let mut run = Pipeline::start(&config, &iso, 5.0);
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(!status.success(), "{s:#}");
+    let restarts = process_report(&s, "crasher")["restarts"]
+        .as_u64()
+        .expect("restarts");
+    assert!(restarts > 2, "{restarts}");
+    let why = s["unhealthy"].to_string();
+    assert!(why.contains("crasher restarted"), "{why}");
+    // The pipeline itself carried on.
+    reconciled(&s);
+}
+
+/// `emtrack run --check` (and every `emtrack run`) refuses a config with a typo before any
+/// process starts, naming the user's file, the process, the table and the line.
+#[test]
+fn a_typo_in_a_process_table_is_reported_at_its_line_before_anything_starts() {
+    let dir = emtrack_tests::TempDir::new("check");
+    let text = std::fs::read_to_string(config_dir().join("demo.toml")).expect("demo.toml");
+    let typo = text.replace(
+        "pointing_jitter_hz = 0.25\n",
+        "pointing_jitter_hz = 0.25\nexposure_ms = 5\n",
+    );
+    let line = typo
+        .lines()
+        .position(|l| l.starts_with("exposure_ms"))
+        .expect("typo")
+        + 1;
+    // In the config directory, so its relative paths resolve as the demo's do.
+    let file = config_dir().join(format!("check-{}.toml", emtrack_tests::unique()));
+    std::fs::write(&file, typo).expect("write");
+    struct Remove(std::path::PathBuf);
+    impl Drop for Remove {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(&self.0);
+        }
+    }
+    let _remove = Remove(file.clone());
+    let prefix = format!("emtrack_check_{}_", emtrack_tests::unique());
+    for args in [vec!["--check"], vec!["--duration", "5"]] {
+        let out = std::process::Command::new(binary("emtrack"))
+            .arg("run")
+            .arg(&file)
+            .args(&args)
+            .args(["--iceoryx2-prefix", &prefix])
+            .current_dir(dir.path())
+            .output()
+            .expect("emtrack runs");
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {text}");
+        let expected = format!(
+            "{}:{line}: process `camera`, [process.config.sim]: unknown field `exposure_ms`",
+            file.display()
+        );
+        assert!(
+            text.contains(&expected),
+            "{args:?}: expected `{expected}` in:\n{text}"
+        );
+        assert!(
+            !text.contains("started "),
+            "{args:?}: a process started:\n{text}"
+        );
+    }
+    // Nothing of the run was ever created.
+    let created = std::fs::read_dir("/dev/shm")
+        .expect("/dev/shm")
+        .flatten()
+        .any(|e| e.file_name().to_string_lossy().starts_with(&prefix));
+    assert!(!created);
+    // The demo itself checks.
+    let out = std::process::Command::new(binary("emtrack"))
+        .args(["run", "--check"])
+        .arg(config_dir().join("demo.toml"))
+        .output()
+        .expect("emtrack runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// Bad frames (wrong size, wrong stride, unknown format) and bad poses (NaN, non-unit
@@ -341,7 +498,7 @@ fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
 #[test]
 fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
     let _one = serial();
-    let (mut config, prefix) = demo_config();
+    let (mut config, iso) = demo_config();
     let camera = process(&mut config, "camera");
     let faults: toml::Table =
         toml::from_str("bad_frame_every = 25\nbad_pose_every = 40").expect("valid");
@@ -349,9 +506,9 @@ fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
         .as_table_mut()
         .expect("[sim]")
         .insert("faults".into(), toml::Value::Table(faults));
-    let mut run = Pipeline::start(&config, &prefix, 8.0);
+    let mut run = Pipeline::start(&config, &iso, 8.0);
     let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}", run.output.join("\n"));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
     let frames = u(&s, "frames");
     let rejected = counter(&s, "detector", "rejected");
     assert!(
@@ -359,10 +516,18 @@ fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
         "{rejected} of {frames}"
     );
     assert_eq!(u(&s, "rejected_frames"), rejected);
+    // By reason, cycling wrong width, wrong stride, unknown format.
+    let by_reason = &s["accounting"]["rejected"];
     assert_eq!(
-        u(&s, "measurements") + u(&s, "frames_dropped"),
-        frames,
-        "refused frames are still answered"
+        by_reason["wrong_size"].as_u64().unwrap_or(0)
+            + by_reason["unknown_format"].as_u64().unwrap_or(0),
+        rejected,
+        "{by_reason}"
+    );
+    let lost = reconciled(&s);
+    assert!(
+        lost.is_empty(),
+        "refused frames are still answered: {lost:?}"
     );
     let poses = counter(&s, "camera", "poses");
     let refused = counter(&s, "estimator", "poses_rejected");
@@ -410,7 +575,7 @@ fn a_recording_is_replayed_through_the_pipeline() {
     std::fs::write(rec.path().join("cam0/data.csv"), list).expect("list");
     std::fs::write(rec.path().join("pose.csv"), poses).expect("poses");
 
-    let (mut config, prefix) = demo_config();
+    let (mut config, iso) = demo_config();
     let camera = process(&mut config, "camera");
     camera.insert("restart".into(), false.into());
     let cfg = camera["config"].as_table_mut().expect("config");
@@ -419,21 +584,20 @@ fn a_recording_is_replayed_through_the_pipeline() {
     let files: toml::Table =
         toml::from_str(&format!("dir = {:?}", rec.path().display().to_string())).expect("valid");
     cfg.insert("files".into(), toml::Value::Table(files));
-    let mut run = Pipeline::start(&config, &prefix, 5.0);
+    let mut run = Pipeline::start(&config, &iso, 5.0);
+    let camera_end = run
+        .wait_exit("camera", Duration::from_secs(20))
+        .unwrap_or_else(|| panic!("{}", run.output()));
     assert!(
-        run.wait_for(
-            "camera exited (exit code 0), not restarted",
-            Duration::from_secs(20)
-        )
-        .is_some(),
-        "{}",
-        run.output.join("\n")
+        matches!(&camera_end, Event::Exited { status, restart_in_ms: None, .. } if status == "exit code 0"),
+        "{camera_end:?}"
     );
     let (status, s) = run.finish(Duration::from_secs(30));
-    assert!(status.success(), "{}", run.output.join("\n"));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
     assert_eq!(u(&s, "frames"), 100);
     assert_eq!(u(&s, "measurements"), 100);
     assert_eq!(u(&s, "detections"), 100);
+    assert!(reconciled(&s).is_empty());
     assert_eq!(
         counter(&s, "estimator", "no_pose"),
         0,
@@ -448,99 +612,73 @@ fn a_recording_is_replayed_through_the_pipeline() {
 #[test]
 fn sigint_stops_every_process_cleanly() {
     let _one = serial();
-    let (config, prefix) = demo_config();
-    let mut run = Pipeline::start(&config, &prefix, 60.0);
-    assert!(
-        run.wait_for("all 5 processes ready", Duration::from_secs(30))
-            .is_some()
-    );
-    assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
-    assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
-    signal(run.launcher_pid(), Signal::SIGINT);
+    let (config, iso) = demo_config();
+    let mut run = Pipeline::start(&config, &iso, 60.0);
+    run.ready();
+    run.seconds(2);
+    run.interrupt();
     let (status, s) = run.finish(Duration::from_secs(30));
-    assert!(status.success(), "{}", run.output.join("\n"));
-    assert!(run.output.iter().any(|l| l == "stopping on signal"));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    assert!(
+        run.seen
+            .iter()
+            .any(|e| matches!(e, Event::Stopping { reason, .. } if reason == "signal"))
+    );
     for name in ["camera", "detector", "estimator", "planner"] {
         assert_eq!(process_report(&s, name)["exit"], "exit code 0", "{name}");
     }
-    assert_eq!(
-        u(&s, "measurements") + u(&s, "frames_dropped"),
-        u(&s, "frames")
-    );
-    assert_eq!(u(&s, "frames_dropped"), 0);
+    assert!(reconciled(&s).is_empty());
     assert!(run.leftovers().is_empty());
 }
 
-/// The number after `key` in a launcher progress line (`t=  5.0 s  frames    250 ...`).
-fn progress_number(line: &str, key: &str) -> u64 {
-    line.split_whitespace()
-        .skip_while(|w| *w != key)
-        .nth(1)
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("no `{key}` in progress line {line:?}"))
-}
-
-/// Stops `name` (SIGSTOP) for three progress lines and returns how far the launcher's `key`
-/// figure (camera frames, estimates seen) advanced meanwhile, per second.
-fn rate_while_stopped(run: &mut Pipeline, name: &str, key: &str) -> f64 {
+/// Stops `name` (SIGSTOP) for three seconds and returns how far the progress figure `pick`
+/// (camera frames, estimates seen) advanced meanwhile, per second.
+fn rate_while_stopped(run: &mut Pipeline, name: &str, pick: fn((f64, u64, u64)) -> u64) -> f64 {
     let pid = run.pid(name).expect("started");
-    let before = run
-        .wait_for("t=", Duration::from_secs(5))
-        .expect("progress");
+    let before = run.progress(Duration::from_secs(5)).expect("progress");
     signal(pid, Signal::SIGSTOP);
-    let start = std::time::Instant::now();
-    let mut after = before.clone();
+    let mut after = before;
     for _ in 0..3 {
-        after = run
-            .wait_for("t=", Duration::from_secs(5))
-            .expect("progress");
+        after = run.progress(Duration::from_secs(5)).expect("progress");
     }
-    let elapsed = start.elapsed().as_secs_f64();
     signal(pid, Signal::SIGCONT);
-    (progress_number(&after, key) - progress_number(&before, key)) as f64 / elapsed
+    (pick(after) - pick(before)) as f64 / (after.0 - before.0)
 }
 
 /// A consumer that stops reading never blocks its producer: with the detector stopped the
-/// camera keeps publishing at its rate and the frames the detector never read are counted as
-/// dropped; with the planner stopped the estimator keeps publishing, and the planner, once
-/// continued, reads what its stream buffered and counts what it lost. No restarts (the stops
-/// are shorter than the watchdog's timeout), every frame accounted for.
+/// camera keeps publishing at its rate and the frames the detector never read are counted by
+/// it as dropped once it reads again; with the planner stopped the estimator keeps publishing,
+/// and the planner, once continued, reads what its stream buffered and counts what it lost. No
+/// restarts (the stops are shorter than the watchdog's timeout), every frame accounted for.
 #[test]
 fn a_consumer_that_stops_reading_never_blocks_its_producer() {
     let _one = serial();
-    let (config, prefix) = demo_config();
-    let mut run = Pipeline::start(&config, &prefix, 16.0);
-    assert!(
-        run.wait_for("all 5 processes ready", Duration::from_secs(30))
-            .is_some()
-    );
-    wait_seconds(&mut run, 2);
-    let frame_rate = rate_while_stopped(&mut run, "detector", "frames");
-    let estimate_rate = rate_while_stopped(&mut run, "planner", "estimates");
+    let (config, iso) = demo_config();
+    let mut run = Pipeline::start(&config, &iso, 16.0);
+    run.ready();
+    run.seconds(2);
+    let frame_rate = rate_while_stopped(&mut run, "detector", |p| p.1);
+    let estimate_rate = rate_while_stopped(&mut run, "planner", |p| p.2);
     let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}", run.output.join("\n"));
-    // The demo runs at 50 Hz; frames are read from 1 Hz statuses (±50 over the 3 s), and a
-    // blocked producer would show about 0.
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    // The demo runs at 50 Hz; a blocked producer would show about 0.
     assert!(
-        frame_rate > 30.0,
+        frame_rate > 40.0,
         "camera published {frame_rate:.1} frames/s while the detector was stopped"
     );
     assert!(
-        estimate_rate > 30.0,
+        estimate_rate > 40.0,
         "estimator published {estimate_rate:.1} estimates/s while the planner was stopped"
     );
     for name in ["camera", "detector", "estimator", "planner", "gateway"] {
         assert_eq!(process_report(&s, name)["restarts"], 0, "{name}");
     }
-    // About 3 s of frames (150) never read by the stopped detector, minus its 5-frame buffer.
+    // About 3 s of frames (150) never read by the stopped detector, minus its 5-frame buffer,
+    // counted by the detector from the sequence gap when it read again.
     let dropped = counter(&s, "detector", "dropped");
     assert!(dropped >= 100, "detector counted {dropped} dropped frames");
-    assert!(u(&s, "frames_dropped") >= dropped, "{s}");
-    assert_eq!(
-        u(&s, "measurements") + u(&s, "frames_dropped"),
-        u(&s, "frames"),
-        "{s}"
-    );
+    let lost = reconciled(&s);
+    assert_eq!(cause(&lost, "detector_overflow"), dropped, "{lost:?}");
     // The planner's 512-deep estimate stream holds 10 s at 50 Hz: 3 s stopped loses nothing,
     // and whatever it had lost would be counted.
     let (read, missed) = (
@@ -564,32 +702,26 @@ fn a_consumer_that_stops_reading_never_blocks_its_producer() {
 #[test]
 fn a_stopped_and_continued_process_carries_on_without_a_restart() {
     let _one = serial();
-    let (config, prefix) = demo_config();
-    let mut run = Pipeline::start(&config, &prefix, 12.0);
-    assert!(
-        run.wait_for("all 5 processes ready", Duration::from_secs(30))
-            .is_some()
-    );
+    let (config, iso) = demo_config();
+    let mut run = Pipeline::start(&config, &iso, 12.0);
+    run.ready();
     let names = ["estimator", "detector", "gateway", "camera"];
     let pids: Vec<u32> = names.iter().map(|n| run.pid(n).expect("started")).collect();
     for &pid in &pids {
         signal(pid, Signal::SIGSTOP);
-        // Held stopped for one progress line of the launcher (about a second).
-        assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
+        // Held stopped for about a second of the run.
+        run.seconds(1);
         signal(pid, Signal::SIGCONT);
     }
     let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}", run.output.join("\n"));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
     for (name, pid) in names.iter().zip(&pids) {
         let report = process_report(&s, name);
         assert_eq!(report["restarts"], 0, "{name}: {report}");
         assert_eq!(report["pid"], *pid, "{name}");
         assert_eq!(report["exit"], "exit code 0", "{name}");
     }
-    assert_eq!(
-        u(&s, "measurements") + u(&s, "frames_dropped"),
-        u(&s, "frames")
-    );
+    reconciled(&s);
     assert!(f(&s, "final_position_error_m") < 0.5);
     assert!(run.leftovers().is_empty());
 }

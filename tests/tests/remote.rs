@@ -7,9 +7,7 @@ use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use emtrack_tests::{
-    Pipeline, binary, client_config, config_dir, demo_config, gateway_endpoints, process, signal,
-};
+use emtrack_tests::{Pipeline, binary, client_config, config_dir, demo_config, process, signal};
 use nix::sys::signal::Signal;
 use serde_json::Value;
 
@@ -51,23 +49,13 @@ impl Demo {
     /// `edit` may change the run config; it gets the vehicle name and public endpoint.
     fn start_with(seconds: f64, edit: impl FnOnce(&mut toml::Table, &str, &str)) -> Self {
         let one = serial();
-        let (mut config, prefix) = demo_config();
-        let (vehicle, public, command) = gateway_endpoints(&config);
+        let (mut config, iso) = demo_config();
+        let g = iso.gateway.clone().expect("the demo has a gateway");
+        let (vehicle, public, command) = (g.vehicle, g.public, g.command);
         edit(&mut config, &vehicle, &public);
-        let processes = config["process"].as_array().map_or(0, Vec::len);
-        let mut run = Pipeline::start(&config, &prefix, seconds);
-        assert!(
-            run.wait_for(
-                &format!("all {processes} processes ready"),
-                Duration::from_secs(30)
-            )
-            .is_some(),
-            "{}",
-            run.output.join("\n")
-        );
-        for _ in 0..2 {
-            assert!(run.wait_for("t=", Duration::from_secs(5)).is_some());
-        }
+        let mut run = Pipeline::start(&config, &iso, seconds);
+        run.ready();
+        run.seconds(2);
         Self {
             run,
             vehicle,
@@ -80,7 +68,7 @@ impl Demo {
     /// Waits for the end of the run, which must be clean; returns the summary.
     fn finish(&mut self) -> Value {
         let (status, summary) = self.run.finish(Duration::from_secs(60));
-        assert!(status.success(), "{}", self.run.output.join("\n"));
+        assert!(status.success(), "{}", self.run.output());
         summary
     }
 }
@@ -389,7 +377,7 @@ fn a_remote_planner_follows_the_vehicle_over_zenoh() {
     let (vehicle, public) = (demo.vehicle.clone(), demo.public.clone());
     // Two more seconds, so the remote planner has a converged track to follow.
     for _ in 0..2 {
-        assert!(demo.run.wait_for("t=", Duration::from_secs(5)).is_some());
+        demo.run.seconds(1);
     }
     let key = format!("emtrack/{vehicle}/cmd_vel");
     let out = emtrack(&[
@@ -502,7 +490,7 @@ fn tls_certificates(dir: &std::path::Path) {
 fn estimates_reach_a_client_over_tls_and_plain_tcp_is_refused() {
     let dir = emtrack_tests::TempDir::new("tls");
     tls_certificates(dir.path());
-    let port = emtrack_tests::free_port();
+    let port = emtrack_tests::harness::free_port().expect("a free port");
     let path = |f: &str| dir.path().join(f).display().to_string();
     let (key, cert, ca) = (path("vehicle.key"), path("vehicle.crt"), path("ca.crt"));
     let mut demo = Demo::start_with(14.0, |config, _, _| {

@@ -39,6 +39,10 @@ pub enum Error {
         /// What was offered.
         got: usize,
     },
+    /// No shared-memory sample could be loaned for a frame (every sample in use). The frame
+    /// is not sent and takes no sequence number; the camera counts it (`loan_failures`).
+    #[error("iceoryx2: no frame could be loaned: {0}")]
+    LoanFailed(String),
     /// An operating-system call outside iceoryx2 failed (the loop's timerfd).
     #[error("{0}")]
     Os(String),

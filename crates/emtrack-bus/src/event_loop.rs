@@ -1,5 +1,30 @@
 //! The WaitSet loop every process runs: sleep until an input is notified, an input has been
-//! silent past its deadline, or a tick is due; never poll, never sleep to synchronize.
+//! silent past its deadline, a tick is due or (for a supervisor) a child exited; never poll,
+//! never sleep to synchronize.
+//!
+//! Every source is registered under a key of the caller's own type, and the handler is told
+//! which key woke it, so a loop reads `Wake::Input(Port::Acks)` instead of `Wake::Input(1)`:
+//!
+//! ```
+//! use std::time::Duration;
+//! use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
+//!
+//! #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+//! enum Key {
+//!     Heartbeat,
+//! }
+//!
+//! let mut events = EventLoop::new();
+//! events.tick(Key::Heartbeat, Duration::from_millis(1))?;
+//! let mut beats = 0;
+//! events.run(|wake| {
+//!     assert_eq!(wake, Wake::Tick(Key::Heartbeat));
+//!     beats += 1;
+//!     if beats == 3 { Flow::Stop } else { Flow::Continue }
+//! })?;
+//! assert_eq!(beats, 3);
+//! # Ok::<(), emtrack_bus::Error>(())
+//! ```
 
 use std::os::fd::{AsFd, AsRawFd};
 use std::time::Duration;
@@ -10,29 +35,25 @@ use iceoryx2::waitset::{WaitSetAttachmentId, WaitSetRunResult};
 use iceoryx2_bb_posix::file_descriptor::{FileDescriptor, FileDescriptorBased};
 use iceoryx2_bb_posix::file_descriptor_set::SynchronousMultiplexing;
 use iceoryx2_bb_posix::signal::SignalHandler;
+use nix::sys::signal::{SigSet, Signal};
+use nix::sys::signalfd::{SfdFlags, SignalFd};
 use nix::sys::time::TimeSpec;
 use nix::sys::timerfd::{ClockId, Expiration, TimerFd, TimerFlags, TimerSetTimeFlags};
 
 use crate::Ipc;
 use crate::error::{Error, Result};
 
-/// An input of the loop: a listener, and optionally how long it may stay silent.
-pub struct Input<'a> {
-    /// The listener (of a [`crate::Receiver`] or [`crate::FrameReceiver`]).
-    pub listener: &'a Listener<Ipc>,
-    /// Wake with [`Wake::Silent`] when nothing arrived for this long.
-    pub deadline: Option<Duration>,
-}
-
-/// Why the loop woke.
+/// Why the loop woke, by the key the source was registered under.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Wake {
-    /// Input `i` was notified (its events are already consumed; drain its samples).
-    Input(usize),
-    /// Input `i` has been silent past its deadline.
-    Silent(usize),
-    /// Tick `i` is due.
-    Tick(usize),
+pub enum Wake<K> {
+    /// An input was notified (its events are already consumed; drain its samples).
+    Input(K),
+    /// An input has been silent past its deadline.
+    Silent(K),
+    /// A tick is due.
+    Tick(K),
+    /// A child process exited, or stopped or continued (reap with `try_wait`).
+    ChildExited(K),
 }
 
 /// What the handler wants next.
@@ -53,43 +74,39 @@ pub enum Exit {
     Stopped,
 }
 
-/// Runs the WaitSet over `inputs` and `ticks` until SIGINT/SIGTERM or [`Flow::Stop`].
-///
-/// Each notified listener is drained of its events before the handler runs, so a WaitSet never
-/// spins on a pending notification (iceoryx2 FAQ "100% CPU").
-pub fn run(inputs: &[Input<'_>], ticks: &[Duration], on: impl FnMut(Wake) -> Flow) -> Result<Exit> {
-    run_with(
-        inputs,
-        ticks,
-        SignalHandlingMode::HandleTerminationRequests,
-        on,
-    )
+/// A readable file descriptor the WaitSet can wait on.
+#[derive(Debug)]
+struct Fd(FileDescriptor);
+
+impl Fd {
+    fn of(fd: &impl AsFd) -> Result<Self> {
+        // Not owning: the timerfd or signalfd closes it.
+        FileDescriptor::non_owning_new(fd.as_fd().as_raw_fd())
+            .map(Self)
+            .ok_or_else(|| Error::Os("not a valid file descriptor".into()))
+    }
 }
 
-/// Like [`run`], but signals do not end the loop: for a shutdown sequence that must finish
-/// once started (iceoryx2 latches a termination request, so a loop that honours signals would
-/// return at once after the first one).
-pub fn run_ignoring_signals(
-    inputs: &[Input<'_>],
-    ticks: &[Duration],
-    on: impl FnMut(Wake) -> Flow,
-) -> Result<Exit> {
-    run_with(inputs, ticks, SignalHandlingMode::Disabled, on)
+impl FileDescriptorBased for Fd {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        &self.0
+    }
 }
 
-/// A periodic tick the WaitSet wakes on: a timerfd, exact to the nanosecond. iceoryx2's own
-/// `attach_interval` is served through the epoll timeout, which it rounds up to whole
-/// milliseconds: a 500 µs tick fired every 1 ms and a 2 kHz camera sent its frames in bursts
-/// that overflowed the detector's buffer.
+impl SynchronousMultiplexing for Fd {}
+
+/// A periodic tick: a timerfd, exact to the nanosecond. iceoryx2's own `attach_interval` is
+/// served through the epoll timeout, which it rounds up to whole milliseconds: a 500 µs tick
+/// fired every 1 ms and a 2 kHz camera sent its frames in bursts that overflowed the
+/// detector's buffer.
 #[derive(Debug)]
 struct Ticker {
     timer: TimerFd,
-    fd: FileDescriptor,
+    fd: Fd,
 }
 
 impl Ticker {
     fn new(period: Duration) -> Result<Self> {
-        let os = |what: &str, e: nix::Error| Error::Os(format!("{what}: {e}"));
         let timer = TimerFd::new(
             ClockId::CLOCK_MONOTONIC,
             TimerFlags::TFD_NONBLOCK | TimerFlags::TFD_CLOEXEC,
@@ -99,9 +116,7 @@ impl Ticker {
         timer
             .set(Expiration::Interval(period), TimerSetTimeFlags::empty())
             .map_err(|e| os("arming a timerfd", e))?;
-        // Not owning: the TimerFd closes it.
-        let fd = FileDescriptor::non_owning_new(timer.as_fd().as_raw_fd())
-            .ok_or_else(|| Error::Os("the timerfd is not a valid descriptor".into()))?;
+        let fd = Fd::of(&timer)?;
         Ok(Self { timer, fd })
     }
 
@@ -112,85 +127,207 @@ impl Ticker {
     }
 }
 
-impl FileDescriptorBased for Ticker {
-    fn file_descriptor(&self) -> &FileDescriptor {
-        &self.fd
+/// SIGCHLD as a readable descriptor, so a supervisor reaps a child the moment it exits instead
+/// of on its next tick. SIGCHLD is blocked in the calling thread (a signalfd only sees blocked
+/// signals); children start with an empty signal mask again (Rust's `Command` resets it before
+/// `exec`).
+#[derive(Debug)]
+struct ChildExits {
+    signals: SignalFd,
+    fd: Fd,
+}
+
+impl ChildExits {
+    fn new() -> Result<Self> {
+        let mut mask = SigSet::empty();
+        mask.add(Signal::SIGCHLD);
+        mask.thread_block()
+            .map_err(|e| os("blocking SIGCHLD for its signalfd", e))?;
+        let signals = SignalFd::with_flags(&mask, SfdFlags::SFD_NONBLOCK | SfdFlags::SFD_CLOEXEC)
+            .map_err(|e| os("creating a signalfd for SIGCHLD", e))?;
+        let fd = Fd::of(&signals)?;
+        Ok(Self { signals, fd })
+    }
+
+    /// Consumes the pending SIGCHLDs (several exits may have been merged into one).
+    fn acknowledge(&self) {
+        while let Ok(Some(_)) = self.signals.read_signal() {}
     }
 }
 
-impl SynchronousMultiplexing for Ticker {}
+/// An attachment's result with what was being attached.
+fn attach<T>(what: &str, r: std::result::Result<T, impl std::fmt::Debug>) -> Result<T> {
+    r.map_err(|e| Error::iox(what, e))
+}
 
-fn run_with(
-    inputs: &[Input<'_>],
-    ticks: &[Duration],
-    signals: SignalHandlingMode,
-    mut on: impl FnMut(Wake) -> Flow,
-) -> Result<Exit> {
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(signals)
-        .create::<Ipc>()
-        .map_err(|e| Error::iox("creating WaitSet", e))?;
-    let mut input_guards = Vec::with_capacity(inputs.len());
-    for input in inputs {
-        let guard = match input.deadline {
-            Some(d) => waitset.attach_deadline(input.listener, d),
-            None => waitset.attach_notification(input.listener),
+fn os(what: &str, e: nix::Error) -> Error {
+    Error::Os(format!("{what}: {e}"))
+}
+
+struct InputSource<'a, K> {
+    key: K,
+    listener: &'a Listener<Ipc>,
+    deadline: Option<Duration>,
+}
+
+/// The sources of one process's loop, each under a key of type `K`; [`EventLoop::run`] waits
+/// on all of them in one WaitSet.
+pub struct EventLoop<'a, K> {
+    inputs: Vec<InputSource<'a, K>>,
+    ticks: Vec<(K, Ticker)>,
+    children: Option<(K, ChildExits)>,
+}
+
+impl<K> Default for EventLoop<'_, K> {
+    fn default() -> Self {
+        Self {
+            inputs: Vec::new(),
+            ticks: Vec::new(),
+            children: None,
         }
-        .map_err(|e| Error::iox("attaching a listener", e))?;
-        input_guards.push(guard);
     }
-    let tickers = ticks
-        .iter()
-        .map(|p| Ticker::new(*p))
-        .collect::<Result<Vec<_>>>()?;
-    let mut tick_guards = Vec::with_capacity(ticks.len());
-    for ticker in &tickers {
-        tick_guards.push(
-            waitset
-                .attach_notification(ticker)
-                .map_err(|e| Error::iox("attaching a tick", e))?,
-        );
+}
+
+impl<'a, K: Copy> EventLoop<'a, K> {
+    /// A loop with no sources yet.
+    pub fn new() -> Self {
+        Self::default()
     }
-    let progression = |flow| match flow {
-        Flow::Continue => CallbackProgression::Continue,
-        Flow::Stop => CallbackProgression::Stop,
-    };
-    let mut dispatch = |id: WaitSetAttachmentId<Ipc>| {
-        for (i, guard) in input_guards.iter().enumerate() {
-            if id.has_event_from(guard) {
-                // Consume the notifications; the handler reads the samples.
-                let _ = inputs[i].listener.try_wait(|_| {});
-                return progression(on(Wake::Input(i)));
-            }
-            if id.has_missed_deadline(guard) {
-                return progression(on(Wake::Silent(i)));
-            }
+
+    /// Wakes with [`Wake::Input`] when `listener` (of a [`crate::Receiver`] or
+    /// [`crate::FrameReceiver`]) is notified.
+    pub fn input(&mut self, key: K, listener: &'a Listener<Ipc>) -> &mut Self {
+        self.inputs.push(InputSource {
+            key,
+            listener,
+            deadline: None,
+        });
+        self
+    }
+
+    /// Like [`EventLoop::input`], and wakes with [`Wake::Silent`] when nothing arrived for
+    /// `deadline`.
+    pub fn input_with_deadline(
+        &mut self,
+        key: K,
+        listener: &'a Listener<Ipc>,
+        deadline: Duration,
+    ) -> &mut Self {
+        self.inputs.push(InputSource {
+            key,
+            listener,
+            deadline: Some(deadline),
+        });
+        self
+    }
+
+    /// Wakes with [`Wake::Tick`] every `period`.
+    pub fn tick(&mut self, key: K, period: Duration) -> Result<&mut Self> {
+        self.ticks.push((key, Ticker::new(period)?));
+        Ok(self)
+    }
+
+    /// Wakes with [`Wake::ChildExited`] when a child of this process changes state (SIGCHLD).
+    /// Blocks SIGCHLD in the calling thread: call it before starting threads that should not
+    /// receive it.
+    pub fn child_exits(&mut self, key: K) -> Result<&mut Self> {
+        self.children = Some((key, ChildExits::new()?));
+        Ok(self)
+    }
+
+    /// Runs the WaitSet until SIGINT/SIGTERM or [`Flow::Stop`].
+    ///
+    /// Each notified listener is drained of its events before the handler runs, so a WaitSet
+    /// never spins on a pending notification (iceoryx2 FAQ "100% CPU").
+    pub fn run(&self, on: impl FnMut(Wake<K>) -> Flow) -> Result<Exit> {
+        self.run_with(SignalHandlingMode::HandleTerminationRequests, on)
+    }
+
+    /// Like [`EventLoop::run`], but signals do not end the loop: for a shutdown sequence that
+    /// must finish once started (iceoryx2 latches a termination request, so a loop that honours
+    /// signals would return at once after the first one).
+    pub fn run_ignoring_signals(&self, on: impl FnMut(Wake<K>) -> Flow) -> Result<Exit> {
+        self.run_with(SignalHandlingMode::Disabled, on)
+    }
+
+    fn run_with(
+        &self,
+        signals: SignalHandlingMode,
+        mut on: impl FnMut(Wake<K>) -> Flow,
+    ) -> Result<Exit> {
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(signals)
+            .create::<Ipc>()
+            .map_err(|e| Error::iox("creating WaitSet", e))?;
+        let mut inputs = Vec::with_capacity(self.inputs.len());
+        for input in &self.inputs {
+            let guard = match input.deadline {
+                Some(d) => waitset.attach_deadline(input.listener, d),
+                None => waitset.attach_notification(input.listener),
+            };
+            inputs.push(attach("attaching a listener", guard)?);
         }
-        for (i, guard) in tick_guards.iter().enumerate() {
-            if id.has_event_from(guard) {
-                tickers[i].acknowledge();
-                return progression(on(Wake::Tick(i)));
-            }
+        let mut ticks = Vec::with_capacity(self.ticks.len());
+        for (_, ticker) in &self.ticks {
+            ticks.push(attach(
+                "attaching a tick",
+                waitset.attach_notification(&ticker.fd),
+            )?);
         }
-        CallbackProgression::Continue
-    };
-    loop {
-        let result = waitset
-            .wait_and_process(&mut dispatch)
-            .map_err(|e| Error::iox("WaitSet", e))?;
-        match result {
-            WaitSetRunResult::TerminationRequest => return Ok(Exit::Signal),
-            // Any signal interrupts the wait: SIGCHLD, SIGCONT after a SIGSTOP, a debugger or
-            // strace attaching. Only SIGINT/SIGTERM (which iceoryx2's handler records) end it.
-            WaitSetRunResult::Interrupt => {
-                if signals == SignalHandlingMode::HandleTerminationRequests
-                    && SignalHandler::termination_requested()
-                {
-                    return Ok(Exit::Signal);
+        let children = match &self.children {
+            Some((_, exits)) => Some(attach(
+                "attaching the SIGCHLD signalfd",
+                waitset.attach_notification(&exits.fd),
+            )?),
+            None => None,
+        };
+        let progression = |flow| match flow {
+            Flow::Continue => CallbackProgression::Continue,
+            Flow::Stop => CallbackProgression::Stop,
+        };
+        let mut dispatch = |id: WaitSetAttachmentId<Ipc>| {
+            for (input, guard) in self.inputs.iter().zip(&inputs) {
+                if id.has_event_from(guard) {
+                    // Consume the notifications; the handler reads the samples.
+                    let _ = input.listener.try_wait(|_| {});
+                    return progression(on(Wake::Input(input.key)));
+                }
+                if id.has_missed_deadline(guard) {
+                    return progression(on(Wake::Silent(input.key)));
                 }
             }
-            WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {
-                return Ok(Exit::Stopped);
+            for ((key, ticker), guard) in self.ticks.iter().zip(&ticks) {
+                if id.has_event_from(guard) {
+                    ticker.acknowledge();
+                    return progression(on(Wake::Tick(*key)));
+                }
+            }
+            if let (Some((key, exits)), Some(guard)) = (&self.children, &children)
+                && id.has_event_from(guard)
+            {
+                exits.acknowledge();
+                return progression(on(Wake::ChildExited(*key)));
+            }
+            CallbackProgression::Continue
+        };
+        loop {
+            let result = waitset
+                .wait_and_process(&mut dispatch)
+                .map_err(|e| Error::iox("WaitSet", e))?;
+            match result {
+                WaitSetRunResult::TerminationRequest => return Ok(Exit::Signal),
+                // Any signal interrupts the wait: SIGCONT after a SIGSTOP, a debugger or strace
+                // attaching. Only SIGINT/SIGTERM (which iceoryx2's handler records) end it.
+                WaitSetRunResult::Interrupt => {
+                    if signals == SignalHandlingMode::HandleTerminationRequests
+                        && SignalHandler::termination_requested()
+                    {
+                        return Ok(Exit::Signal);
+                    }
+                }
+                WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {
+                    return Ok(Exit::Stopped);
+                }
             }
         }
     }

@@ -8,14 +8,17 @@
 //! - [`Sender`] / [`Receiver`]: a publish-subscribe service paired with an event service of the
 //!   same name; senders notify after every send so receivers sleep in a WaitSet. [`FrameSender`]
 //!   / [`FrameReceiver`] do the same for `[u8]` frames with a [`emtrack_msgs::FrameHeader`].
-//! - [`event_loop::run`]: the WaitSet loop with per-input deadlines and periodic ticks.
-//! - [`StatusReporter`]: readiness, health and counters on `<ns>/<process>/status`.
+//! - [`event_loop::EventLoop`]: the WaitSet loop over named inputs, per-input deadlines,
+//!   periodic ticks and (for a supervisor) child exits.
+//! - [`StatusReporter`]: readiness, health and counters on `<ns>/<process>/status`, and the
+//!   process's [`counters`] board, which outlives it.
 //! - [`service_main`], [`load_config`], [`init_logging`], [`monotonic_ns`]: what every service
 //!   `main` needs.
 
 #![forbid(unsafe_code)]
 
 mod config;
+pub mod counters;
 mod error;
 pub mod event_loop;
 mod names;
@@ -27,7 +30,7 @@ mod topic;
 pub use config::{BusConfig, init_logging, load_camera_info, load_config, monotonic_ns};
 pub use error::{Error, Result};
 pub use names::Names;
-pub use node::{create_node, remove_run_files};
+pub use node::{create_node, remove_dead_nodes, remove_run_files};
 pub use service::{ServiceArgs, service_main};
 pub use status::{RESTART_ENV, StatusReporter};
 pub use topic::{FrameReceiver, FrameSender, Qos, Receiver, Sampler, Sender, frame_qos};

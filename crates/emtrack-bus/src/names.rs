@@ -62,6 +62,11 @@ impl Names {
     pub fn status(&self, process: &str) -> Result<ServiceName> {
         self.name(&[process, "status"])
     }
+    /// Counter board of one incarnation of a process (`incarnation` 0 for its first start, n
+    /// after its n-th restart): a blackboard the launcher creates, see [`crate::counters`].
+    pub fn counters(&self, process: &str, incarnation: u64) -> Result<ServiceName> {
+        self.name(&[process, "counters", &incarnation.to_string()])
+    }
     /// Velocity commands for a vehicle.
     pub fn cmd_vel(&self, vehicle: &str) -> Result<ServiceName> {
         self.name(&[vehicle, "cmd_vel"])

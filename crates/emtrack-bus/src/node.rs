@@ -42,16 +42,7 @@ fn restrict_global_segment(prefix: &str) {
 /// how every emtrack process stops cleanly.
 pub fn create_node(bus: &BusConfig, name: &str) -> Result<Node<Ipc>> {
     let config = bus.iceoryx2_config()?;
-    let mut cleaned = 0usize;
-    Node::<Ipc>::list(&config, |state| {
-        if let NodeState::Dead(view) = state
-            && view.try_remove_stale_resources().is_ok()
-        {
-            cleaned += 1;
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| Error::iox("listing nodes", e))?;
+    let cleaned = remove_dead_nodes(bus)?;
     if cleaned > 0 {
         tracing::info!(cleaned, "removed the resources of dead nodes");
     }
@@ -128,4 +119,22 @@ fn remove_prefixed(dir: &std::path::Path, prefix: &str) -> usize {
         }
     }
     removed
+}
+
+/// Removes the resources of every dead node of `bus` (a process of the run that died without
+/// cleaning up): its ports disappear from the services, so publishers stop delivering into a
+/// dead subscriber's queue. Returns how many nodes were removed.
+pub fn remove_dead_nodes(bus: &BusConfig) -> Result<usize> {
+    let config = bus.iceoryx2_config()?;
+    let mut cleaned = 0usize;
+    Node::<Ipc>::list(&config, |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| Error::iox("listing nodes", e))?;
+    Ok(cleaned)
 }

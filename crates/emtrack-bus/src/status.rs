@@ -1,20 +1,39 @@
-//! Readiness, health and counters of a process on `<ns>/<process>/status`.
+//! Readiness, health and counters of a process on `<ns>/<process>/status`, and its counter
+//! board.
 
 use emtrack_msgs::{Status, process_state};
 use iceoryx2::node::Node;
 
 use crate::Ipc;
 use crate::config::monotonic_ns;
+use crate::counters::CounterBoard;
 use crate::error::Result;
 use crate::names::Names;
 use crate::topic::{Qos, Sender};
 
-/// Publishes one process's [`Status`]; history 1, so a launcher that subscribes late still sees
-/// the latest.
+/// Publishes one process's [`Status`] (history 1, so a launcher that subscribes late still sees
+/// the latest) and keeps its counter board (see [`crate::counters`]) up to date.
+///
+/// ```no_run
+/// use emtrack_bus::{BusConfig, Names, StatusReporter, create_node};
+///
+/// let bus = BusConfig::default();
+/// let node = create_node(&bus, "detector")?;
+/// let status = StatusReporter::open(&node, &Names::new(&bus.namespace), "detector")?;
+/// let mut frames = 0;
+/// status.ready(&[("frames", frames)])?;
+/// // For every frame: count it before its effect, on the board (cheap, no wake-up).
+/// frames += 1;
+/// status.record(&[("frames", frames)]);
+/// // Once a second: the status, which the launcher's watchdog waits for.
+/// status.report(emtrack_msgs::process_state::READY, &[("frames", frames)])?;
+/// # Ok::<(), emtrack_bus::Error>(())
+/// ```
 #[derive(Debug)]
 pub struct StatusReporter {
     name: String,
     sender: Sender<Status>,
+    board: Option<CounterBoard>,
     /// Which restart of this process within its run this incarnation is (0: the first start),
     /// from `EMTRACK_RESTART`, set by `emtrack run`.
     restart: u64,
@@ -37,9 +56,16 @@ impl StatusReporter {
                  from the previous incarnation but the configuration)"
             );
         }
+        let board = CounterBoard::open(node, names, process, restart)?;
+        if board.is_none() {
+            tracing::debug!(
+                "no counter board (not started by emtrack run): counters in the status only"
+            );
+        }
         Ok(Self {
             name: process.to_owned(),
             sender: Sender::open(node, &names.status(process)?, Qos::LATEST)?,
+            board,
             restart,
         })
     }
@@ -49,11 +75,25 @@ impl StatusReporter {
         self.restart
     }
 
+    /// Writes `counters` to the counter board, if there is one: call it as the work is done
+    /// (per frame), before the effect counted, so the board is exact whenever the process dies.
+    pub fn record(&self, counters: &[(&str, u64)]) {
+        if let Some(board) = &self.board {
+            board.write(counters.iter().copied().chain(self.restarted()));
+        }
+    }
+
+    fn restarted(&self) -> [(&'static str, u64); 1] {
+        [("restarted", u64::from(self.restart > 0))]
+    }
+
     /// Publishes `state` (a [`process_state`] code) with `counters`, and `restarted` (1 when
-    /// this incarnation is a restart: summed over a run's incarnations it counts the restarts).
+    /// this incarnation is a restart: summed over a run's incarnations it counts the restarts);
+    /// writes the counters to the board too.
     pub fn report(&self, state: u32, counters: &[(&str, u64)]) -> Result<()> {
+        self.record(counters);
         let mut all = counters.to_vec();
-        all.push(("restarted", u64::from(self.restart > 0)));
+        all.extend(self.restarted());
         self.sender
             .send(Status::new(&self.name, state, monotonic_ns(), &all))
             .map(|_| ())

@@ -262,7 +262,7 @@ impl FrameSender {
         let mut sample = self
             .publisher
             .loan_slice(self.frame_len)
-            .map_err(|e| Error::iox("loan frame", e))?;
+            .map_err(|e| Error::LoanFailed(format!("{e:?}")))?;
         fill(sample.payload_mut());
         *sample.user_header_mut() = FrameHeader {
             publish_ns: monotonic_ns(),

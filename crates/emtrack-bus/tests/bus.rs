@@ -3,7 +3,8 @@
 
 use std::time::Duration;
 
-use emtrack_bus::event_loop::{self, Exit, Flow, Input, Wake};
+use emtrack_bus::counters::{CounterBoard, CounterBoardView};
+use emtrack_bus::event_loop::{EventLoop, Exit, Flow, Wake};
 use emtrack_bus::{
     BusConfig, Error, FrameReceiver, FrameSender, Names, Qos, Receiver, Sampler, Sender,
     create_node, load_config, remove_run_files,
@@ -56,23 +57,22 @@ fn samples_wake_the_loop_and_arrive_in_order() {
         );
     }
     let mut got = Vec::new();
-    let exit = event_loop::run(
-        &[Input {
-            listener: rx.listener(),
-            deadline: None,
-        }],
-        &[Duration::from_secs(5)],
-        |wake| {
+    let mut events = EventLoop::new();
+    events
+        .input("truth", rx.listener())
+        .tick("slow", Duration::from_secs(5))
+        .expect("tick");
+    let exit = events
+        .run(|wake| {
             assert_eq!(
                 wake,
-                Wake::Input(0),
+                Wake::Input("truth"),
                 "woken by the notification, not the 5 s tick"
             );
             rx.drain(|t| got.push(t.frame_seq)).expect("drain");
             Flow::Stop
-        },
-    )
-    .expect("loop");
+        })
+        .expect("loop");
     assert_eq!(exit, Exit::Stopped);
     assert_eq!(got, vec![0, 1, 2]);
     let mut also = Vec::new();
@@ -93,19 +93,55 @@ fn a_silent_input_fires_its_deadline() {
     let rx: Receiver<Truth> =
         Receiver::open(&node, &names.truth("cam").expect("name"), Qos::STREAM).expect("rx");
     let started = std::time::Instant::now();
-    event_loop::run(
-        &[Input {
-            listener: rx.listener(),
-            deadline: Some(Duration::from_millis(50)),
-        }],
-        &[],
-        |wake| {
-            assert_eq!(wake, Wake::Silent(0));
+    let mut events = EventLoop::new();
+    events.input_with_deadline("truth", rx.listener(), Duration::from_millis(50));
+    events
+        .run(|wake| {
+            assert_eq!(wake, Wake::Silent("truth"));
             Flow::Stop
-        },
-    )
-    .expect("loop");
+        })
+        .expect("loop");
     assert!(started.elapsed() >= Duration::from_millis(45));
+}
+
+#[test]
+fn a_counter_board_outlives_its_writer() {
+    let bus = bus("board");
+    let _cleanup = Cleanup(bus.clone());
+    let names = Names::new(&bus.namespace);
+    let launcher = create_node(&bus, "launcher").expect("node");
+    let view = CounterBoardView::create(&launcher, &names, "detector", 0).expect("board");
+    assert_eq!(view.snapshot().pid, 0, "never written");
+    {
+        let process = create_node(&bus, "detector").expect("node");
+        let board = CounterBoard::open(&process, &names, "detector", 0)
+            .expect("opens")
+            .expect("the launcher created it");
+        assert_eq!(view.snapshot().pid, std::process::id(), "claimed on open");
+        assert!(view.snapshot().counters.is_empty());
+        board.write([("frames", 41), ("dropped", 2)]);
+        board.write([("frames", 42), ("dropped", 2)]);
+        // The writer (and its node) goes, as a killed process's would.
+    }
+    let s = view.snapshot();
+    assert_eq!(s.pid, std::process::id());
+    assert_eq!((s.get("frames"), s.get("dropped")), (42, 2));
+    assert!(s.updated_ns > 0);
+    // The next incarnation writes a board of its own.
+    let process = create_node(&bus, "detector2").expect("node");
+    let next = CounterBoardView::create(&launcher, &names, "detector", 1).expect("board");
+    let board = CounterBoard::open(&process, &names, "detector", 1)
+        .expect("opens")
+        .expect("exists");
+    board.write([("frames", 1)]);
+    assert_eq!(next.snapshot().get("frames"), 1);
+    assert_eq!(view.snapshot().get("frames"), 42, "the first one's stay");
+    // A process started without a launcher finds no board and goes on without.
+    assert!(
+        CounterBoard::open(&process, &names, "nobody", 0)
+            .expect("no error")
+            .is_none()
+    );
 }
 
 #[test]

@@ -21,7 +21,7 @@ use iceoryx2::prelude::ZeroCopySend;
 pub mod remote;
 
 /// Version of every message layout in this crate; a reader refuses other versions.
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 /// Pixel formats of a frame payload.
 pub mod pixel_format {
@@ -110,6 +110,10 @@ pub struct Measurement {
     pub version: u32,
     /// [`measurement_flags`].
     pub flags: u32,
+    /// Measurement counter of the front end, from 0 when it starts, +1 per published
+    /// measurement. Consumers count its gaps as measurements lost in the stream; a 0 after a
+    /// higher value is a restarted front end (no gap information across it).
+    pub seq: u64,
     /// `seq` of the frame this measures.
     pub frame_seq: u64,
     /// Stamp of that frame, ns.
@@ -350,6 +354,25 @@ pub struct Status {
     pub counters: [Counter; STATUS_COUNTERS],
 }
 
+/// The header entry of a process's counter board, `<ns>/<process>/counters` (an iceoryx2
+/// blackboard the launcher creates; see `emtrack_bus::counters`): which incarnation wrote the
+/// counter slots beside it, how many, and when.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("emtrack::CounterBoardHeader")]
+pub struct CounterBoardHeader {
+    /// [`VERSION`].
+    pub version: u32,
+    /// Process id of the incarnation that wrote the slots (0: never written).
+    pub pid: u32,
+    /// Counter slots in use, from key 0.
+    pub counter_count: u32,
+    /// Reserved, 0.
+    pub reserved: u32,
+    /// When the slots were last written (CLOCK_MONOTONIC), ns.
+    pub updated_ns: u64,
+}
+
 /// Copies `s` into a NUL-padded fixed buffer, truncating at `N` bytes.
 pub fn fixed_str<const N: usize>(s: &str) -> [u8; N] {
     let mut out = [0u8; N];
@@ -412,6 +435,7 @@ impl Measurement {
         Self {
             version: VERSION,
             flags: 0,
+            seq: 0,
             frame_seq,
             stamp_ns,
             bearing: [0.0; 3],

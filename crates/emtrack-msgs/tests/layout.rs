@@ -29,10 +29,10 @@ fn sensor_pose() {
 
 #[test]
 fn measurement() {
-    assert_layout!(Measurement, size 128,
-        version @ 0, flags @ 4, frame_seq @ 8, stamp_ns @ 16, bearing @ 24, pixel @ 48,
-        strength @ 64, strength_sigma @ 72, peak @ 80, flux @ 88, background @ 96,
-        saturated_pixels @ 104, reject_reason @ 108, frames_missed_before @ 112, frame_publish_ns @ 120);
+    assert_layout!(Measurement, size 136,
+        version @ 0, flags @ 4, seq @ 8, frame_seq @ 16, stamp_ns @ 24, bearing @ 32, pixel @ 56,
+        strength @ 72, strength_sigma @ 80, peak @ 88, flux @ 96, background @ 104,
+        saturated_pixels @ 112, reject_reason @ 116, frames_missed_before @ 120, frame_publish_ns @ 128);
 }
 
 #[test]
@@ -68,6 +68,8 @@ fn status() {
     assert_layout!(Status, size 824,
         version @ 0, state @ 4, stamp_ns @ 8, pid @ 16, counter_count @ 20, name @ 24,
         counters @ 56);
+    assert_layout!(CounterBoardHeader, size 24,
+        version @ 0, pid @ 4, counter_count @ 8, reserved @ 12, updated_ns @ 16);
 }
 
 #[test]
@@ -85,6 +87,7 @@ fn type_names_are_explicit_and_stable() {
             Status::type_name(),
             TrackerCommand::type_name(),
             CommandAck::type_name(),
+            CounterBoardHeader::type_name(),
         ]
     };
     assert_eq!(
@@ -99,6 +102,7 @@ fn type_names_are_explicit_and_stable() {
             "emtrack::Status",
             "emtrack::TrackerCommand",
             "emtrack::CommandAck",
+            "emtrack::CounterBoardHeader",
         ]
     );
 }

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Result, bail};
-use emtrack_bus::event_loop::{self, Exit, Flow, Wake};
+use emtrack_bus::event_loop::{EventLoop, Exit, Flow, Wake};
 use emtrack_bus::{
     BusConfig, FrameSender, Names, Qos, Sender, StatusReporter, create_node, load_camera_info,
     load_config, monotonic_ns,
@@ -90,14 +90,42 @@ pub trait FrameSource {
     }
 }
 
-/// Publishes what a source emits.
+/// Publishes what a source emits, and counts it (`docs/accounting.md`).
 struct Publish {
     frames: FrameSender,
     poses: Sender<SensorPose>,
     truth: Sender<Truth>,
+    status: StatusReporter,
+    /// Frames sent: the next frame's `seq`.
     frame_seq: u64,
     pose_seq: u64,
+    /// Frames sent while no detector was subscribed.
     frames_unread: u64,
+    /// Frames that could not be sent for want of a shared-memory sample (never numbered).
+    loan_failures: u64,
+    /// The source's own counters, as of its last `advance`.
+    source_counters: Vec<(&'static str, u64)>,
+}
+
+impl Publish {
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        let mut c = vec![
+            ("frames", self.frame_seq),
+            ("frames_unread", self.frames_unread),
+            ("loan_failures", self.loan_failures),
+            ("poses", self.pose_seq),
+        ];
+        c.extend(self.source_counters.iter().copied());
+        c
+    }
+
+    /// Writes the counters to the board with `frames` as given (the frame about to be sent is
+    /// counted before it is sent).
+    fn record(&self, frames: u64) {
+        let mut c = self.counters();
+        c[0].1 = frames;
+        self.status.record(&c);
+    }
 }
 
 impl SourceOutput for Publish {
@@ -124,40 +152,77 @@ impl SourceOutput for Publish {
             t.frame_seq = self.frame_seq;
             self.truth.send(t)?;
         }
-        let reached = self.frames.send_with(header, draw)?;
-        if reached == 0 {
-            self.frames_unread += 1;
+        // Counted before it is sent: a kill in between is a loss the launcher attributes to
+        // the kill, never a frame the detector received that the camera did not count.
+        self.record(self.frame_seq + 1);
+        match self.frames.send_with(header, draw) {
+            Ok(reached) => {
+                if reached == 0 {
+                    self.frames_unread += 1;
+                }
+                self.frame_seq += 1;
+            }
+            Err(emtrack_bus::Error::LoanFailed(why)) => {
+                self.loan_failures += 1;
+                if self.loan_failures.is_power_of_two() {
+                    tracing::warn!(
+                        loan_failures = self.loan_failures,
+                        "frame not sent, no shared-memory sample free: {why}"
+                    );
+                }
+                self.record(self.frame_seq);
+            }
+            Err(e) => return Err(e.into()),
         }
-        self.frame_seq += 1;
         Ok(())
     }
+}
+
+/// The camera's clock ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Key {
+    Clock,
+    Status,
+}
+
+/// The configured source, its relative paths resolved against `dir` (the working directory).
+fn open_source(config: &CameraConfig, dir: &Path) -> Result<Box<dyn FrameSource>> {
+    let camera = load_camera_info(&dir.join(&config.camera_info))?;
+    Ok(match config.source {
+        SourceKind::Sim => Box::new(sim::SimSource::new(&config.sim, camera)?),
+        SourceKind::Files => {
+            let Some(files) = &config.files else {
+                bail!("`source = \"files\"` needs a [files] table");
+            };
+            let files = files::FilesConfig {
+                dir: dir.join(&files.dir),
+                ..files.clone()
+            };
+            Box::new(files::FilesSource::open(
+                &files,
+                camera.width,
+                camera.height,
+            )?)
+        }
+    })
+}
+
+/// Checks a configuration as [`run`] would use it, with relative paths resolved against `dir`:
+/// the camera model loads and the source can be opened (for `emtrack run --check`).
+pub fn check(config: &CameraConfig, dir: &Path) -> Result<()> {
+    open_source(config, dir).map(|_| ())
 }
 
 /// Runs the camera process until SIGINT/SIGTERM (or the end of a recording).
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: CameraConfig = load_config(config_path)?;
-    let camera = load_camera_info(&config.camera_info)?;
-    let mut source: Box<dyn FrameSource> = match config.source {
-        SourceKind::Sim => Box::new(sim::SimSource::new(&config.sim, camera.clone())?),
-        SourceKind::Files => {
-            let Some(files) = &config.files else {
-                bail!(
-                    "{}: `source = \"files\"` needs a [files] table",
-                    config_path.display()
-                );
-            };
-            Box::new(files::FilesSource::open(
-                files,
-                camera.width,
-                camera.height,
-            )?)
-        }
-    };
+    let mut source = open_source(&config, Path::new("."))
+        .map_err(|e| anyhow::anyhow!("{}: {e:#}", config_path.display()))?;
     let (width, height) = source.size();
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;
-    let status = StatusReporter::open(&node, &names, name)?;
     let mut out = Publish {
+        status: StatusReporter::open(&node, &names, name)?,
         frames: FrameSender::open(
             &node,
             &names.frame(&config.sensor)?,
@@ -168,6 +233,8 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         frame_seq: 0,
         pose_seq: 0,
         frames_unread: 0,
+        loan_failures: 0,
+        source_counters: source.counters(),
     };
     let tick = sim_tick(&config);
     tracing::info!(
@@ -178,20 +245,17 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         tick_ms = tick.as_secs_f64() * 1e3,
         "camera up"
     );
-    let counters = |out: &Publish, source: &dyn FrameSource| {
-        let mut c = vec![
-            ("frames", out.frame_seq),
-            ("poses", out.pose_seq),
-            ("frames_unread", out.frames_unread),
-        ];
-        c.extend(source.counters());
-        c
-    };
-    status.ready(&counters(&out, source.as_ref()))?;
+    out.status.ready(&out.counters())?;
     let mut failure = None;
-    let exit = event_loop::run(&[], &[tick, Duration::from_secs(1)], |wake| match wake {
-        Wake::Tick(0) => {
-            if let Err(e) = source.advance(monotonic_ns(), &mut out) {
+    let mut events = EventLoop::new();
+    events
+        .tick(Key::Clock, tick)?
+        .tick(Key::Status, Duration::from_secs(1))?;
+    let exit = events.run(|wake| match wake {
+        Wake::Tick(Key::Clock) => {
+            let advanced = source.advance(monotonic_ns(), &mut out);
+            out.source_counters = source.counters();
+            if let Err(e) = advanced {
                 failure = Some(e);
                 return Flow::Stop;
             }
@@ -201,16 +265,17 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             }
             Flow::Continue
         }
-        Wake::Tick(_) => {
-            let _ = status.report(
-                emtrack_msgs::process_state::READY,
-                &counters(&out, source.as_ref()),
-            );
+        _ => {
+            if let Err(e) = out
+                .status
+                .report(emtrack_msgs::process_state::READY, &out.counters())
+            {
+                tracing::warn!("status not published: {e}");
+            }
             Flow::Continue
         }
-        _ => Flow::Continue,
     })?;
-    status.stopped(&counters(&out, source.as_ref()))?;
+    out.status.stopped(&out.counters())?;
     if let Some(e) = failure {
         return Err(e);
     }

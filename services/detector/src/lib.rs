@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Result;
-use emtrack_bus::event_loop::{self, Flow, Input, Wake};
+use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
     BusConfig, FrameReceiver, Names, Qos, Sender, StatusReporter, create_node, load_camera_info,
     load_config,
@@ -44,6 +44,19 @@ pub struct DetectorServiceConfig {
     /// Report the process degraded when no frame arrived for this long, ms.
     #[serde(default = "default_deadline")]
     pub frame_deadline_ms: u64,
+    /// Faults for tests of the accounting; never set in a real configuration.
+    #[serde(default)]
+    pub test_faults: TestFaults,
+}
+
+/// Faults a test injects to prove that the launcher's accounting can fail.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TestFaults {
+    /// Every n-th frame received is dropped silently: its sequence number is taken (so no gap
+    /// shows) but it is neither counted nor answered, a detector bug the accounting must
+    /// catch; 0 never.
+    pub skip_uncounted_every: u64,
 }
 
 fn default_sensor() -> String {
@@ -53,19 +66,34 @@ fn default_deadline() -> u64 {
     500
 }
 
-/// Counters of the detector.
+/// Counters of the detector, each counted by the detector itself (the launcher reconciles the
+/// run from them: `docs/accounting.md`).
 #[derive(Debug, Default, Clone, Copy)]
 pub struct Counters {
     /// Frames received.
     pub frames: u64,
-    /// Measurements published (= frames).
+    /// Measurements published (one per frame received).
     pub measurements: u64,
+    /// Of which published while no consumer was subscribed.
+    pub measurements_unread: u64,
     /// Measurements with a detection.
     pub detections: u64,
-    /// Frames refused (bad header), each still answered by a measurement.
+    /// Frames refused, each still answered by a measurement saying why; by reason below.
     pub rejected: u64,
-    /// Frames the camera sent that never arrived (sequence gaps).
+    /// Refused: width, height or stride disagree with the camera model or the payload.
+    pub rejected_wrong_size: u64,
+    /// Refused: a pixel format the detector does not read.
+    pub rejected_unknown_format: u64,
+    /// Refused: a header of another layout version.
+    pub rejected_wrong_version: u64,
+    /// Refused: a stamp not after the previous frame's.
+    pub rejected_stamp_backwards: u64,
+    /// Frames the camera sent that this detector never received (sequence gaps within one
+    /// camera's numbering: its buffer overflowed).
     pub dropped: u64,
+    /// `seq + 1` of the last frame received (0: none yet); the launcher's bound on the frames
+    /// in flight when this process or the camera is killed.
+    pub next_frame_seq: u64,
     /// Frames whose pixels were read in place from a `/dev/shm` mapping.
     pub zero_copy_frames: u64,
     /// Detections whose pixel had no bearing in the camera model.
@@ -73,16 +101,33 @@ pub struct Counters {
 }
 
 impl Counters {
-    fn list(&self) -> Vec<(&'static str, u64)> {
-        vec![
+    /// The counters by name, as published.
+    pub fn list(&self) -> [(&'static str, u64); 13] {
+        [
             ("frames", self.frames),
             ("measurements", self.measurements),
+            ("measurements_unread", self.measurements_unread),
             ("detections", self.detections),
             ("rejected", self.rejected),
+            ("rejected_wrong_size", self.rejected_wrong_size),
+            ("rejected_unknown_format", self.rejected_unknown_format),
+            ("rejected_wrong_version", self.rejected_wrong_version),
+            ("rejected_stamp_backwards", self.rejected_stamp_backwards),
             ("dropped", self.dropped),
+            ("next_frame_seq", self.next_frame_seq),
             ("zero_copy_frames", self.zero_copy_frames),
             ("bearing_failures", self.bearing_failures),
         ]
+    }
+
+    fn reject(&mut self, reason: u32) {
+        self.rejected += 1;
+        match reason {
+            reject_reason::WRONG_SIZE => self.rejected_wrong_size += 1,
+            reject_reason::UNKNOWN_FORMAT => self.rejected_unknown_format += 1,
+            reject_reason::WRONG_VERSION => self.rejected_wrong_version += 1,
+            _ => self.rejected_stamp_backwards += 1,
+        }
     }
 }
 
@@ -90,6 +135,7 @@ impl Counters {
 pub struct FrameDetector {
     camera: CameraModel,
     config: DetectorConfig,
+    /// `(seq, stamp)` of the last frame received and of the last one accepted.
     last: Option<(u64, u64)>,
     shm_range: Option<(usize, usize)>,
     /// Counters so far.
@@ -118,38 +164,60 @@ impl FrameDetector {
         }
     }
 
-    /// The measurement answering one frame (always exactly one).
+    /// The measurement answering one frame (always exactly one), counted as received and
+    /// published, with the next measurement `seq` of this detector.
     pub fn measure(&mut self, header: &FrameHeader, pixels: &[u8]) -> Measurement {
-        self.counters.frames += 1;
+        let mut m = self.detect(header, pixels);
+        m.seq = self.counters.measurements;
         self.counters.measurements += 1;
+        m
+    }
+
+    /// The test fault of [`TestFaults::skip_uncounted_every`]: the frame moves the sequence on
+    /// as if it had been handled, and nothing counts it.
+    pub fn skip_uncounted(&mut self, header: &FrameHeader) {
+        self.last = Some((header.seq, header.stamp_ns));
+        self.counters.next_frame_seq = header.seq.saturating_add(1);
+    }
+
+    fn detect(&mut self, header: &FrameHeader, pixels: &[u8]) -> Measurement {
+        self.counters.frames += 1;
+        self.counters.next_frame_seq = header.seq.saturating_add(1);
         if self.in_shared_memory(pixels) {
             self.counters.zero_copy_frames += 1;
         }
+        // A gap within the camera's numbering is frames lost to this detector; a seq that goes
+        // back is a restarted camera counting from 0 again.
         let missed = match self.last {
             Some((seq, _)) if header.seq > seq => header.seq - seq - 1,
             _ => 0,
         };
         self.counters.dropped = self.counters.dropped.saturating_add(missed);
         let reason = self.check(header, pixels.len());
-        if reason == reject_reason::NONE {
-            self.last = Some((header.seq, header.stamp_ns));
-        } else {
-            self.counters.rejected += 1;
+        let frame = (reason == reject_reason::NONE)
+            .then(|| {
+                Frame::new(
+                    pixels,
+                    header.width as usize,
+                    header.height as usize,
+                    header.stride as usize,
+                )
+                .ok()
+            })
+            .flatten();
+        let Some(frame) = frame else {
+            let reason = if reason == reject_reason::NONE {
+                reject_reason::WRONG_SIZE
+            } else {
+                reason
+            };
+            self.counters.reject(reason);
             tracing::warn!(seq = header.seq, reason, ?header, "frame refused");
-            if header.seq > self.last.map_or(0, |l| l.0) {
-                self.last = Some((header.seq, self.last.map_or(0, |l| l.1)));
-            }
+            // The sequence moves on; the stamp to beat stays the last accepted frame's.
+            self.last = Some((header.seq, self.last.map_or(0, |l| l.1)));
             return rejected(header, reason, missed);
-        }
-        let frame = match Frame::new(
-            pixels,
-            header.width as usize,
-            header.height as usize,
-            header.stride as usize,
-        ) {
-            Ok(f) => f,
-            Err(_) => return rejected(header, reject_reason::WRONG_SIZE, missed),
         };
+        self.last = Some((header.seq, header.stamp_ns));
         let d = detect(&frame, &self.config);
         let mut flags = 0;
         let mut bearing = [0.0; 3];
@@ -175,6 +243,7 @@ impl FrameDetector {
         Measurement {
             version: VERSION,
             flags,
+            seq: 0,
             frame_seq: header.seq,
             stamp_ns: header.stamp_ns,
             bearing,
@@ -250,6 +319,20 @@ pub fn shm_mapping_containing(start: usize, end: usize) -> Option<(usize, usize)
     })
 }
 
+/// The inputs and ticks of the detector's loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Key {
+    Frames,
+    Status,
+}
+
+/// Checks a configuration as [`run`] would use it, with relative paths resolved against `dir`:
+/// the camera model loads (for `emtrack run --check`).
+pub fn check(config: &DetectorServiceConfig, dir: &Path) -> Result<()> {
+    load_camera_info(&dir.join(&config.camera_info))?;
+    Ok(())
+}
+
 /// Runs the detector process until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: DetectorServiceConfig = load_config(config_path)?;
@@ -261,53 +344,75 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let out: Sender<Measurement> =
         Sender::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
     let mut detector = FrameDetector::new(camera, config.detector);
+    let skip_every = config.test_faults.skip_uncounted_every;
+    if skip_every > 0 {
+        tracing::warn!(
+            every = skip_every,
+            "test fault: frames dropped without being counted"
+        );
+    }
+    let mut received = 0u64;
     status.ready(&detector.counters.list())?;
     let mut degraded = false;
     let mut failure = None;
-    event_loop::run(
-        &[Input {
-            listener: frames.listener(),
-            deadline: Some(Duration::from_millis(config.frame_deadline_ms)),
-        }],
-        &[Duration::from_secs(1)],
-        |wake| {
-            match wake {
-                Wake::Input(_) => {
-                    degraded = false;
-                    let drained = frames.drain(|header, pixels| {
-                        let m = detector.measure(header, pixels);
-                        if let Err(e) = out.send(m) {
-                            failure = Some(e);
-                        }
-                    });
-                    if let Err(e) = drained {
-                        failure = Some(e);
+    let mut events = EventLoop::new();
+    events
+        .input_with_deadline(
+            Key::Frames,
+            frames.listener(),
+            Duration::from_millis(config.frame_deadline_ms),
+        )
+        .tick(Key::Status, Duration::from_secs(1))?;
+    events.run(|wake| {
+        match wake {
+            Wake::Input(_) => {
+                degraded = false;
+                let drained = frames.drain(|header, pixels| {
+                    received += 1;
+                    if skip_every > 0 && received.is_multiple_of(skip_every) {
+                        detector.skip_uncounted(header);
+                        return;
                     }
-                    if failure.is_some() {
-                        return Flow::Stop;
+                    let m = detector.measure(header, pixels);
+                    // Counted before it is sent: a kill in between is a loss the launcher
+                    // attributes to the kill.
+                    status.record(&detector.counters.list());
+                    match out.send(m) {
+                        Ok(0) => detector.counters.measurements_unread += 1,
+                        Ok(_) => {}
+                        Err(e) => failure = Some(e),
                     }
+                });
+                status.record(&detector.counters.list());
+                if let Err(e) = drained {
+                    failure = Some(e);
                 }
-                Wake::Silent(_) => {
-                    if !degraded {
-                        tracing::warn!(
-                            ms = config.frame_deadline_ms,
-                            "no frame within the deadline"
-                        );
-                    }
-                    degraded = true;
-                }
-                Wake::Tick(_) => {
-                    let state = if degraded {
-                        process_state::DEGRADED
-                    } else {
-                        process_state::READY
-                    };
-                    let _ = status.report(state, &detector.counters.list());
+                if failure.is_some() {
+                    return Flow::Stop;
                 }
             }
-            Flow::Continue
-        },
-    )?;
+            Wake::Silent(_) => {
+                if !degraded {
+                    tracing::warn!(
+                        ms = config.frame_deadline_ms,
+                        "no frame within the deadline"
+                    );
+                }
+                degraded = true;
+            }
+            Wake::Tick(_) | Wake::ChildExited(_) => {
+                let state = if degraded {
+                    process_state::DEGRADED
+                } else {
+                    process_state::READY
+                };
+                if let Err(e) = status.report(state, &detector.counters.list()) {
+                    tracing::warn!("status not published: {e}");
+                }
+            }
+        }
+        Flow::Continue
+    })?;
     status.stopped(&detector.counters.list())?;
     match failure {
         Some(e) => Err(e.into()),
@@ -396,7 +501,18 @@ mod tests {
         let m = d.measure(&header(6, 600), &good[..100]);
         assert_eq!(m.reject_reason, reject_reason::WRONG_SIZE);
         assert_eq!(d.counters.measurements, 7);
+        assert_eq!(d.counters.frames, 7);
         assert_eq!(d.counters.rejected, 6);
+        assert_eq!(
+            (
+                d.counters.rejected_wrong_size,
+                d.counters.rejected_unknown_format,
+                d.counters.rejected_wrong_version,
+                d.counters.rejected_stamp_backwards
+            ),
+            (3, 1, 1, 1)
+        );
+        assert_eq!(d.counters.next_frame_seq, 7);
         // A heap buffer is not shared memory.
         assert_eq!(d.counters.zero_copy_frames, 0);
     }
@@ -412,6 +528,10 @@ mod tests {
         // The camera restarted: seq back to 0 is no gap.
         let m = d.measure(&header(0, 10), &px);
         assert_eq!(m.frames_missed_before, 0);
+        assert_eq!(d.counters.dropped, 3);
+        // Measurements are numbered by the detector, whatever the frames' numbering did.
+        assert_eq!(m.seq, 2);
+        assert_eq!(d.counters.next_frame_seq, 1);
     }
 
     fn norm(v: [f64; 3]) -> f64 {

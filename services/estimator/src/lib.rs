@@ -14,7 +14,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use anyhow::Result;
-use emtrack_bus::event_loop::{self, Flow, Input, Wake};
+use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
     monotonic_ns,
@@ -80,13 +80,16 @@ fn default_coast() -> u64 {
     100
 }
 
-/// Counters of the estimator.
+/// Counters of the estimator, each counted by the estimator itself (the launcher reconciles the
+/// run from them: `docs/accounting.md`).
 #[derive(Debug, Default, Clone, Copy)]
 pub struct Counters {
     /// Measurements received.
     pub measurements: u64,
-    /// Estimates published.
+    /// Estimates published: one per measurement received, plus the coasting ones.
     pub estimates: u64,
+    /// Of which published while no consumer was subscribed.
+    pub estimates_unread: u64,
     /// Coasting estimates published while no measurement arrived.
     pub coasted: u64,
     /// Poses accepted.
@@ -97,8 +100,12 @@ pub struct Counters {
     pub no_pose: u64,
     /// Measurements refused by the tracker or of another version.
     pub invalid: u64,
-    /// Measurement sequence gaps (lost between detector and estimator).
+    /// Measurements the front end published that never arrived (gaps in the measurements' own
+    /// `seq`: lost between the front end and the estimator, never frames the front end missed).
     pub measurements_missed: u64,
+    /// `seq + 1` of the last measurement received (0: none yet); the launcher's bound on the
+    /// measurements in flight when this process or the front end is killed.
+    pub next_measurement_seq: u64,
     /// Operator commands applied.
     pub commands: u64,
     /// Operator commands refused (invalid values).
@@ -111,12 +118,14 @@ impl Counters {
         vec![
             ("measurements", self.measurements),
             ("estimates", self.estimates),
+            ("estimates_unread", self.estimates_unread),
             ("coasted", self.coasted),
             ("poses", self.poses),
             ("poses_rejected", self.poses_rejected),
             ("no_pose", self.no_pose),
             ("invalid", self.invalid),
             ("measurements_missed", self.measurements_missed),
+            ("next_measurement_seq", self.next_measurement_seq),
             ("full_updates", t.full_updates),
             ("bearing_only_updates", t.bearing_only_updates),
             ("gated", t.gated),
@@ -136,7 +145,10 @@ pub struct Fusion {
     tracker: Tracker,
     poses: PoseHistory,
     limits: PoseLookupLimits,
-    last_measurement: Option<(u64, u64, u64)>,
+    /// `seq` of the last measurement received (gaps are counted against it).
+    last_measurement_seq: Option<u64>,
+    /// `(stamp, received)` of the last measurement used: what coasting continues from.
+    last_measurement: Option<(u64, u64)>,
     estimate_seq: u64,
     last_output: Option<TrackOutput>,
     /// Counters so far.
@@ -166,6 +178,7 @@ impl Fusion {
                 max_extrapolation_ns: (config.max_pose_extrapolation_ms * 1e6) as u64,
                 max_gap_ns: (config.max_pose_gap_ms * 1e6) as u64,
             },
+            last_measurement_seq: None,
             last_measurement: None,
             estimate_seq: 0,
             last_output: None,
@@ -203,19 +216,22 @@ impl Fusion {
     /// The estimate answering one measurement.
     pub fn measurement(&mut self, m: &Measurement, received_ns: u64) -> Estimate {
         self.counters.measurements += 1;
-        if let Some((seq, _, _)) = self.last_measurement
-            && m.frame_seq > seq
+        // A seq at or below the last one is a restarted front end counting from 0 again.
+        if let Some(seq) = self.last_measurement_seq
+            && m.seq > seq
         {
             // Saturating: a sender that jumps its sequence to near u64::MAX must not overflow us.
             self.counters.measurements_missed =
-                (self.counters.measurements_missed).saturating_add(m.frame_seq - seq - 1);
+                (self.counters.measurements_missed).saturating_add(m.seq - seq - 1);
         }
+        self.last_measurement_seq = Some(m.seq);
+        self.counters.next_measurement_seq = m.seq.saturating_add(1);
         if m.version != VERSION {
             self.counters.invalid += 1;
             tracing::warn!(version = m.version, "measurement of another layout version");
             return self.refused(m.frame_seq, m.stamp_ns);
         }
-        self.last_measurement = Some((m.frame_seq, m.stamp_ns, received_ns));
+        self.last_measurement = Some((m.stamp_ns, received_ns));
         let pose = match self.poses.at(m.stamp_ns, &self.limits) {
             Ok(p) => p,
             Err(e) => {
@@ -248,7 +264,7 @@ impl Fusion {
     /// A coasting estimate when measurements have stopped: the stamp is the last measurement's
     /// advanced by the wall time since it arrived (the stream's own time base).
     pub fn coast(&mut self, now_ns: u64) -> Option<Estimate> {
-        let (_, stamp, received) = self.last_measurement?;
+        let (stamp, received) = self.last_measurement?;
         self.last_output?.state?;
         let stamp = stamp + now_ns.saturating_sub(received);
         let sensor = self.poses.latest()?.pose.position;
@@ -404,6 +420,20 @@ impl Fusion {
     }
 }
 
+/// The inputs and ticks of the estimator's loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Key {
+    Measurements,
+    Commands,
+    Status,
+}
+
+/// Checks a configuration as [`run`] would use it: the tracker accepts it (for `emtrack run
+/// --check`).
+pub fn check(config: &EstimatorConfig) -> Result<()> {
+    Fusion::new(config).map(|_| ())
+}
+
 /// Runs the estimator process until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: EstimatorConfig = load_config(config_path)?;
@@ -425,68 +455,83 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     status.ready(&fusion.counter_list())?;
     let mut failure = None;
     let mut silent = false;
-    event_loop::run(
-        &[
-            Input {
-                listener: measurements.listener(),
-                deadline: Some(Duration::from_millis(config.coast_period_ms)),
-            },
-            Input {
-                listener: commands.listener(),
-                deadline: None,
-            },
-        ],
-        &[Duration::from_secs(1)],
-        |wake| {
-            let mut send = |mut e: Estimate| {
-                e.publish_ns = monotonic_ns();
-                if let Err(err) = out.send(e) {
-                    failure = Some(err);
-                }
-            };
-            match wake {
-                Wake::Input(1) => {
-                    let _ = commands.drain(|c| {
-                        let _ = acks.send(fusion.command(c));
-                    });
-                }
-                Wake::Input(_) => {
-                    silent = false;
-                    // Poses first, so the newest bracket the measurements.
-                    let _ = poses.drain(|p| fusion.pose(p));
-                    let now = monotonic_ns();
-                    let _ = measurements.drain(|m| {
-                        let mut e = fusion.measurement(m, now);
-                        e.frame_publish_ns = m.frame_publish_ns;
-                        send(e)
-                    });
-                }
-                Wake::Silent(_) => {
-                    if !silent {
-                        tracing::warn!(ms = config.coast_period_ms, "no measurement: coasting");
+    let mut events = EventLoop::new();
+    events
+        .input_with_deadline(
+            Key::Measurements,
+            measurements.listener(),
+            Duration::from_millis(config.coast_period_ms),
+        )
+        .input(Key::Commands, commands.listener())
+        .tick(Key::Status, Duration::from_secs(1))?;
+    events.run(|wake| {
+        // Counted before it is sent: a kill in between is a loss the launcher attributes to
+        // the kill.
+        let mut send = |fusion: &mut Fusion, mut e: Estimate| {
+            status.record(&fusion.counter_list());
+            e.publish_ns = monotonic_ns();
+            match out.send(e) {
+                Ok(0) => fusion.counters.estimates_unread += 1,
+                Ok(_) => {}
+                Err(err) => failure = Some(err),
+            }
+        };
+        match wake {
+            Wake::Input(Key::Commands) => {
+                let drained = commands.drain(|c| {
+                    if let Err(e) = acks.send(fusion.command(c)) {
+                        tracing::warn!(id = c.id, "command answer not sent: {e}");
                     }
-                    silent = true;
-                    let _ = poses.drain(|p| fusion.pose(p));
-                    if let Some(e) = fusion.coast(monotonic_ns()) {
-                        send(e);
-                    }
-                }
-                Wake::Tick(_) => {
-                    let state = if silent {
-                        process_state::DEGRADED
-                    } else {
-                        process_state::READY
-                    };
-                    let _ = status.report(state, &fusion.counter_list());
+                });
+                if let Err(e) = drained {
+                    tracing::warn!("reading commands: {e}");
                 }
             }
-            if failure.is_some() {
-                Flow::Stop
-            } else {
-                Flow::Continue
+            Wake::Input(_) => {
+                silent = false;
+                // Poses first, so the newest bracket the measurements.
+                if let Err(e) = poses.drain(|p| fusion.pose(p)) {
+                    tracing::warn!("reading poses: {e}");
+                }
+                let now = monotonic_ns();
+                let drained = measurements.drain(|m| {
+                    let mut e = fusion.measurement(m, now);
+                    e.frame_publish_ns = m.frame_publish_ns;
+                    send(&mut fusion, e)
+                });
+                if let Err(e) = drained {
+                    failure = Some(e);
+                }
             }
-        },
-    )?;
+            Wake::Silent(_) => {
+                if !silent {
+                    tracing::warn!(ms = config.coast_period_ms, "no measurement: coasting");
+                }
+                silent = true;
+                if let Err(e) = poses.drain(|p| fusion.pose(p)) {
+                    tracing::warn!("reading poses: {e}");
+                }
+                if let Some(e) = fusion.coast(monotonic_ns()) {
+                    send(&mut fusion, e);
+                }
+            }
+            Wake::Tick(_) | Wake::ChildExited(_) => {
+                let state = if silent {
+                    process_state::DEGRADED
+                } else {
+                    process_state::READY
+                };
+                if let Err(e) = status.report(state, &fusion.counter_list()) {
+                    tracing::warn!("status not published: {e}");
+                }
+            }
+        }
+        if failure.is_some() {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        }
+    })?;
     status.stopped(&fusion.counter_list())?;
     match failure {
         Some(e) => Err(e.into()),
@@ -522,6 +567,7 @@ mod tests {
 
     fn measurement(seq: u64, stamp_ns: u64) -> Measurement {
         Measurement {
+            seq,
             flags: measurement_flags::DETECTED | measurement_flags::STRENGTH_VALID,
             bearing: [0.0, 0.0, 1.0],
             pixel: [319.5, 239.5],
@@ -587,6 +633,21 @@ mod tests {
         f.pose(&pose(1, 20_000_000));
         f.measurement(&measurement(0, 10_000_000), 1_000);
         let e = f.measurement(&measurement(3, 20_000_000), 2_000);
+        assert_eq!(f.counters.measurements_missed, 2);
+        assert_eq!(f.counters.next_measurement_seq, 4);
+        // Frames the front end missed are its own to count, not lost measurements: the next
+        // measurement answers frame 9 but is the front end's measurement 4.
+        f.measurement(
+            &Measurement {
+                frame_seq: 9,
+                frames_missed_before: 5,
+                ..measurement(4, 20_000_000)
+            },
+            2_500,
+        );
+        assert_eq!(f.counters.measurements_missed, 2);
+        // A restarted front end counts from 0 again: no gap across it.
+        f.measurement(&measurement(0, 20_000_000), 3_000);
         assert_eq!(f.counters.measurements_missed, 2);
         assert!(e.has(ef::HAS_STATE));
         let c = f.coast(100_000_000).expect("a track coasts");

@@ -17,7 +17,9 @@
 //! remote link must never hold up the vehicle.
 //!
 //! **Who may do what.** Everything above is on the *public* session, open to any peer:
-//! reading needs no credentials. Commands (reset the track, set the prior range or the noise
+//! reading needs no credentials, and its access control (`config/zenoh/vehicle.json5`) drops
+//! every put, delete, queryable and liveliness token a connecting peer declares, so no peer can
+//! publish into what other subscribers of the vehicle read. Commands (reset the track, set the prior range or the noise
 //! levels) are served only on a second, *command* session, which requires Zenoh user/password
 //! authentication on every link and applies an access-control list (only the users it lists
 //! may query the command key). A command sent on the public session gets an error reply
@@ -25,28 +27,34 @@
 //! strictly, rate-limited, forwarded to the estimator over iceoryx2 and answered with the
 //! estimator's own acknowledgement.
 
+//!
+//! The decisions (liveliness, health, rate limiting, command bookkeeping) are in [`state`],
+//! unit-tested without a transport; [`run`] is the event loop that carries them out.
+
 #![forbid(unsafe_code)]
 
-use std::collections::{BTreeMap, VecDeque};
+pub mod state;
+
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use emtrack_bus::event_loop::{self, Flow, Input, Wake};
+use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
 };
 use emtrack_msgs::remote::{
-    CommandReply, ESTIMATE_SCHEMA, Health, ProcessHealth, RemoteCommand, RemoteEstimate,
-    RemotePose, RemoteStatus, STATUS_SCHEMA,
+    ESTIMATE_SCHEMA, Health, RemoteEstimate, RemotePose, RemoteStatus, STATUS_SCHEMA,
 };
-use emtrack_msgs::{
-    CommandAck, Estimate, SensorPose, Status, TrackerCommand, process_state, str_of,
-};
+use emtrack_msgs::{CommandAck, Estimate, SensorPose, Status, TrackerCommand, process_state};
 use emtrack_remote::{DualPublisher, Keys, session_config};
 use serde::Deserialize;
+use state::{
+    Admission, CommandDesk, Failures, Liveliness, REFUSALS_REPLIED_PER_SECOND, ReplyBudget,
+};
 use zenoh::Wait;
 use zenoh::query::Query;
 
@@ -62,16 +70,20 @@ pub struct ZenohSession {
 }
 
 impl ZenohSession {
-    fn open(&self) -> Result<zenoh::Session> {
+    /// The session's Zenoh config (file, relative to `dir`, and overrides), checked but not
+    /// opened.
+    pub fn config(&self, dir: &Path) -> Result<zenoh::Config> {
         let overrides: Vec<(&str, String)> = self
             .set
             .iter()
             .map(|(k, v)| (k.as_str(), v.clone()))
             .collect();
-        Ok(emtrack_remote::open(session_config(
-            self.config.as_deref(),
-            &overrides,
-        )?)?)
+        let file = self.config.as_ref().map(|f| dir.join(f));
+        Ok(session_config(file.as_deref(), &overrides)?)
+    }
+
+    fn open(&self) -> Result<zenoh::Session> {
+        Ok(emtrack_remote::open(self.config(Path::new("."))?)?)
     }
 }
 
@@ -130,6 +142,29 @@ pub struct GatewayConfig {
     pub command: Option<CommandLink>,
 }
 
+impl GatewayConfig {
+    /// Checks what can be checked before anything is opened, with relative paths resolved
+    /// against `dir`: both Zenoh configs load, the rates are positive (for `emtrack run
+    /// --check`, and before the gateway starts).
+    pub fn check(&self, dir: &Path) -> Result<()> {
+        self.zenoh.config(dir).context("[zenoh]")?;
+        if let Some(link) = &self.command {
+            link.zenoh.config(dir).context("[command.zenoh]")?;
+            anyhow::ensure!(
+                link.max_per_second.is_finite() && link.max_per_second > 0.0,
+                "`command.max_per_second` must be > 0, got {}",
+                link.max_per_second
+            );
+        }
+        anyhow::ensure!(
+            self.pose_rate_hz.is_finite() && self.pose_rate_hz > 0.0,
+            "`pose_rate_hz` must be > 0, got {}",
+            self.pose_rate_hz
+        );
+        Ok(())
+    }
+}
+
 fn default_vehicle() -> String {
     "vehicle0".into()
 }
@@ -149,7 +184,7 @@ fn default_liveness() -> u64 {
 /// Whether process `pid` exists (a zombie counts until it is reaped).
 fn pid_alive(pid: u32) -> bool {
     // Signal 0 checks existence without a file read per process per tick. An exited child of
-    // the launcher stays a zombie only until the launcher reaps it, within its 100 ms tick.
+    // the launcher is reaped the moment it exits (the launcher waits on SIGCHLD).
     i32::try_from(pid).is_ok_and(|p| {
         p > 0
             && !matches!(
@@ -159,51 +194,17 @@ fn pid_alive(pid: u32) -> bool {
     })
 }
 
-/// A watched process: its last status, when it was seen, and its liveliness token.
-struct Watched {
-    name: String,
-    publisher: DualPublisher,
-    last: Option<Status>,
-    seen: Option<Instant>,
-    token: Option<zenoh::liveliness::LivelinessToken>,
-}
-
-/// Counters of the gateway.
+/// Failures the Zenoh callbacks (on Zenoh's threads) and the loop count, by kind.
 #[derive(Debug, Default)]
-struct Counters {
-    estimates: u64,
-    statuses: u64,
-    commands_applied: u64,
-    commands_refused: u64,
-    commands_rate_limited: u64,
-    tokens_declared: u64,
-    tokens_withdrawn: u64,
+struct SharedFailures {
+    replies: AtomicU64,
 }
 
-struct Pending {
-    id: u64,
-    query: Query,
-    deadline: Instant,
-}
-
-/// A token bucket.
-struct RateLimit {
-    tokens: f64,
-    per_second: f64,
-    last: Instant,
-}
-
-impl RateLimit {
-    fn allow(&mut self) -> bool {
-        let now = Instant::now();
-        self.tokens = (self.tokens + now.duration_since(self.last).as_secs_f64() * self.per_second)
-            .min(self.per_second.max(1.0));
-        self.last = now;
-        if self.tokens >= 1.0 {
-            self.tokens -= 1.0;
-            true
-        } else {
-            false
+impl SharedFailures {
+    /// Counts a failed reply; logs the first one.
+    fn reply(&self, what: &str, e: impl std::fmt::Display) {
+        if self.replies.fetch_add(1, Ordering::Relaxed) == 0 {
+            tracing::warn!("a reply failed ({what}): {e}; further failures are only counted");
         }
     }
 }
@@ -211,70 +212,57 @@ impl RateLimit {
 /// Replies `value` as JSON under `key` (the queryable's own key: replying under the query's,
 /// possibly wildcard, key would let Zenoh's consolidation merge the replies of different
 /// queryables to one `emtrack/**` get).
-fn reply_json<T: serde::Serialize>(query: &Query, key: &str, value: &T) {
-    match serde_json::to_vec(value) {
-        Ok(bytes) => {
-            let _ = query
-                .reply(key.to_owned(), bytes)
-                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                .wait();
-        }
-        Err(e) => {
-            let _ = query.reply_err(format!("encoding the reply: {e}")).wait();
-        }
+fn reply_json<T: serde::Serialize>(query: &Query, key: &str, value: &T, failures: &SharedFailures) {
+    let sent = match serde_json::to_vec(value) {
+        Ok(bytes) => query
+            .reply(key.to_owned(), bytes)
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+            .wait(),
+        Err(e) => query.reply_err(format!("encoding the reply: {e}")).wait(),
+    };
+    if let Err(e) = sent {
+        failures.reply(key, e);
     }
 }
 
-/// Refusals answered (and logged) per second on each link; the rest of a flood is counted and
-/// dropped unanswered, so a flooding peer costs the gateway a counter increment per query
-/// instead of a reply and a log line.
-const REFUSALS_REPLIED_PER_SECOND: u32 = 20;
-
-/// At most `per_second` answers in each one-second window; logs how many went unanswered.
-struct ReplyBudget {
-    per_second: u32,
-    window: Instant,
-    used: u32,
-    dropped: u64,
+fn reply_err(query: &Query, message: impl Into<String>, failures: &SharedFailures) {
+    if let Err(e) = query.reply_err(message.into()).wait() {
+        failures.reply("error reply", e);
+    }
 }
 
-impl ReplyBudget {
-    fn new(per_second: u32) -> Self {
-        Self {
-            per_second,
-            window: Instant::now(),
-            used: 0,
-            dropped: 0,
-        }
-    }
+/// What the gateway counts.
+#[derive(Debug, Default)]
+struct Counters {
+    estimates: u64,
+    statuses: u64,
+    tokens_declared: u64,
+    tokens_withdrawn: u64,
+    puts_failed: Failures,
+    tokens_failed: Failures,
+    forward_failed: Failures,
+    reads_failed: Failures,
+}
 
-    /// Whether a refusal at `now` may be answered.
-    fn take(&mut self, now: Instant) -> bool {
-        if now.duration_since(self.window) >= Duration::from_secs(1) {
-            if self.dropped > 0 {
-                tracing::warn!(
-                    unanswered = self.dropped,
-                    "command flood: refusals beyond {} a second dropped unanswered",
-                    self.per_second
-                );
-            }
-            self.window = now;
-            self.used = 0;
-            self.dropped = 0;
-        }
-        if self.used < self.per_second {
-            self.used += 1;
-            true
-        } else {
-            self.dropped += 1;
-            false
-        }
-    }
+/// The gateway's inputs and ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Key {
+    Estimates,
+    Acks,
+    /// The status of watched process `i`.
+    Status(usize),
+    /// Liveliness, health and the command link: 20 Hz.
+    Housekeeping,
+    /// The gateway's own status: 1 Hz.
+    Report,
 }
 
 /// Runs the gateway until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: GatewayConfig = load_config(config_path)?;
+    config
+        .check(Path::new("."))
+        .with_context(|| config_path.display().to_string())?;
     let keys = Keys::new(&config.vehicle);
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;
@@ -299,21 +287,25 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let estimate_out =
         DualPublisher::declare(&public, &keys.estimate(&config.target), ESTIMATE_SCHEMA)?;
     let pose_out = DualPublisher::declare(&public, &keys.pose(&config.sensor), "emtrack.Pose.v1")?;
-    let pose_period = Duration::from_secs_f64(1.0 / config.pose_rate_hz.max(0.1));
+    let pose_period = Duration::from_secs_f64(1.0 / config.pose_rate_hz);
     let mut last_pose_put: Option<Instant> = None;
-    let mut watched: Vec<Watched> = config
+    let status_out: Vec<DualPublisher> = config
         .processes
         .iter()
         .map(|p| {
-            Ok(Watched {
-                name: p.clone(),
-                publisher: DualPublisher::declare(&public, &keys.status(p), STATUS_SCHEMA)?,
-                last: None,
-                seen: None,
-                token: None,
-            })
+            Ok(DualPublisher::declare(
+                &public,
+                &keys.status(p),
+                STATUS_SCHEMA,
+            )?)
         })
         .collect::<Result<_>>()?;
+    let mut tokens: Vec<Option<zenoh::liveliness::LivelinessToken>> =
+        config.processes.iter().map(|_| None).collect();
+    let mut liveliness = Liveliness::new(
+        &config.processes,
+        Duration::from_millis(config.liveness_timeout_ms),
+    );
     let _own_token = public
         .liveliness()
         .declare_token(keys.alive(name))
@@ -323,31 +315,33 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     // What the queryables answer from, updated by this thread.
     let latest_json: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
     let latest_bincode: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
-    let health: Arc<Mutex<Health>> = Arc::new(Mutex::new(Health {
-        vehicle: config.vehicle.clone(),
-        processes: Vec::new(),
-    }));
+    let health: Arc<Mutex<Health>> = Arc::new(Mutex::new(liveliness.health(&config.vehicle)));
     let running_config = std::env::var_os("EMTRACK_RUN_CONFIG")
         .map(PathBuf::from)
         .unwrap_or_else(|| config_path.to_owned());
     let config_text = std::fs::read_to_string(&running_config)
         .with_context(|| format!("reading {}", running_config.display()))?;
     let refused_public = Arc::new(AtomicU64::new(0));
+    let failures = Arc::new(SharedFailures::default());
 
     let queryable =
         |key: String, bytes: Arc<Mutex<Option<Vec<u8>>>>, encoding: zenoh::bytes::Encoding| {
             let reply_key = key.clone();
+            let failures = failures.clone();
             public
                 .declare_queryable(key.clone())
                 .callback(move |q: Query| {
                     let value = bytes.lock().ok().and_then(|b| b.clone());
-                    let _ = match value {
+                    let sent = match value {
                         Some(b) => q
                             .reply(reply_key.clone(), b)
                             .encoding(encoding.clone())
                             .wait(),
                         None => q.reply_err("no estimate yet").wait(),
                     };
+                    if let Err(e) = sent {
+                        failures.reply(&reply_key, e);
+                    }
                 })
                 .wait()
                 .map_err(|e| anyhow::anyhow!("queryable on {key}: {e}"))
@@ -362,25 +356,27 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         latest_bincode.clone(),
         emtrack_remote::bincode_encoding(ESTIMATE_SCHEMA),
     )?;
-    let health_for_query = health.clone();
-    let health_key = keys.health();
+    let (health_for_query, health_key, f) = (health.clone(), keys.health(), failures.clone());
     let _q_health = public
         .declare_queryable(keys.health())
         .callback(move |q: Query| {
             if let Ok(h) = health_for_query.lock() {
-                reply_json(&q, &health_key, &*h);
+                reply_json(&q, &health_key, &*h, &f);
             }
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("health queryable: {e}"))?;
-    let config_key = keys.config();
+    let (config_key, f) = (keys.config(), failures.clone());
     let _q_config = public
         .declare_queryable(keys.config())
         .callback(move |q: Query| {
-            let _ = q
+            let sent = q
                 .reply(config_key.clone(), config_text.clone())
                 .encoding(zenoh::bytes::Encoding::TEXT_PLAIN)
                 .wait();
+            if let Err(e) = sent {
+                f.reply(&config_key, e);
+            }
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("config queryable: {e}"))?;
@@ -388,8 +384,11 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .command
         .as_ref()
         .map_or("(commands disabled)".to_owned(), |c| c.endpoint.clone());
-    let refused_counter = refused_public.clone();
-    let refusals = Mutex::new(ReplyBudget::new(REFUSALS_REPLIED_PER_SECOND));
+    let (refused_counter, f) = (refused_public.clone(), failures.clone());
+    let refusals = Mutex::new(ReplyBudget::new(
+        REFUSALS_REPLIED_PER_SECOND,
+        Instant::now(),
+    ));
     let _q_refuse = public
         .declare_queryable(keys.command(&config.target))
         .callback(move |q: Query| {
@@ -400,14 +399,25 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             refused_counter.fetch_add(1, Ordering::Relaxed);
             // A flood is counted in full but answered (and logged) only up to the budget:
             // beyond it the query is dropped unanswered, which costs Zenoh a final reply only.
-            let answer = refusals.lock().is_ok_and(|mut b| b.take(Instant::now()));
+            let Ok((answer, unanswered)) = refusals.lock().map(|mut b| b.take(Instant::now()))
+            else {
+                return;
+            };
+            if let Some(n) = unanswered {
+                tracing::warn!(
+                    unanswered = n,
+                    "command flood: refusals beyond {REFUSALS_REPLIED_PER_SECOND} a second dropped unanswered"
+                );
+            }
             if answer {
                 tracing::warn!(key = %q.key_expr(), "command refused: unauthenticated link");
-                let _ = q
-                    .reply_err(format!(
+                reply_err(
+                    &q,
+                    format!(
                         "commands need an authenticated link: connect with credentials to {command_endpoint}"
-                    ))
-                    .wait();
+                    ),
+                    &f,
+                );
             }
         })
         .wait()
@@ -437,215 +447,197 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .map_or((Duration::from_millis(500), 5.0), |c| {
             (Duration::from_millis(c.timeout_ms), c.max_per_second)
         });
-    let mut limited_replies = ReplyBudget::new(REFUSALS_REPLIED_PER_SECOND);
-    let mut limiter = RateLimit {
-        tokens: rate.max(1.0),
-        per_second: rate,
-        last: Instant::now(),
-    };
+    let mut desk: CommandDesk<Query> = CommandDesk::new(rate, timeout, Instant::now());
     let command_key = keys.command(&config.target);
-    let mut pending: VecDeque<Pending> = VecDeque::new();
-    let mut next_id = 1u64;
     let mut counters = Counters::default();
-    let liveness = Duration::from_millis(config.liveness_timeout_ms);
     tracing::info!(vehicle = %config.vehicle, target = %config.target, commands = command_session.is_some(), "gateway up");
-    let counter_list = |c: &Counters, refused: u64| {
-        vec![
+    let counter_list = |c: &Counters, desk: &CommandDesk<Query>| {
+        [
             ("estimates", c.estimates),
             ("statuses", c.statuses),
-            ("commands_applied", c.commands_applied),
-            ("commands_refused", c.commands_refused),
-            ("commands_rate_limited", c.commands_rate_limited),
-            ("commands_unauthenticated", refused),
+            ("commands_applied", desk.applied),
+            ("commands_refused", desk.refused),
+            ("commands_rate_limited", desk.rate_limited),
+            (
+                "commands_unauthenticated",
+                refused_public.load(Ordering::Relaxed),
+            ),
             ("tokens_declared", c.tokens_declared),
             ("tokens_withdrawn", c.tokens_withdrawn),
+            ("replies_failed", failures.replies.load(Ordering::Relaxed)),
+            ("puts_failed", c.puts_failed.count),
+            ("tokens_failed", c.tokens_failed.count),
+            ("commands_not_forwarded", c.forward_failed.count),
+            ("reads_failed", c.reads_failed.count),
         ]
     };
-    status.ready(&counter_list(&counters, 0))?;
+    status.ready(&counter_list(&counters, &desk))?;
 
-    let mut inputs = vec![
-        Input {
-            listener: estimates.listener(),
-            deadline: None,
-        },
-        Input {
-            listener: acks.listener(),
-            deadline: None,
-        },
-    ];
-    inputs.extend(statuses.iter().map(|s| Input {
-        listener: s.listener(),
-        deadline: None,
-    }));
-    event_loop::run(
-        &inputs,
-        &[Duration::from_millis(50), Duration::from_secs(1)],
-        |wake| {
-            match wake {
-                Wake::Input(0) => {
-                    // The pose, decimated, for remote planners.
-                    let mut latest_pose = None;
-                    let _ = poses.drain(|p| latest_pose = Some(*p));
-                    if let Some(p) = latest_pose
-                        && last_pose_put.is_none_or(|t| t.elapsed() >= pose_period)
+    let mut events = EventLoop::new();
+    events
+        .input(Key::Estimates, estimates.listener())
+        .input(Key::Acks, acks.listener());
+    for (i, s) in statuses.iter().enumerate() {
+        events.input(Key::Status(i), s.listener());
+    }
+    events
+        .tick(Key::Housekeeping, Duration::from_millis(50))?
+        .tick(Key::Report, Duration::from_secs(1))?;
+    events.run(|wake| {
+        let now = Instant::now();
+        match wake {
+            Wake::Input(Key::Estimates) => {
+                // The pose, decimated, for remote planners.
+                let mut latest_pose = None;
+                if let Err(e) = poses.drain(|p| latest_pose = Some(*p))
+                    && counters.reads_failed.count()
+                {
+                    tracing::warn!("reading poses: {e}");
+                }
+                if let Some(p) = latest_pose
+                    && last_pose_put.is_none_or(|t| now.duration_since(t) >= pose_period)
+                {
+                    last_pose_put = Some(now);
+                    let pose = RemotePose {
+                        stamp_ns: p.stamp_ns,
+                        position: p.position,
+                        orientation_wxyz: p.orientation_wxyz,
+                    };
+                    if let Err(e) = pose_out.put(&pose)
+                        && counters.puts_failed.count()
                     {
-                        last_pose_put = Some(Instant::now());
-                        let _ = pose_out.put(&RemotePose {
-                            stamp_ns: p.stamp_ns,
-                            position: p.position,
-                            orientation_wxyz: p.orientation_wxyz,
-                        });
+                        tracing::warn!("pose not published: {e}; further failures are counted");
                     }
-                    let _ = estimates.drain(|e| {
-                        let remote = RemoteEstimate::from(e);
-                        match estimate_out.put(&remote) {
-                            Ok(json) => {
-                                counters.estimates += 1;
-                                if let Ok(mut l) = latest_json.lock() {
-                                    *l = Some(json);
-                                }
-                                if let Ok(mut l) = latest_bincode.lock() {
-                                    *l = Some(emtrack_msgs::remote::to_bincode(&remote));
-                                }
-                            }
-                            Err(err) => tracing::warn!("estimate not published: {err}"),
-                        }
-                    });
                 }
-                Wake::Input(1) => {
-                    let _ = acks.drain(|a| {
-                        if let Some(i) = pending.iter().position(|p| p.id == a.id)
-                            && let Some(p) = pending.remove(i)
-                        {
-                            let applied = a.applied == 1;
-                            if applied {
-                                counters.commands_applied += 1;
-                            } else {
-                                counters.commands_refused += 1;
+                let drained = estimates.drain(|e| {
+                    let remote = RemoteEstimate::from(e);
+                    match estimate_out.put(&remote) {
+                        Ok(json) => {
+                            counters.estimates += 1;
+                            if let Ok(mut l) = latest_json.lock() {
+                                *l = Some(json);
                             }
-                            reply_json(
-                                &p.query,
-                                &command_key,
-                                &CommandReply {
-                                    applied,
-                                    message: str_of(&a.message),
-                                },
-                            );
-                        }
-                    });
-                }
-                Wake::Input(i) => {
-                    let w = &mut watched[i - 2];
-                    let _ = statuses[i - 2].drain(|s| {
-                        counters.statuses += 1;
-                        let _ = w.publisher.put(&RemoteStatus::from(s));
-                        w.last = Some(*s);
-                        w.seen = Some(Instant::now());
-                        if s.state != process_state::STOPPED
-                            && w.token.is_none()
-                            && pid_alive(s.pid)
-                        {
-                            match public
-                                .liveliness()
-                                .declare_token(keys.alive(&w.name))
-                                .wait()
-                            {
-                                Ok(t) => {
-                                    counters.tokens_declared += 1;
-                                    tracing::info!(process = %w.name, "alive");
-                                    w.token = Some(t);
-                                }
-                                Err(e) => {
-                                    tracing::warn!(process = %w.name, "liveliness token: {e}")
-                                }
+                            if let Ok(mut l) = latest_bincode.lock() {
+                                *l = Some(emtrack_msgs::remote::to_bincode(&remote));
                             }
                         }
-                    });
-                }
-                Wake::Tick(0) => {
-                    // Liveliness: withdraw the token of a process that died, stopped or went silent.
-                    for w in &mut watched {
-                        let dead = w.last.is_some_and(|s| {
-                            s.state == process_state::STOPPED || !pid_alive(s.pid)
-                        }) || w.seen.is_some_and(|t| t.elapsed() > liveness);
-                        if dead && w.token.take().is_some() {
-                            counters.tokens_withdrawn += 1;
-                            tracing::warn!(process = %w.name, "gone: liveliness token withdrawn");
-                        }
-                    }
-                    if let Ok(mut h) = health.lock() {
-                        h.processes = watched
-                            .iter()
-                            .map(|w| ProcessHealth {
-                                process: w.name.clone(),
-                                alive: w.token.is_some(),
-                                status: w.last.as_ref().map(RemoteStatus::from),
-                            })
-                            .collect();
-                    }
-                    // Commands from the authenticated session.
-                    if let Some(queries) = &command_queries {
-                        while let Ok(Some(query)) = queries.try_recv() {
-                            if !limiter.allow() {
-                                counters.commands_rate_limited += 1;
-                                if limited_replies.take(Instant::now()) {
-                                    let _ =
-                                        query.reply_err("rate limited: too many commands").wait();
-                                }
-                                continue;
-                            }
-                            let payload = query
-                                .payload()
-                                .map(|p| p.to_bytes().into_owned())
-                                .unwrap_or_default();
-                            match RemoteCommand::parse(&payload) {
-                                Ok(command) => {
-                                    let id = next_id;
-                                    next_id += 1;
-                                    tracing::info!(id, ?command, "command received");
-                                    if let Err(e) = commands.send(command.to_tracker_command(id)) {
-                                        let _ =
-                                            query.reply_err(format!("not forwarded: {e}")).wait();
-                                        continue;
-                                    }
-                                    pending.push_back(Pending {
-                                        id,
-                                        query,
-                                        deadline: Instant::now() + timeout,
-                                    });
-                                }
-                                Err(why) => {
-                                    counters.commands_refused += 1;
-                                    tracing::warn!("command refused: {why}");
-                                    let _ = query.reply_err(why).wait();
-                                }
+                        Err(err) => {
+                            if counters.puts_failed.count() {
+                                tracing::warn!(
+                                    "estimate not published: {err}; further failures are counted"
+                                );
                             }
                         }
                     }
-                    while pending.front().is_some_and(|p| Instant::now() > p.deadline) {
-                        if let Some(p) = pending.pop_front() {
-                            counters.commands_refused += 1;
-                            let _ = p
-                                .query
-                                .reply_err("the estimator did not answer in time")
-                                .wait();
-                        }
-                    }
+                });
+                if let Err(e) = drained
+                    && counters.reads_failed.count()
+                {
+                    tracing::warn!("reading estimates: {e}");
                 }
-                Wake::Tick(_) => {
-                    let _ = status.report(
-                        process_state::READY,
-                        &counter_list(&counters, refused_public.load(Ordering::Relaxed)),
-                    );
-                }
-                Wake::Silent(_) => {}
             }
-            Flow::Continue
-        },
-    )?;
-    status.stopped(&counter_list(
-        &counters,
-        refused_public.load(Ordering::Relaxed),
-    ))?;
+            Wake::Input(Key::Acks) => {
+                let drained = acks.drain(|a| {
+                    if let Some((query, reply)) = desk.on_ack(a) {
+                        reply_json(&query, &command_key, &reply, &failures);
+                    }
+                });
+                if let Err(e) = drained
+                    && counters.reads_failed.count()
+                {
+                    tracing::warn!("reading command answers: {e}");
+                }
+            }
+            Wake::Input(Key::Status(i)) => {
+                let drained = statuses[i].drain(|s| {
+                    counters.statuses += 1;
+                    if let Err(e) = status_out[i].put(&RemoteStatus::from(s))
+                        && counters.puts_failed.count()
+                    {
+                        tracing::warn!("status not published: {e}; further failures are counted");
+                    }
+                    if liveliness.on_status(i, s, now, pid_alive) {
+                        match public
+                            .liveliness()
+                            .declare_token(keys.alive(liveliness.name(i)))
+                            .wait()
+                        {
+                            Ok(t) => {
+                                counters.tokens_declared += 1;
+                                tracing::info!(process = %liveliness.name(i), "alive");
+                                liveliness.declared(i);
+                                tokens[i] = Some(t);
+                            }
+                            Err(e) => {
+                                if counters.tokens_failed.count() {
+                                    tracing::warn!(process = %liveliness.name(i), "liveliness token: {e}");
+                                }
+                            }
+                        }
+                    }
+                });
+                if let Err(e) = drained
+                    && counters.reads_failed.count()
+                {
+                    tracing::warn!("reading statuses: {e}");
+                }
+            }
+            Wake::Tick(Key::Housekeeping) => {
+                // Liveliness: withdraw the token of a process that died, stopped or went silent.
+                for i in liveliness.expire(now, pid_alive) {
+                    if tokens[i].take().is_some() {
+                        counters.tokens_withdrawn += 1;
+                        tracing::warn!(process = %liveliness.name(i), "gone: liveliness token withdrawn");
+                    }
+                }
+                if let Ok(mut h) = health.lock() {
+                    *h = liveliness.health(&config.vehicle);
+                }
+                // Commands from the authenticated session.
+                if let Some(queries) = &command_queries {
+                    while let Ok(Some(query)) = queries.try_recv() {
+                        let payload = query
+                            .payload()
+                            .map(|p| p.to_bytes().into_owned())
+                            .unwrap_or_default();
+                        match desk.admit(&payload, now) {
+                            Admission::Forward(command) => {
+                                tracing::info!(id = command.id, kind = command.kind, "command received");
+                                match commands.send(command) {
+                                    Ok(_) => desk.wait_for_ack(command.id, query, now),
+                                    Err(e) => {
+                                        desk.not_forwarded();
+                                        if counters.forward_failed.count() {
+                                            tracing::warn!("command not forwarded: {e}");
+                                        }
+                                        reply_err(&query, format!("not forwarded: {e}"), &failures);
+                                    }
+                                }
+                            }
+                            Admission::Refuse(why) => {
+                                tracing::warn!("command refused: {why}");
+                                reply_err(&query, why, &failures);
+                            }
+                            Admission::RateLimited(Some(message)) => {
+                                reply_err(&query, message, &failures);
+                            }
+                            Admission::RateLimited(None) => {}
+                        }
+                    }
+                }
+                for query in desk.expire(now) {
+                    reply_err(&query, "the estimator did not answer in time", &failures);
+                }
+            }
+            // The 1 s report (the loop has no other source).
+            _ => {
+                if let Err(e) = status.report(process_state::READY, &counter_list(&counters, &desk)) {
+                    tracing::warn!("status not published: {e}");
+                }
+            }
+        }
+        Flow::Continue
+    })?;
+    status.stopped(&counter_list(&counters, &desk))?;
     Ok(())
 }

@@ -19,7 +19,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use anyhow::Result;
-use emtrack_bus::event_loop::{self, Flow, Input, Wake};
+use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
 };
@@ -205,20 +205,23 @@ fn default_vehicle() -> String {
     "vehicle0".into()
 }
 
+/// Checks a configuration as [`run`] would use it: the guidance can fly, and a remote planner
+/// says where its vehicle is (for `emtrack run --check`).
+pub fn check(config: &PlannerConfig) -> Result<()> {
+    config.guidance.validated()?;
+    if config.source == Source::Zenoh && config.remote.is_none() {
+        anyhow::bail!("`source = \"zenoh\"` needs a [remote] table");
+    }
+    Ok(())
+}
+
 /// Runs the planner process until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: PlannerConfig = load_config(config_path)?;
-    config
-        .guidance
-        .validated()
-        .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
+    check(&config).map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
     match (config.source, &config.remote) {
-        (Source::Iceoryx2, _) => run_local(&config, name),
         (Source::Zenoh, Some(remote)) => run_remote(&config, remote),
-        (Source::Zenoh, None) => anyhow::bail!(
-            "{}: `source = \"zenoh\"` needs a [remote] table",
-            config_path.display()
-        ),
+        _ => run_local(&config, name),
     }
 }
 
@@ -292,6 +295,13 @@ fn run_remote(config: &PlannerConfig, remote: &RemoteSource) -> Result<()> {
     })
 }
 
+/// The local planner's input and tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Key {
+    Estimates,
+    Status,
+}
+
 /// The local planner: estimates and pose from iceoryx2, commands to iceoryx2.
 fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
     let names = Names::new(&config.bus.namespace);
@@ -305,62 +315,62 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
     let (mut n_est, mut n_valid, mut n_missed) = (0u64, 0u64, 0u64);
     let mut last_seq: Option<u64> = None;
     let mut sensor = None;
-    status.ready(&[
-        ("estimates", 0),
-        ("commands_valid", 0),
-        ("estimates_missed", 0),
-    ])?;
+    let counters = |n_est, n_valid, n_missed| {
+        [
+            ("estimates", n_est),
+            ("commands_valid", n_valid),
+            ("estimates_missed", n_missed),
+        ]
+    };
+    status.ready(&counters(0, 0, 0))?;
     let mut failure = None;
-    event_loop::run(
-        &[Input {
-            listener: estimates.listener(),
-            deadline: None,
-        }],
-        &[Duration::from_secs(1)],
-        |wake| {
-            match wake {
-                Wake::Input(_) => {
-                    let _ = poses.drain(|p| sensor = Some(p.position));
-                    let _ = estimates.drain(|e| {
-                        n_est += 1;
-                        // A planner that fell more than the stream's buffer behind (stopped,
-                        // starved) loses the oldest estimates: counted from the seq gaps.
-                        if let Some(s) = last_seq
-                            && e.seq > s
-                        {
-                            n_missed = n_missed.saturating_add(e.seq - s - 1);
-                        }
-                        last_seq = Some(e.seq);
-                        let cmd = config.guidance.command(e, sensor);
-                        n_valid += u64::from(cmd.valid);
-                        if let Err(err) = out.send(cmd) {
-                            failure = Some(err);
-                        }
-                    });
+    let mut events = EventLoop::new();
+    events
+        .input(Key::Estimates, estimates.listener())
+        .tick(Key::Status, Duration::from_secs(1))?;
+    events.run(|wake| {
+        match wake {
+            Wake::Input(_) => {
+                if let Err(e) = poses.drain(|p| sensor = Some(p.position)) {
+                    tracing::warn!("reading poses: {e}");
                 }
-                _ => {
-                    let _ = status.report(
-                        emtrack_msgs::process_state::READY,
-                        &[
-                            ("estimates", n_est),
-                            ("commands_valid", n_valid),
-                            ("estimates_missed", n_missed),
-                        ],
-                    );
+                let drained = estimates.drain(|e| {
+                    n_est += 1;
+                    // A planner that fell more than the stream's buffer behind (stopped,
+                    // starved) loses the oldest estimates: counted from the seq gaps.
+                    if let Some(s) = last_seq
+                        && e.seq > s
+                    {
+                        n_missed = n_missed.saturating_add(e.seq - s - 1);
+                    }
+                    last_seq = Some(e.seq);
+                    let cmd = config.guidance.command(e, sensor);
+                    n_valid += u64::from(cmd.valid);
+                    if let Err(err) = out.send(cmd) {
+                        failure = Some(err);
+                    }
+                });
+                status.record(&counters(n_est, n_valid, n_missed));
+                if let Err(e) = drained {
+                    failure = Some(e);
                 }
             }
-            if failure.is_some() {
-                Flow::Stop
-            } else {
-                Flow::Continue
+            _ => {
+                if let Err(e) = status.report(
+                    emtrack_msgs::process_state::READY,
+                    &counters(n_est, n_valid, n_missed),
+                ) {
+                    tracing::warn!("status not published: {e}");
+                }
             }
-        },
-    )?;
-    status.stopped(&[
-        ("estimates", n_est),
-        ("commands_valid", n_valid),
-        ("estimates_missed", n_missed),
-    ])?;
+        }
+        if failure.is_some() {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        }
+    })?;
+    status.stopped(&counters(n_est, n_valid, n_missed))?;
     failure.map_or(Ok(()), |e| Err(e.into()))
 }
 

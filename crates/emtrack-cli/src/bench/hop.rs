@@ -8,7 +8,7 @@ use std::sync::Barrier;
 use std::time::Duration;
 
 use anyhow::{Result, anyhow};
-use emtrack_bus::event_loop::{self, Flow, Input, Wake};
+use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sender, create_node, monotonic_ns, remove_run_files,
 };
@@ -27,27 +27,26 @@ pub fn measure(bus: &BusConfig, rate_hz: f64, samples: u64) -> Result<Spread> {
             let rx: Receiver<Estimate> = Receiver::open(&node, &service, Qos::STREAM)?;
             ready.wait();
             let mut latencies = Vec::new();
-            event_loop::run(
-                &[Input {
-                    listener: rx.listener(),
-                    deadline: Some(Duration::from_secs(5)),
-                }],
-                &[],
-                |wake| {
-                    if let Wake::Silent(_) = wake {
-                        return Flow::Stop;
+            let mut events = EventLoop::new();
+            events.input_with_deadline((), rx.listener(), Duration::from_secs(5));
+            events.run(|wake| {
+                if let Wake::Silent(()) = wake {
+                    return Flow::Stop;
+                }
+                let mut done = false;
+                let drained = rx.drain(|e| {
+                    let received = monotonic_ns();
+                    done |= e.seq == u64::MAX;
+                    if !done {
+                        latencies.push(received.saturating_sub(e.publish_ns) as f64 / 1e3);
                     }
-                    let mut done = false;
-                    let _ = rx.drain(|e| {
-                        let received = monotonic_ns();
-                        done |= e.seq == u64::MAX;
-                        if !done {
-                            latencies.push(received.saturating_sub(e.publish_ns) as f64 / 1e3);
-                        }
-                    });
-                    if done { Flow::Stop } else { Flow::Continue }
-                },
-            )?;
+                });
+                if done || drained.is_err() {
+                    Flow::Stop
+                } else {
+                    Flow::Continue
+                }
+            })?;
             Ok(latencies)
         });
         let node = create_node(bus, "hop-tx")?;
@@ -55,7 +54,9 @@ pub fn measure(bus: &BusConfig, rate_hz: f64, samples: u64) -> Result<Spread> {
         ready.wait();
         let mut sent = 0u64;
         let mut failure = None;
-        event_loop::run(&[], &[Duration::from_secs_f64(1.0 / rate_hz)], |_| {
+        let mut events = EventLoop::new();
+        events.tick((), Duration::from_secs_f64(1.0 / rate_hz))?;
+        events.run(|_| {
             let mut e = blank();
             sent += 1;
             e.seq = if sent > samples { u64::MAX } else { sent };

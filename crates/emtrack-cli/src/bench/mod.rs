@@ -9,7 +9,10 @@
 //! 4. remote: the same plus the gateway, an `emtrack watch` process subscribed over Zenoh on
 //!    loopback: estimator-publish-to-remote-receipt latency;
 //! 5. the floor under those latencies: one bare iceoryx2 hop between two threads at 50 Hz;
-//! 6. the highest camera rate the pipeline sustains with every frame accounted for.
+//! 6. restarts: the detector and the estimator SIGKILLed in turn, each timed from its restart
+//!    to the first estimate answering a new measurement;
+//! 7. the highest camera rate the pipeline sustains with every frame accounted for (the run's
+//!    accounting reconciled, at most 1 frame in 1000 lost).
 //!
 //! Medians and percentiles only: this machine is shared and has 2 cores.
 
@@ -52,6 +55,10 @@ mod target {
     pub const PIPELINE_P99_US: f64 = 250.0;
     pub const MAX_FPS: f64 = 2000.0;
     pub const REMOTE_P99_US: f64 = 1000.0;
+    /// A restarted process's pipeline back to estimates answering new measurements.
+    pub const RESUME_S: f64 = 1.0;
+    /// The whole 50 Hz pipeline, % of one core (the processes, not the bench).
+    pub const PIPELINE_CPU_PERCENT: f64 = 10.0;
 }
 
 struct Durations {
@@ -220,6 +227,27 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         cpu(&flooded, "gateway"),
     );
 
+    // Restarts: the detector and then the estimator SIGKILLed, each replacement timed to the
+    // first estimate that answers a new measurement.
+    let resumed = pipeline::restarts(
+        &plan(PIPELINE, 50.0, d.warmup, d.pipeline),
+        &format!("{id}_k"),
+        &["detector", "estimator"],
+        2,
+    )?;
+    let slowest = resumed.values().copied().fold(0.0, f64::max);
+    println!(
+        "restart (SIGKILL → estimates answering new measurements)   {}   (target ≤ {} s: {})",
+        resumed
+            .iter()
+            .map(|(p, s)| format!("{p} {:.0} ms", s * 1e3))
+            .collect::<Vec<_>>()
+            .join(", "),
+        target::RESUME_S,
+        verdict(slowest <= target::RESUME_S)
+    );
+    let pipeline_cpu: f64 = local.processes.values().map(|p| p.cpu_percent).sum();
+
     let mut max_fps = 0.0;
     let mut rates = Vec::new();
     for (k, rate) in d.rates.iter().enumerate() {
@@ -229,18 +257,17 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             None,
         )?;
         // Sustained: the camera kept its rate, at most 1 frame in 200 of the window went
-        // unmeasured, and the whole run's frames are all measured or counted as dropped.
+        // unmeasured, and the whole run's accounting reconciled with at most 1 frame in 1000
+        // lost (every loss counted by the process that saw it).
         let sustained = r.accounted()
             && r.window_drop_fraction() <= 5e-3
             && r.window_frame_rate() >= 0.97 * rate
             && r.estimates_missed == 0;
         println!(
-            "rate {rate:>5.0} Hz   window: {:.0} frames/s, {:.3} % unmeasured   run: frames {} dropped {} measurements {}   p50 {:.0} µs p99 {:.0} µs   {}",
+            "rate {rate:>5.0} Hz   window: {:.0} frames/s, {:.3} % unmeasured   run: {}   p50 {:.0} µs p99 {:.0} µs   {}",
             r.window_frame_rate(),
             100.0 * r.window_drop_fraction(),
-            r.summary["frames"],
-            r.summary["frames_dropped"],
-            r.summary["measurements"],
+            r.accounting_line(),
             r.latency_us.p50,
             r.latency_us.p99,
             if sustained {
@@ -276,6 +303,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "filter": filters,
         "pipeline": pipeline_report,
         "hop_floor_us": floor,
+        "restart_resume_s": resumed,
         "remote": {
             "latency_us": remote["latency_us"],
             "rate_hz": remote["rate_hz"],
@@ -301,6 +329,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "pipeline_p99_us": {"target": target::PIPELINE_P99_US, "measured": local.latency_us.p99, "met": local.latency_us.p99 <= target::PIPELINE_P99_US},
             "max_fps": {"target": target::MAX_FPS, "measured": max_fps, "met": max_fps >= target::MAX_FPS},
             "remote_p99_us": {"target": target::REMOTE_P99_US, "measured": remote_p99, "met": remote_p99 <= target::REMOTE_P99_US},
+            "restart_resume_s": {"target": target::RESUME_S, "measured": slowest, "met": slowest <= target::RESUME_S},
+            "pipeline_cpu_percent": {"target": target::PIPELINE_CPU_PERCENT, "measured": pipeline_cpu, "met": pipeline_cpu <= target::PIPELINE_CPU_PERCENT},
         },
     });
     if let Some(path) = &args.json {
@@ -328,12 +358,10 @@ fn print_run(label: &str, r: &RunFigures) {
         );
     }
     println!(
-        "  cpu total {:.2} %   /dev/shm {:.1} MB   frames {} dropped {} measurements {}",
+        "  cpu total {:.2} %   /dev/shm {:.1} MB   {}",
         r.processes.values().map(|p| p.cpu_percent).sum::<f64>(),
         r.shm_bytes as f64 / 1e6,
-        r.summary["frames"],
-        r.summary["frames_dropped"],
-        r.summary["measurements"],
+        r.accounting_line(),
     );
 }
 

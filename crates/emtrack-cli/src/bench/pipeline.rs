@@ -6,22 +6,18 @@
 //! moment this subscriber holds the estimate.
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
-use emtrack_bus::event_loop::{self, Flow, Input, Wake};
+use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{BusConfig, Names, Qos, Receiver, create_node, monotonic_ns, remove_run_files};
 use emtrack_msgs::Estimate;
-use nix::sys::signal::{Signal, kill};
-use nix::unistd::Pid;
+use emtrack_supervisor::{cpu_seconds, harness};
 use serde::Serialize;
 
 use crate::measure::Spread;
-use crate::run::cpu_seconds;
 
 /// What a run of the pipeline is asked to do.
 pub struct Plan<'a> {
@@ -78,7 +74,7 @@ pub struct RunFigures {
     /// Of which the estimates seen here answer (the rest were dropped before the estimator,
     /// or missed by this subscriber: see `estimates_missed`).
     pub window_measured: u64,
-    /// `emtrack run`'s summary of the whole run (frames, frames_dropped, measurements, ...).
+    /// `emtrack run`'s summary of the whole run (its `accounting`, counters, ...).
     #[serde(skip)]
     pub summary: serde_json::Value,
     /// Per process.
@@ -87,15 +83,32 @@ pub struct RunFigures {
     pub shm_bytes: u64,
 }
 
+/// The largest share of the frames sent a run may lose (to overflows, counted) and still
+/// count as keeping up: 1 in 1000.
+pub const MAX_LOSS_RATE: f64 = 1e-3;
+
 impl RunFigures {
-    fn count(&self, key: &str) -> u64 {
-        self.summary[key].as_u64().unwrap_or(0)
+    /// The run's frame accounting reconciled (every frame the camera sent is an estimate or a
+    /// loss with a cause, from the processes' own counts), and it lost at most
+    /// [`MAX_LOSS_RATE`] of them.
+    pub fn accounted(&self) -> bool {
+        let a = &self.summary["accounting"];
+        a["reconciled"] == true
+            && a["sent"].as_u64().unwrap_or(0) > 0
+            && a["loss_rate"].as_f64().is_some_and(|r| r <= MAX_LOSS_RATE)
     }
 
-    /// Every frame is a measurement or a counted drop.
-    pub fn accounted(&self) -> bool {
-        let frames = self.count("frames");
-        frames > 0 && self.count("measurements") + self.count("frames_dropped") == frames
+    /// `sent`, `estimated` and the losses, for a line of output.
+    pub fn accounting_line(&self) -> String {
+        let a = &self.summary["accounting"];
+        format!(
+            "sent {} estimated {} lost {} (rate {:.2e}) reconciled {}",
+            a["sent"],
+            a["estimated"],
+            a["lost"],
+            a["loss_rate"].as_f64().unwrap_or(f64::NAN),
+            a["reconciled"]
+        )
     }
 
     /// Frames of the window that no estimate answered, over the window's frames.
@@ -106,9 +119,8 @@ impl RunFigures {
     /// Every figure as JSON, with the run's frame accounting from the launcher's summary.
     pub fn report(&self) -> serde_json::Value {
         let mut v = serde_json::to_value(self).unwrap_or_default();
-        for key in ["frames", "frames_dropped", "measurements"] {
-            v[key] = self.summary[key].clone();
-        }
+        v["accounting"] = self.summary["accounting"].clone();
+        v["frames"] = self.summary["frames"].clone();
         v
     }
 
@@ -127,34 +139,10 @@ impl Drop for Scratch {
     }
 }
 
-/// A free TCP port on loopback (bound, then released for the gateway to bind).
-fn free_port() -> Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
-/// The table of process `name` in `config`.
-fn process_table<'c>(config: &'c mut toml::Table, name: &str) -> Result<&'c mut toml::Table> {
-    config
-        .get_mut("process")
-        .and_then(|p| p.as_array_mut())
-        .and_then(|ps| {
-            ps.iter_mut()
-                .filter_map(|p| p.as_table_mut())
-                .find(|p| p.get("name").and_then(|n| n.as_str()) == Some(name))
-        })
-        .and_then(|p| p.get_mut("config"))
-        .and_then(|c| c.as_table_mut())
-        .ok_or_else(|| {
-            anyhow!("the base config has no [[process]] `{name}` with a [process.config]")
-        })
-}
-
-/// The bench's run config, its bus, and (when a gateway runs) its vehicle and public endpoint.
+/// The bench's run config, its bus, and (when a gateway runs) its vehicle and endpoints.
 pub struct Derived {
-    /// The TOML text.
-    pub text: String,
+    /// The config.
+    pub config: toml::Table,
     /// Prefix and namespace of the run.
     pub bus: BusConfig,
     /// Target whose estimates are measured.
@@ -165,7 +153,8 @@ pub struct Derived {
     pub command_endpoint: Option<String>,
 }
 
-/// Derives the bench's run config from `plan.base`.
+/// Derives the bench's run config from `plan.base`: isolated by the harness, only the plan's
+/// processes, the camera at the plan's rate.
 pub fn derive(plan: &Plan<'_>, id: &str) -> Result<Derived> {
     let text = std::fs::read_to_string(plan.base)
         .with_context(|| format!("reading {}", plan.base.display()))?;
@@ -175,24 +164,6 @@ pub fn derive(plan: &Plan<'_>, id: &str) -> Result<Derived> {
         .parent()
         .map(Path::to_path_buf)
         .unwrap_or_default();
-    let bus = BusConfig {
-        iceoryx2_prefix: format!("emtrack_bench_{id}_"),
-        namespace: format!("bench{id}"),
-    };
-    let run = config
-        .entry("run")
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()))
-        .as_table_mut()
-        .ok_or_else(|| anyhow!("[run] is not a table"))?;
-    run.insert("iceoryx2_prefix".into(), bus.iceoryx2_prefix.clone().into());
-    run.insert("namespace".into(), bus.namespace.clone().into());
-    run.insert("working_dir".into(), base_dir.display().to_string().into());
-    run.insert("progress".into(), false.into());
-    let target = run
-        .get("target")
-        .and_then(|t| t.as_str())
-        .unwrap_or("target0")
-        .to_owned();
     if let Some(list) = config.get_mut("process").and_then(|p| p.as_array_mut()) {
         list.retain(|p| {
             p.get("name")
@@ -207,7 +178,18 @@ pub fn derive(plan: &Plan<'_>, id: &str) -> Result<Derived> {
             );
         }
     }
-    process_table(&mut config, "camera")?
+    let isolation = harness::isolate(&mut config, &format!("bench_{id}"), &base_dir)?;
+    let run = config
+        .get_mut("run")
+        .and_then(|r| r.as_table_mut())
+        .ok_or_else(|| anyhow!("[run] is not a table"))?;
+    run.insert("progress".into(), false.into());
+    let target = run
+        .get("target")
+        .and_then(|t| t.as_str())
+        .unwrap_or("target0")
+        .to_owned();
+    process_config(&mut config, "camera")?
         .get_mut("sim")
         .and_then(|s| s.as_table_mut())
         .ok_or_else(|| anyhow!("the camera has no [process.config.sim]"))?
@@ -224,59 +206,40 @@ pub fn derive(plan: &Plan<'_>, id: &str) -> Result<Derived> {
                 ((0.5e6 / plan.frame_rate_hz).min(5000.0) as i64).into(),
             ),
         ]);
-    let mut gateway = None;
-    let mut command_endpoint = None;
     if plan.processes.contains(&"gateway") {
-        let (public, command) = (free_port()?, free_port()?);
-        let g = process_table(&mut config, "gateway")?;
-        let vehicle = format!("bench{id}");
-        g.insert("vehicle".into(), vehicle.clone().into());
         let others: Vec<toml::Value> = plan
             .processes
             .iter()
             .filter(|p| **p != "gateway")
             .map(|p| (*p).into())
             .collect();
-        g.insert("processes".into(), others.into());
-        let listen = |port: u16| -> toml::Value {
-            let mut set = toml::Table::new();
-            set.insert(
-                "listen/endpoints".into(),
-                format!("[\"tcp/127.0.0.1:{port}\"]").into(),
-            );
-            toml::Value::Table(set)
-        };
-        g.get_mut("zenoh")
-            .and_then(|v| v.as_table_mut())
-            .ok_or_else(|| anyhow!("the gateway has no [process.config.zenoh]"))?
-            .insert("set".into(), listen(public));
-        let link = g
-            .get_mut("command")
-            .and_then(|v| v.as_table_mut())
-            .ok_or_else(|| anyhow!("the gateway has no [process.config.command]"))?;
-        link.insert("endpoint".into(), format!("tcp/127.0.0.1:{command}").into());
-        link.get_mut("zenoh")
-            .and_then(|v| v.as_table_mut())
-            .ok_or_else(|| anyhow!("the gateway has no [process.config.command.zenoh]"))?
-            .insert("set".into(), listen(command));
-        gateway = Some((vehicle, format!("tcp/127.0.0.1:{public}")));
-        command_endpoint = Some(format!("tcp/127.0.0.1:{command}"));
+        process_config(&mut config, "gateway")?.insert("processes".into(), others.into());
     }
     Ok(Derived {
-        text: toml::to_string(&config)?,
-        bus,
+        config,
+        bus: isolation.bus,
         target,
-        gateway,
-        command_endpoint,
+        gateway: isolation
+            .gateway
+            .as_ref()
+            .map(|g| (g.vehicle.clone(), g.public.clone())),
+        command_endpoint: isolation.gateway.map(|g| g.command),
     })
 }
 
-/// A running `emtrack run`, stopped (SIGINT, then SIGKILL) and reaped on drop.
+/// The `[process.config]` table of process `name`.
+fn process_config<'c>(config: &'c mut toml::Table, name: &str) -> Result<&'c mut toml::Table> {
+    harness::process_table(config, name)
+        .and_then(|p| p.get_mut("config"))
+        .and_then(|c| c.as_table_mut())
+        .ok_or_else(|| {
+            anyhow!("the base config has no [[process]] `{name}` with a [process.config]")
+        })
+}
+
+/// A running `emtrack run`, through the harness: stopped and reaped on drop.
 pub struct Launch {
-    child: Child,
-    lines: mpsc::Receiver<String>,
-    pids: BTreeMap<String, u32>,
-    summary_path: PathBuf,
+    run: harness::Run,
     log_path: PathBuf,
     /// The derived config.
     pub derived: Derived,
@@ -286,66 +249,44 @@ pub struct Launch {
 impl Launch {
     /// Writes the config and starts `emtrack run`; returns once every process is ready.
     pub fn start(plan: &Plan<'_>, id: &str) -> Result<Self> {
-        let derived = derive(plan, id)?;
+        Self::start_with(plan, id, |_| {})
+    }
+
+    /// Like [`Launch::start`], with `edit` applied to the derived config first.
+    pub fn start_with(
+        plan: &Plan<'_>,
+        id: &str,
+        edit: impl FnOnce(&mut toml::Table),
+    ) -> Result<Self> {
+        let mut derived = derive(plan, id)?;
+        edit(&mut derived.config);
         let dir = std::env::temp_dir().join(format!("emtrack_bench_{id}"));
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let scratch = Scratch(dir.clone());
-        let config_path = dir.join("run.toml");
-        std::fs::write(&config_path, &derived.text)?;
-        let summary_path = dir.join("summary.json");
         let log_path = dir.join("run.log");
         let bound = plan.warmup + plan.window + Duration::from_secs(40);
-        let mut child = Command::new(std::env::current_exe()?)
-            .arg("run")
-            .arg(&config_path)
-            .arg("--duration")
-            .arg(bound.as_secs_f64().to_string())
-            .arg("--summary")
-            .arg(&summary_path)
-            .stdout(Stdio::piped())
-            .stderr(std::fs::File::create(&log_path)?)
-            .spawn()
-            .context("starting emtrack run")?;
-        let stdout = child.stdout.take().context("piped stdout")?;
-        let (tx, lines) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
-                    break;
-                }
-            }
-        });
+        let run = harness::Run::start(
+            &std::env::current_exe()?,
+            &derived.config,
+            &derived.bus,
+            Some(bound.as_secs_f64()),
+            &dir,
+            Stdio::from(std::fs::File::create(&log_path)?),
+        )?;
         let mut launch = Self {
-            child,
-            lines,
-            pids: BTreeMap::new(),
-            summary_path,
+            run,
             log_path,
             derived,
             _dir: scratch,
         };
-        let want = format!("all {} processes ready", plan.processes.len());
-        let end = Instant::now() + Duration::from_secs(30);
-        loop {
-            let left = end.saturating_duration_since(Instant::now());
-            match launch.lines.recv_timeout(left) {
-                Ok(line) => {
-                    if let Some(rest) = line.strip_prefix("started ")
-                        && let Some((name, pid)) = rest.split_once(" pid=")
-                        && let Ok(pid) = pid.trim().parse()
-                    {
-                        launch.pids.insert(name.to_owned(), pid);
-                    }
-                    if line.contains(&want) {
-                        return Ok(launch);
-                    }
-                }
-                Err(_) => bail!(
-                    "the pipeline did not come up within 30 s; emtrack run said:\n{}",
-                    launch.log_tail()
-                ),
-            }
+        if !launch.run.wait_ready(Duration::from_secs(30)) {
+            bail!(
+                "the pipeline did not come up within 30 s; emtrack run said:\n{}\n{}",
+                launch.run.output(),
+                launch.log_tail()
+            );
         }
+        Ok(launch)
     }
 
     fn log_tail(&self) -> String {
@@ -355,47 +296,76 @@ impl Launch {
     }
 
     /// Pids of the pipeline processes, by name.
-    pub fn pids(&self) -> &BTreeMap<String, u32> {
-        &self.pids
+    pub fn pids(&self) -> BTreeMap<String, u32> {
+        self.run.started().map(|(n, p)| (n.to_owned(), p)).collect()
     }
 
-    /// SIGINT, then the summary (bounded wait).
+    /// SIGINT, then the summary (bounded wait); an unhealthy run is an error.
     pub fn stop(&mut self) -> Result<serde_json::Value> {
-        let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGINT);
-        let end = Instant::now() + Duration::from_secs(20);
-        loop {
-            if let Some(status) = self.child.try_wait()? {
-                if !status.success() {
-                    bail!("emtrack run ended with {status}:\n{}", self.log_tail());
-                }
-                break;
-            }
-            if Instant::now() > end {
-                bail!("emtrack run did not stop within 20 s of SIGINT");
-            }
-            // The launcher's own shutdown has no event to wait on from here but its exit.
-            std::thread::sleep(Duration::from_millis(20));
+        self.run.interrupt();
+        let (status, summary) = self.run.finish(Duration::from_secs(20))?;
+        if !status.success() {
+            bail!(
+                "emtrack run ended with {status}: {}\n{}",
+                summary["unhealthy"],
+                self.log_tail()
+            );
         }
-        let text = std::fs::read_to_string(&self.summary_path)
-            .with_context(|| format!("reading {}", self.summary_path.display()))?;
         // Files of the run are the launcher's to remove; this makes sure (no node is left).
         let _ = remove_run_files(&self.derived.bus);
-        Ok(serde_json::from_str(&text)?)
+        Ok(summary)
     }
 }
 
-impl Drop for Launch {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGINT);
-            let end = Instant::now() + Duration::from_secs(10);
-            while matches!(self.child.try_wait(), Ok(None)) && Instant::now() < end {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = self.child.kill();
-            let _ = self.child.wait();
+/// Runs `plan`, SIGKILLs each of `victims` in turn (each after `settle` seconds of the run,
+/// and once its predecessor's replacement is up), and returns how long each took to resume:
+/// from its restart to the first estimate answering a measurement published after it, s (the
+/// summary's `resume_s`, measured by the launcher from the estimates' own publish stamps).
+pub fn restarts(
+    plan: &Plan<'_>,
+    id: &str,
+    victims: &[&str],
+    settle: usize,
+) -> Result<BTreeMap<String, f64>> {
+    let mut launch = Launch::start_with(plan, id, |config| {
+        if let Some(run) = config.get_mut("run").and_then(|r| r.as_table_mut()) {
+            // Progress events pace the kills.
+            run.insert("progress".into(), true.into());
+        }
+    })?;
+    for victim in victims {
+        if !launch.run.wait_seconds(settle) {
+            bail!(
+                "no progress before killing {victim}:\n{}",
+                launch.run.output()
+            );
+        }
+        let pid = launch
+            .run
+            .pid(victim)
+            .ok_or_else(|| anyhow!("no process `{victim}` in the run"))?;
+        harness::signal(pid, nix::sys::signal::Signal::SIGKILL);
+        if launch
+            .run
+            .wait_restart(victim, Duration::from_secs(10))
+            .is_none()
+        {
+            bail!("{victim} was not restarted:\n{}", launch.run.output());
         }
     }
+    launch.run.wait_seconds(settle);
+    let summary = launch.stop()?;
+    victims
+        .iter()
+        .map(|v| {
+            let resume = summary["processes"]
+                .as_array()
+                .and_then(|ps| ps.iter().find(|p| p["name"] == *v))
+                .and_then(|p| p["resume_s"].as_f64())
+                .ok_or_else(|| anyhow!("{v}: estimates never resumed: {}", summary["processes"]))?;
+            Ok(((*v).to_owned(), resume))
+        })
+        .collect()
 }
 
 /// `VmRSS` and `RssShmem` of a live process, kB.
@@ -409,6 +379,13 @@ pub fn rss_kb(pid: u32) -> Option<(u64, u64)> {
             .and_then(|v| v.parse::<u64>().ok())
     };
     Some((field("VmRSS:")?, field("RssShmem:").unwrap_or(0)))
+}
+
+/// The bench subscriber's input and tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Key {
+    Estimates,
+    Clock,
 }
 
 /// Work run beside a measurement window (the remote subscriber), given the run's config.
@@ -443,72 +420,69 @@ pub fn measure(
     let mut baseline_instant = None;
     let mut at_start: BTreeMap<String, (f64, i64, i64)> = BTreeMap::new();
     let mut at_end: BTreeMap<String, (f64, u64, u64)> = BTreeMap::new();
-    let pids = launch.pids().clone();
+    let pids = launch.pids();
     let mut started = false;
     let mut failure = None;
     let derived = &launch.derived;
     let remote = std::thread::scope(|scope| -> Result<Option<serde_json::Value>> {
         let mut remote = None;
-        event_loop::run(
-            &[Input {
-                listener: estimates.listener(),
-                deadline: None,
-            }],
-            &[Duration::from_millis(50)],
-            |wake| {
-                let now = Instant::now();
-                if !started && now >= warm_end {
-                    started = true;
-                    if let Some(f) = during {
-                        remote = Some(scope.spawn(move || f(derived)));
-                    }
+        let mut events = EventLoop::new();
+        events
+            .input(Key::Estimates, estimates.listener())
+            .tick(Key::Clock, Duration::from_millis(50))?;
+        events.run(|wake| {
+            let now = Instant::now();
+            if !started && now >= warm_end {
+                started = true;
+                if let Some(f) = during {
+                    remote = Some(scope.spawn(move || f(derived)));
                 }
-                if baseline_instant.is_none() && now >= baseline_at {
-                    baseline_instant = Some(now);
-                    for (name, pid) in &pids {
-                        let cpu = cpu_seconds(*pid).unwrap_or(f64::NAN);
-                        let (rss, shm) = rss_kb(*pid).unwrap_or((0, 0));
-                        at_start.insert(name.clone(), (cpu, rss as i64, shm as i64));
-                    }
+            }
+            if baseline_instant.is_none() && now >= baseline_at {
+                baseline_instant = Some(now);
+                for (name, pid) in &pids {
+                    let cpu = cpu_seconds(*pid).unwrap_or(f64::NAN);
+                    let (rss, shm) = rss_kb(*pid).unwrap_or((0, 0));
+                    at_start.insert(name.clone(), (cpu, rss as i64, shm as i64));
                 }
-                if let Wake::Input(_) = wake {
-                    let counting = started && now < window_end;
-                    let r = estimates.drain(|e| {
-                        let received = monotonic_ns();
-                        if let Some(s) = last_seq
-                            && e.seq > s + 1
-                            && counting
-                        {
-                            missed += e.seq - s - 1;
-                        }
-                        last_seq = Some(e.seq);
-                        if !counting || e.measurement_seq == u64::MAX || e.frame_publish_ns == 0 {
-                            return;
-                        }
-                        answered += 1;
-                        let m = e.measurement_seq;
-                        frame_span = Some(frame_span.map_or((m, m), |(a, b)| (a.min(m), b.max(m))));
-                        let us = |a: u64, b: u64| a.saturating_sub(b) as f64 / 1e3;
-                        latency.push(us(received, e.frame_publish_ns));
-                        in_pipeline.push(us(e.publish_ns, e.frame_publish_ns));
-                        last_hop.push(us(received, e.publish_ns));
-                    });
-                    if let Err(e) = r {
-                        failure = Some(anyhow!("reading estimates: {e}"));
-                        return Flow::Stop;
+            }
+            if let Wake::Input(_) = wake {
+                let counting = started && now < window_end;
+                let r = estimates.drain(|e| {
+                    let received = monotonic_ns();
+                    if let Some(s) = last_seq
+                        && e.seq > s + 1
+                        && counting
+                    {
+                        missed += e.seq - s - 1;
                     }
-                }
-                if now >= window_end {
-                    for (name, pid) in &pids {
-                        let cpu = cpu_seconds(*pid).unwrap_or(f64::NAN);
-                        let (rss, shm) = rss_kb(*pid).unwrap_or((0, 0));
-                        at_end.insert(name.clone(), (cpu, rss, shm));
+                    last_seq = Some(e.seq);
+                    if !counting || e.measurement_seq == u64::MAX || e.frame_publish_ns == 0 {
+                        return;
                     }
+                    answered += 1;
+                    let m = e.measurement_seq;
+                    frame_span = Some(frame_span.map_or((m, m), |(a, b)| (a.min(m), b.max(m))));
+                    let us = |a: u64, b: u64| a.saturating_sub(b) as f64 / 1e3;
+                    latency.push(us(received, e.frame_publish_ns));
+                    in_pipeline.push(us(e.publish_ns, e.frame_publish_ns));
+                    last_hop.push(us(received, e.publish_ns));
+                });
+                if let Err(e) = r {
+                    failure = Some(anyhow!("reading estimates: {e}"));
                     return Flow::Stop;
                 }
-                Flow::Continue
-            },
-        )?;
+            }
+            if now >= window_end {
+                for (name, pid) in &pids {
+                    let cpu = cpu_seconds(*pid).unwrap_or(f64::NAN);
+                    let (rss, shm) = rss_kb(*pid).unwrap_or((0, 0));
+                    at_end.insert(name.clone(), (cpu, rss, shm));
+                }
+                return Flow::Stop;
+            }
+            Flow::Continue
+        })?;
         match remote {
             Some(handle) => {
                 Ok(Some(handle.join().map_err(|_| {

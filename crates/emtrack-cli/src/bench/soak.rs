@@ -38,8 +38,9 @@ pub struct SoakArgs {
     config: PathBuf,
 }
 
-/// Runs the soak; fails (non-zero exit) if a frame is unaccounted for or a process grew more
-/// than [`MAX_GROWTH_KB`] after warm-up.
+/// Runs the soak; fails (non-zero exit) if the run's accounting does not reconcile, more than
+/// `MAX_LOSS_RATE` of the frames were lost, or a process grew more than [`MAX_GROWTH_KB`]
+/// after warm-up.
 pub fn run(args: &SoakArgs) -> Result<()> {
     if !(args.rate.is_finite() && args.rate > 0.0 && args.warmup >= 0.0) || args.frames == 0 {
         bail!("--rate must be > 0, --warmup >= 0 and --frames > 0");
@@ -81,7 +82,7 @@ pub fn run(args: &SoakArgs) -> Result<()> {
     let (figures, remote) =
         pipeline::measure(&plan, &id, if args.remote { Some(&watch) } else { None })?;
     print_run("soak", &figures);
-    let frames = figures.summary["frames"].as_u64().unwrap_or(0);
+    let frames = figures.summary["accounting"]["sent"].as_u64().unwrap_or(0);
     let grown: Vec<String> = figures
         .processes
         .iter()
@@ -90,8 +91,10 @@ pub fn run(args: &SoakArgs) -> Result<()> {
         .collect();
     let accounted = figures.accounted();
     println!(
-        "soak: {frames} frames, every frame accounted for: {}; private growth after warm-up ≤ {MAX_GROWTH_KB} kB per process: {}; {:.0} s",
+        "soak: {frames} frames, every frame accounted for and at most {} lost: {} ({}); private growth after warm-up ≤ {MAX_GROWTH_KB} kB per process: {}; {:.0} s",
+        pipeline::MAX_LOSS_RATE,
         if accounted { "yes" } else { "NO" },
+        figures.accounting_line(),
         if grown.is_empty() {
             "yes".to_owned()
         } else {
@@ -106,6 +109,7 @@ pub fn run(args: &SoakArgs) -> Result<()> {
             "rate_hz": args.rate,
             "warmup_s": args.warmup,
             "accounted": accounted,
+            "max_loss_rate": pipeline::MAX_LOSS_RATE,
             "max_growth_kb": MAX_GROWTH_KB,
             "run": figures.report(),
             "remote": remote,
@@ -113,7 +117,11 @@ pub fn run(args: &SoakArgs) -> Result<()> {
         std::fs::write(path, format!("{report:#}\n"))?;
     }
     if !accounted {
-        bail!("frames unaccounted for: {}", figures.summary);
+        bail!(
+            "frames unaccounted for, or more than {} of them lost: {}",
+            pipeline::MAX_LOSS_RATE,
+            figures.summary["accounting"]
+        );
     }
     if frames < args.frames {
         bail!(

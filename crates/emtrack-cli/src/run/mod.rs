@@ -1,38 +1,38 @@
-//! `emtrack run <config.toml>`: the launcher and supervisor of the vehicle pipeline.
+//! `emtrack run <config.toml>`: the launcher of the vehicle pipeline.
 //!
-//! It starts the processes the config lists, in order, each only after the previous one
-//! reported ready on its status service (consumers first, so no frame is published before its
-//! detector listens); hands each its config section (plus the `[bus]` table) as a file and the
-//! run's iceoryx2 prefix; reaps crashed children and restarts them with exponential backoff;
-//! stops everything in reverse order on SIGINT/SIGTERM or after `--duration` (SIGTERM, then
-//! SIGKILL after `stop_timeout_s`); and removes the run's iceoryx2 files when all have exited.
+//! Before anything starts it checks every process's table (`check`: errors point at the line
+//! of the user's file). Then the supervision (`emtrack_supervisor::Supervisor`) starts the
+//! processes in order, each once the one before reported ready, restarts crashed ones with
+//! backoff, kills hung ones and stops them all in reverse order; this module runs its event
+//! loop, hands each process its config table (plus the `[bus]` table) as a file, and removes
+//! the run's iceoryx2 files at the end.
 //!
-//! It also observes the run (measurements, estimates and, in simulation, the truth) to print a
-//! progress line per second and the summary: every frame accounted for, the estimates' error.
-//! The truth is used for scoring only.
+//! Beside the supervision, two observers: the scoring (`score`: estimates against the truth,
+//! progress, resumption after restarts, what its own samplers missed) and the accounting
+//! (`accounting`: every frame reconciled from the processes' own counts). The summary says
+//! whether the run was `healthy`, and `emtrack run` exits non-zero when it was not.
 
-mod children;
-mod config;
+mod accounting;
+mod check;
 mod score;
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, bail};
 use clap::Args;
-use emtrack_bus::event_loop::{self, Exit, Flow, Input, Wake};
+use emtrack_bus::event_loop::{EventLoop, Exit, Flow, Wake};
 use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sampler, create_node, monotonic_ns, remove_run_files,
 };
-use emtrack_msgs::{Estimate, Measurement, Status, Truth, process_state};
-use nix::sys::signal::Signal;
+use emtrack_msgs::{Estimate, Measurement, Status, Truth};
+use emtrack_supervisor::{Event, ProcessReport, RunConfig, Supervisor, cpu_seconds};
 use serde::Serialize;
 
-pub(crate) use children::cpu_seconds;
-use children::{ProcessReport, Supervised, describe};
-use config::RunConfig;
-use score::{Scoreboard, status_name};
+use accounting::{Accounting, Kill, Peers, Role};
+use score::{ObserverLosses, Scoreboard, status_name};
 
 /// Arguments of `emtrack run`.
 #[derive(Debug, Args)]
@@ -54,24 +54,48 @@ pub struct RunArgs {
     /// Service-name namespace (overrides `run.namespace`).
     #[arg(long)]
     namespace: Option<String>,
+    /// Only check the config (every process's table, against its service), then exit: 0 if
+    /// it is good, 1 with the problems otherwise.
+    #[arg(long)]
+    check: bool,
+    /// Print machine-readable events on stdout, one JSON object per line (started, ready,
+    /// exited, hung, progress, ..., and the summary last), instead of the human lines.
+    #[arg(long)]
+    events: bool,
 }
 
 /// The summary `emtrack run` prints and writes.
 #[derive(Debug, Serialize)]
 pub struct Summary {
-    processes: Vec<ProcessReport>,
+    /// Whether the run was healthy: every process became ready, none hung or restarted more
+    /// than `run.max_restarts`, and every frame was accounted for.
+    healthy: bool,
+    /// Why not, if not.
+    unhealthy: Vec<String>,
+    processes: Vec<ProcessSummary>,
+    /// The frame accounting, from the processes' own counts.
+    accounting: Accounting,
+    /// Frames the camera sent (`accounting.sent`).
     frames: u64,
-    frames_dropped: u64,
+    /// Measurements the detector published (`accounting.measured`).
     measurements: u64,
+    /// Estimates the estimator published (its own count).
     estimates: u64,
+    /// Detections among the measurements (the detector's count).
+    detections: u64,
+    /// Frames the detector refused, each still answered (its count).
+    rejected_frames: u64,
+    /// What the launcher's own samplers missed: an observer's losses, not the pipeline's.
+    observer: ObserverLosses,
+    /// Estimates the launcher observed since the last restart of any process.
     estimates_after_last_restart: u64,
     final_position_error_m: Option<f64>,
     rmse_last_half_m: Option<f64>,
+    /// Seconds from every process ready to the stop.
     duration_s: f64,
-    detections: u64,
+    /// Measurements the launcher observed with a valid strength.
     strength_valid: u64,
-    rejected_frames: u64,
-    duplicate_measurements: u64,
+    /// Estimates the launcher observed with a state.
     estimates_with_state: u64,
     final_status: Option<&'static str>,
     cpu_percent_total: f64,
@@ -82,47 +106,179 @@ pub struct Summary {
     counters: BTreeMap<String, BTreeMap<String, u64>>,
 }
 
-enum Phase {
-    Starting {
-        index: usize,
-        deadline: Instant,
-    },
-    Running,
-    Stopping {
-        index: usize,
-        kill_at: Option<Instant>,
-    },
-    Done,
+/// A process in the summary: the supervisor's report and the scoring's resumption figure.
+#[derive(Debug, Serialize)]
+struct ProcessSummary {
+    #[serde(flatten)]
+    report: ProcessReport,
+    /// Longest time from a restart of this process to the first estimate answering a new
+    /// measurement, s (`null` if never restarted, or estimates never resumed).
+    resume_s: Option<f64>,
 }
 
-/// What the launcher reads. Only the statuses wake it; the data streams are sampled on the
-/// 100 ms tick (their 64-deep buffers hold 1.28 s at 50 Hz), so observing the run costs ten
-/// wake-ups a second instead of a hundred and fifty.
-struct Ports {
-    statuses: Vec<Receiver<Status>>,
+/// What the launcher samples without being woken (the 100 ms tick drains them; their
+/// 512-deep buffers hold 10 s at 50 Hz and 100 ms up to 5 kHz).
+struct Samplers {
     measurements: Sampler<Measurement>,
     estimates: Sampler<Estimate>,
     truth: Sampler<Truth>,
 }
 
-struct Launcher {
-    config: RunConfig,
-    duration: Option<Duration>,
-    children: Vec<Supervised>,
-    phase: Phase,
+/// Where the events go: human lines, or JSON lines on stdout.
+struct Output {
+    json: bool,
+}
+
+impl Output {
+    fn emit(&self, e: &Event) {
+        let mut out = std::io::stdout().lock();
+        let written = if self.json {
+            serde_json::to_string(e)
+                .map_err(std::io::Error::other)
+                .and_then(|line| writeln!(out, "{line}"))
+        } else {
+            match e.human() {
+                Some(line) => writeln!(out, "{line}"),
+                None => Ok(()),
+            }
+        };
+        // A closed stdout (the reader went away) must not stop the supervision.
+        let _ = written.and_then(|()| out.flush());
+    }
+}
+
+/// The observers of the run: scoring and the kills the accounting needs.
+struct Observer {
     board: Scoreboard,
-    latest: Vec<Option<Status>>,
-    /// Counters of exited incarnations, summed.
-    past: Vec<BTreeMap<String, u64>>,
-    running_since: Option<Instant>,
-    started: Instant,
+    kills: Vec<Kill>,
+    out: Output,
     last_progress: Instant,
-    epoch_ns: u64,
-    failure: Option<anyhow::Error>,
+    progress: bool,
+    /// `/dev/shm` bytes of the run's prefix when the stop began (every process still up).
     shm_bytes: u64,
     prefix: String,
-    /// `frames` of the camera incarnation retired last (the final one, once all have exited).
-    camera_frames_last_incarnation: u64,
+}
+
+impl Observer {
+    fn drain(&mut self, s: &Samplers, sup: &mut Supervisor) {
+        let board = &mut self.board;
+        let mut resumed = Vec::new();
+        let losses = [
+            s.truth.drain(|t| board.truth(t)).err(),
+            s.measurements.drain(|m| board.measurement(m)).err(),
+            s.estimates
+                .drain(|e| resumed.extend(board.estimate(e)))
+                .err(),
+        ];
+        for e in losses.into_iter().flatten() {
+            tracing::warn!("the launcher's sampler failed: {e}");
+        }
+        for (process, after_s) in resumed {
+            self.out.emit(&Event::Resumed {
+                t_s: sup.t_s(),
+                process,
+                after_s,
+            });
+        }
+    }
+
+    /// Takes the supervisor's events: prints them, and acts on restarts and kills.
+    fn events(&mut self, sup: &mut Supervisor) {
+        for e in sup.take_events() {
+            match &e {
+                Event::Started {
+                    process,
+                    incarnation,
+                    ..
+                } if *incarnation > 0 => self.board.restarted(process, monotonic_ns()),
+                Event::Exited {
+                    process,
+                    expected: false,
+                    t_s,
+                    signal,
+                    counters,
+                    ..
+                } => {
+                    let run = &sup.config().run;
+                    let role = if *process == run.camera {
+                        Some(Role::Camera)
+                    } else if *process == run.detector {
+                        Some(Role::Detector)
+                    } else if *process == run.estimator {
+                        Some(Role::Estimator)
+                    } else {
+                        None
+                    };
+                    if let Some(role) = role {
+                        self.kills.push(Kill {
+                            role,
+                            process: process.clone(),
+                            t_s: *t_s,
+                            signal: *signal,
+                            victim: counters.clone(),
+                            // Read right after the dead process's ports were removed.
+                            at_kill: peers(sup),
+                            at_replacement: None,
+                        });
+                    }
+                }
+                Event::Ready { process, .. } => {
+                    let peers = peers(sup);
+                    for k in self.kills.iter_mut() {
+                        if k.process == *process && k.at_replacement.is_none() {
+                            k.at_replacement = Some(peers.clone());
+                        }
+                    }
+                }
+                Event::Stopping { .. } => {
+                    self.shm_bytes = shm_usage(&self.prefix);
+                    // A killed process whose replacement never became ready: its producer's
+                    // sends up to the stop count for the kill.
+                    let peers = peers(sup);
+                    for k in self.kills.iter_mut() {
+                        if k.at_replacement.is_none() {
+                            k.at_replacement = Some(peers.clone());
+                        }
+                    }
+                }
+                _ => {}
+            }
+            self.out.emit(&e);
+        }
+    }
+
+    fn maybe_progress(&mut self, sup: &Supervisor) {
+        let Some(running) = sup.running_for() else {
+            return;
+        };
+        if !self.progress || self.last_progress.elapsed() < Duration::from_secs(1) {
+            return;
+        }
+        self.last_progress = Instant::now();
+        let frames = sup
+            .counters(&sup.config().run.camera)
+            .map_or(0, |c| c.get("frames"));
+        let e = Event::Progress {
+            t_s: running.as_secs_f64(),
+            frames,
+            detected: self.board.take_window(),
+            estimates: self.board.estimates,
+            error_m: self.board.final_error(),
+            status: self.board.last_status.map(|s| status_name(s).to_owned()),
+            observability: self.board.last_observability,
+        };
+        self.out.emit(&e);
+    }
+}
+
+/// The frame path's boards now.
+fn peers(sup: &Supervisor) -> Peers {
+    let run = &sup.config().run;
+    Peers {
+        camera: sup.board(&run.camera),
+        detector: sup.board(&run.detector),
+        estimator: sup.board(&run.estimator),
+    }
 }
 
 fn shm_usage(prefix: &str) -> u64 {
@@ -137,248 +293,28 @@ fn shm_usage(prefix: &str) -> u64 {
         .unwrap_or(0)
 }
 
-impl Launcher {
-    fn drain(&mut self, ports: &Ports) {
-        for (i, receiver) in ports.statuses.iter().enumerate() {
-            let _ = receiver.drain(|s| {
-                let child = &mut self.children[i];
-                if s.state == process_state::READY && Some(s.pid) == child.pid && !child.ready {
-                    child.ready = true;
-                    tracing::info!(process = %child.spec.name, pid = s.pid, "ready");
-                }
-                if Some(s.pid) == child.pid {
-                    child.heard();
-                    self.latest[i] = Some(*s);
-                }
-            });
-        }
-        let board = &mut self.board;
-        let children = &mut self.children;
-        let _ = ports.truth.drain(|t| board.truth(t));
-        let _ = ports.measurements.drain(|m| board.measurement(m));
-        let _ = ports.estimates.drain(|e| {
-            board.estimate(e);
-            // Tracking resumed after a restart: the first estimate answering a measurement
-            // published after the restarted process was started.
-            if e.measurement_seq == u64::MAX {
-                return;
-            }
-            for c in children.iter_mut() {
-                if let Some(since) = c.awaiting_resume_since_ns
-                    && e.publish_ns >= since
-                {
-                    let s = (e.publish_ns - since) as f64 / 1e9;
-                    c.resume_s = Some(c.resume_s.map_or(s, |r| r.max(s)));
-                    c.awaiting_resume_since_ns = None;
-                    println!(
-                        "{}: estimates resumed {:.0} ms after the restart",
-                        c.spec.name,
-                        s * 1e3
-                    );
-                }
-            }
-        });
-    }
-
-    /// Folds the last status of an exited incarnation into the totals.
-    fn retire(&mut self, i: usize) {
-        if let Some(s) = self.latest[i].take() {
-            if self.children[i].spec.name == self.config.run.camera {
-                self.camera_frames_last_incarnation = s.counter("frames").unwrap_or(0);
-            }
-            for c in s.counters.iter().take(s.counter_count as usize) {
-                *self.past[i]
-                    .entry(emtrack_msgs::str_of(&c.name))
-                    .or_default() += c.value;
-            }
-        }
-    }
-
-    fn counter(&self, name: &str, counter: &str) -> u64 {
-        let Some(i) = self.children.iter().position(|c| c.spec.name == name) else {
-            return 0;
-        };
-        self.past[i].get(counter).copied().unwrap_or(0)
-            + self.latest[i].and_then(|s| s.counter(counter)).unwrap_or(0)
-    }
-
-    fn spawn(&mut self, i: usize) -> Result<()> {
-        let pid = self.children[i].spawn(&self.config.dir, &self.config.path, self.epoch_ns)?;
-        println!("started {} pid={pid}", self.children[i].spec.name);
-        Ok(())
-    }
-
-    fn begin_stop(&mut self) {
-        if matches!(self.phase, Phase::Stopping { .. } | Phase::Done) {
-            return;
-        }
-        self.shm_bytes = shm_usage(&self.prefix);
-        for c in &mut self.children {
-            c.sample_cpu();
-        }
-        self.phase = Phase::Stopping {
-            index: self.children.len(),
-            kill_at: None,
-        };
-    }
-
-    fn progress(&mut self) {
-        let t = self
-            .running_since
-            .map_or(0.0, |s| s.elapsed().as_secs_f64());
-        let frames = self.counter(&self.config.run.camera, "frames");
-        let rate = self
-            .board
-            .take_window()
-            .map_or("  - ".to_owned(), |r| format!("{:3.0} %", 100.0 * r));
-        let error = self
-            .board
-            .final_error()
-            .map_or("-".to_owned(), |e| format!("{e:.3} m"));
-        let status = self.board.last_status.map_or("-", status_name);
-        println!(
-            "t={t:5.1} s  frames {frames:6}  detected {rate}  estimates {:6}  error {error:>9}  {status}  observability {:.1}",
-            self.board.estimates, self.board.last_observability
-        );
-    }
-
-    /// Advances the supervision state machine; returns `Stop` when everything has exited.
-    fn step(&mut self) -> Flow {
-        let now = Instant::now();
-        let run = self.config.run.clone();
-        // Reap whatever exited.
-        for i in 0..self.children.len() {
-            let Some(status) = self.children[i].reap() else {
-                continue;
-            };
-            self.retire(i);
-            let name = self.children[i].spec.name.clone();
-            match self.phase {
-                Phase::Stopping { .. } | Phase::Done => {
-                    tracing::info!(process = %name, "exited ({})", describe(&status));
-                }
-                Phase::Starting { .. } => {
-                    self.failure = Some(anyhow!(
-                        "{name} exited while starting ({})",
-                        describe(&status)
-                    ));
-                    self.begin_stop();
-                }
-                Phase::Running if self.children[i].spec.restart => {
-                    let uptime = self.children[i].uptime();
-                    let delay = self.children[i].schedule_restart(
-                        uptime,
-                        Duration::from_secs_f64(run.restart_reset_s),
-                        Duration::from_millis(run.restart_backoff_ms),
-                        Duration::from_millis(run.restart_backoff_max_ms),
-                    );
-                    println!(
-                        "{name} exited ({}), restarting in {} ms",
-                        describe(&status),
-                        delay.as_millis()
-                    );
-                }
-                Phase::Running => println!("{name} exited ({}), not restarted", describe(&status)),
-            }
-        }
-        match self.phase {
-            Phase::Starting { index, deadline } => {
-                if self.children[index].ready {
-                    if index + 1 == self.children.len() {
-                        self.phase = Phase::Running;
-                        self.running_since = Some(now);
-                        println!("all {} processes ready", self.children.len());
-                    } else if let Err(e) = self.spawn(index + 1) {
-                        self.failure = Some(e);
-                        self.begin_stop();
-                    } else {
-                        self.phase = Phase::Starting {
-                            index: index + 1,
-                            deadline: now + Duration::from_secs_f64(run.ready_timeout_s),
-                        };
-                    }
-                } else if now > deadline {
-                    self.failure = Some(anyhow!(
-                        "{} did not report ready within {} s",
-                        self.children[index].spec.name,
-                        run.ready_timeout_s
-                    ));
-                    self.begin_stop();
-                }
-            }
-            Phase::Running => {
-                let hang_timeout = Duration::from_secs_f64(run.hang_timeout_s);
-                for child in &mut self.children {
-                    if let Some(silent) = child.kill_if_hung(hang_timeout) {
-                        println!(
-                            "{} hung: no status for {:.1} s (hang_timeout_s {}), killing it",
-                            child.spec.name,
-                            silent.as_secs_f64(),
-                            run.hang_timeout_s
-                        );
-                    }
-                }
-                for i in 0..self.children.len() {
-                    if !self.children[i].running() && self.children[i].restart_due() {
-                        self.children[i].restarts += 1;
-                        self.board.mark();
-                        if let Err(e) = self.spawn(i) {
-                            tracing::error!("{e:#}");
-                        }
-                    }
-                }
-                if run.progress && now.duration_since(self.last_progress) >= Duration::from_secs(1)
-                {
-                    self.last_progress = now;
-                    self.progress();
-                }
-                if self
-                    .duration
-                    .zip(self.running_since)
-                    .is_some_and(|(d, s)| now.duration_since(s) >= d)
-                {
-                    self.begin_stop();
-                }
-            }
-            _ => {}
-        }
-        if let Phase::Stopping { index, kill_at } = self.phase {
-            // Stop in reverse start order: the frame source first, its consumers draining after.
-            match index.checked_sub(1) {
-                None => {
-                    self.phase = Phase::Done;
-                    return Flow::Stop;
-                }
-                Some(i) if !self.children[i].running() => {
-                    self.phase = Phase::Stopping {
-                        index: i,
-                        kill_at: None,
-                    };
-                    return self.step();
-                }
-                Some(i) => match kill_at {
-                    None => {
-                        self.children[i].signal(Signal::SIGTERM);
-                        self.phase = Phase::Stopping {
-                            index,
-                            kill_at: Some(now + Duration::from_secs_f64(run.stop_timeout_s)),
-                        };
-                    }
-                    Some(t) if now >= t => {
-                        tracing::warn!(process = %self.children[i].spec.name, "no exit after SIGTERM: killing");
-                        self.children[i].signal(Signal::SIGKILL);
-                    }
-                    Some(_) => {}
-                },
-            }
-        }
-        Flow::Continue
-    }
-}
-
 /// Runs `emtrack run`.
 pub fn run(args: &RunArgs) -> Result<()> {
     let mut config = RunConfig::load(&args.config)?;
+    let problems = check::check(&config);
+    if !problems.is_empty() {
+        for p in &problems {
+            eprintln!("{}", p.render(&args.config));
+        }
+        bail!(
+            "{}: {} problem(s) in the process tables; nothing was started",
+            args.config.display(),
+            problems.len()
+        );
+    }
+    if args.check {
+        println!(
+            "{}: every process's table checks ({} processes)",
+            args.config.display(),
+            config.processes.len()
+        );
+        return Ok(());
+    }
     if let Some(p) = &args.iceoryx2_prefix {
         config.run.iceoryx2_prefix = p.clone();
     }
@@ -393,7 +329,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if let Some(d) = duration
         && !(d.is_finite() && d > 0.0)
     {
-        anyhow::bail!("--duration must be > 0, got {d}");
+        bail!("--duration must be > 0, got {d}");
     }
     let prefix = if config.run.iceoryx2_prefix == "auto" {
         format!("emtrack_{}_", std::process::id())
@@ -407,20 +343,34 @@ pub fn run(args: &RunArgs) -> Result<()> {
     bus.iceoryx2_config()?;
     let run_dir = std::env::temp_dir().join(format!("emtrack-run-{}", std::process::id()));
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    let result = write_process_configs(&config, &bus, &run_dir)
-        .and_then(|files| supervise(config, &bus, files, duration.map(Duration::from_secs_f64)));
+    let out = Output { json: args.events };
+    let result = write_process_configs(&config, &bus, &run_dir).and_then(|files| {
+        supervise(
+            config,
+            &bus,
+            files,
+            duration.map(Duration::from_secs_f64),
+            out,
+        )
+    });
     // Whatever happened, every child has exited (Supervised kills and reaps on drop): the run's
     // iceoryx2 files can go.
     let removed = remove_run_files(&bus).unwrap_or(0);
     let _ = std::fs::remove_dir_all(&run_dir);
-    let (mut summary, failure) = result?;
+    let mut summary = result?;
     summary.iceoryx2_files_removed = removed;
-    let text = serde_json::to_string_pretty(&summary)?;
-    println!("{text}");
+    let value = serde_json::to_value(&summary)?;
+    Output { json: args.events }.emit(&Event::Summary {
+        summary: value.clone(),
+    });
     if let Some(path) = &args.summary {
-        std::fs::write(path, &text).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, serde_json::to_string_pretty(&value)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
-    failure.map_or(Ok(()), Err)
+    if !summary.healthy {
+        bail!("the run was not healthy: {}", summary.unhealthy.join("; "));
+    }
+    Ok(())
 }
 
 fn write_process_configs(config: &RunConfig, bus: &BusConfig, dir: &Path) -> Result<Vec<PathBuf>> {
@@ -439,126 +389,161 @@ fn write_process_configs(config: &RunConfig, bus: &BusConfig, dir: &Path) -> Res
         .collect()
 }
 
+/// The launcher loop's sources.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Key {
+    /// The status of process `i`.
+    Status(usize),
+    /// The supervision tick: backoff and stop deadlines, the watchdog, the samplers.
+    Tick,
+    /// A child exited (SIGCHLD).
+    Child,
+}
+
 fn supervise(
     config: RunConfig,
     bus: &BusConfig,
     files: Vec<PathBuf>,
     duration: Option<Duration>,
-) -> Result<(Summary, Option<anyhow::Error>)> {
+    out: Output,
+) -> Result<Summary> {
     let names = Names::new(&bus.namespace);
     let node = create_node(bus, "launcher")?;
-    let ports = Ports {
-        statuses: config
-            .processes
-            .iter()
-            .map(|p| Receiver::open(&node, &names.status(&p.name)?, Qos::LATEST))
-            .collect::<emtrack_bus::Result<_>>()?,
-        measurements: Sampler::open(&node, &names.measurement(&config.run.sensor)?, Qos::STREAM)?,
-        estimates: Sampler::open(&node, &names.estimate(&config.run.target)?, Qos::STREAM)?,
-        truth: Sampler::open(&node, &names.truth(&config.run.sensor)?, Qos::STREAM)?,
+    let run = config.run.clone();
+    let samplers = Samplers {
+        measurements: Sampler::open(&node, &names.measurement(&run.sensor)?, Qos::STREAM)?,
+        estimates: Sampler::open(&node, &names.estimate(&run.target)?, Qos::STREAM)?,
+        truth: Sampler::open(&node, &names.truth(&run.sensor)?, Qos::STREAM)?,
     };
-    let initial_backoff = Duration::from_millis(config.run.restart_backoff_ms);
-    let children: Vec<Supervised> = config
-        .processes
-        .iter()
-        .zip(files)
-        .map(|(p, f)| Supervised::new(p.clone(), &config, f, initial_backoff))
-        .collect();
-    let n = children.len();
-    let now = Instant::now();
-    let mut launcher = Launcher {
-        duration,
-        phase: Phase::Starting {
-            index: 0,
-            deadline: now + Duration::from_secs_f64(config.run.ready_timeout_s),
-        },
-        config,
-        children,
+    let statuses: Vec<Receiver<Status>> = Supervisor::status_receivers(&config, bus, &node)?;
+    let mut sup = Supervisor::new(config, bus, files, duration)?;
+    let mut events = EventLoop::new();
+    // Before anything could start a thread: SIGCHLD is blocked for the signalfd.
+    events.child_exits(Key::Child)?;
+    for (i, s) in statuses.iter().enumerate() {
+        events.input(Key::Status(i), s.listener());
+    }
+    events.tick(Key::Tick, Duration::from_millis(100))?;
+    let started = Instant::now();
+    let mut obs = Observer {
         board: Scoreboard::default(),
-        latest: vec![None; n],
-        past: vec![BTreeMap::new(); n],
-        running_since: None,
-        started: now,
-        last_progress: now,
-        epoch_ns: monotonic_ns(),
-        failure: None,
+        kills: Vec::new(),
+        out,
+        last_progress: Instant::now(),
+        progress: run.progress,
         shm_bytes: 0,
         prefix: bus.iceoryx2_prefix.clone(),
-        camera_frames_last_incarnation: 0,
     };
-    launcher.spawn(0)?;
-    let inputs: Vec<Input<'_>> = ports
-        .statuses
-        .iter()
-        .map(|s| Input {
-            listener: s.listener(),
-            deadline: None,
-        })
-        .collect();
-    // Every wake (a status or the 100 ms supervision tick) drains all inputs, then advances the
-    // state machine.
-    let tick = [Duration::from_millis(100)];
-    let exit = event_loop::run(&inputs, &tick, |_: Wake| {
-        launcher.drain(&ports);
-        launcher.step()
-    })?;
-    if exit == Exit::Signal && !matches!(launcher.phase, Phase::Done) {
+    sup.start()?;
+    obs.events(&mut sup);
+    let exit = events.run(|wake| on_wake(wake, &statuses, &samplers, &mut sup, &mut obs))?;
+    if exit == Exit::Signal {
         // Stop in order; signals no longer end the loop (every stop is bounded by
         // stop_timeout_s and then SIGKILL, so this ends).
-        println!("stopping on signal");
-        launcher.begin_stop();
-        event_loop::run_ignoring_signals(&inputs, &tick, |_: Wake| {
-            launcher.drain(&ports);
-            launcher.step()
-        })?;
+        sup.begin_stop("signal");
+        obs.events(&mut sup);
+        events
+            .run_ignoring_signals(|wake| on_wake(wake, &statuses, &samplers, &mut sup, &mut obs))?;
     }
-    launcher.drain(&ports);
-    if matches!(launcher.shm_bytes, 0) {
-        launcher.shm_bytes = shm_usage(&launcher.prefix);
-    }
-    let summary = summarize(&mut launcher);
-    drop(ports);
-    drop(node);
-    // A failed run still gets its summary: it says which process did what.
-    Ok((summary, launcher.failure.take()))
+    obs.drain(&samplers, &mut sup);
+    Ok(summarize(&sup, &obs, started, bus))
 }
 
-fn summarize(l: &mut Launcher) -> Summary {
-    for i in 0..l.children.len() {
-        l.retire(i);
+/// One wake of the launcher: statuses to the supervisor, a supervision step, the observers.
+fn on_wake(
+    wake: Wake<Key>,
+    statuses: &[Receiver<Status>],
+    samplers: &Samplers,
+    sup: &mut Supervisor,
+    obs: &mut Observer,
+) -> Flow {
+    if let Wake::Input(Key::Status(i)) = wake {
+        let mut heard = Vec::new();
+        if let Err(e) = statuses[i].drain(|s| heard.push(*s)) {
+            tracing::warn!("reading statuses: {e}");
+        }
+        for s in &heard {
+            sup.heard(i, s);
+        }
     }
-    // A killed camera's last status is up to a second old, so its frames are taken from what
-    // was measured of it; the last incarnation's count is its exact final one.
-    let current = l.camera_frames_last_incarnation;
-    let frames = l.board.earlier_frames + current;
-    let mut counters = BTreeMap::new();
-    for (i, c) in l.children.iter().enumerate() {
-        counters.insert(c.spec.name.clone(), l.past[i].clone());
+    let flow = sup.step();
+    obs.events(sup);
+    obs.drain(samplers, sup);
+    obs.maybe_progress(sup);
+    flow
+}
+
+fn summarize(sup: &Supervisor, obs: &Observer, started: Instant, bus: &BusConfig) -> Summary {
+    let run = &sup.config().run;
+    let count = |name: &str| sup.counters(name).unwrap_or_default();
+    let (camera, detector, estimator) = (
+        count(&run.camera),
+        count(&run.detector),
+        count(&run.estimator),
+    );
+    let accounting = accounting::reconcile(&camera, &detector, &estimator, &obs.kills);
+    let mut unhealthy = Vec::new();
+    if let Some(f) = sup.failure() {
+        unhealthy.push(f.to_owned());
     }
-    let processes: Vec<ProcessReport> = l.children.iter().map(|c| c.report()).collect();
-    let elapsed = l.running_since.map_or(0.0, |s| s.elapsed().as_secs_f64());
+    for (name, restarts, hangs) in sup.restarts() {
+        if hangs > 0 {
+            unhealthy.push(format!(
+                "{name} hung {hangs} time(s) (no status for run.hang_timeout_s {} s)",
+                run.hang_timeout_s
+            ));
+        }
+        if restarts > run.max_restarts {
+            unhealthy.push(format!(
+                "{name} restarted {restarts} times (run.max_restarts {})",
+                run.max_restarts
+            ));
+        }
+    }
+    if !accounting.reconciled {
+        unhealthy.push(format!(
+            "frames not accounted for: {}",
+            accounting.why_not.join("; ")
+        ));
+    }
+    let counters: BTreeMap<String, BTreeMap<String, u64>> = sup
+        .config()
+        .processes
+        .iter()
+        .map(|p| (p.name.clone(), count(&p.name).counters))
+        .collect();
+    let reports = sup.reports();
     let launcher_cpu = cpu_seconds(std::process::id()).unwrap_or(0.0);
-    let total_wall = l.started.elapsed().as_secs_f64().max(1e-9);
+    let total_wall = started.elapsed().as_secs_f64().max(1e-9);
+    let b = &obs.board;
     Summary {
-        cpu_percent_total: processes.iter().map(|p| p.cpu_percent).sum::<f64>()
+        healthy: unhealthy.is_empty(),
+        unhealthy,
+        cpu_percent_total: reports.iter().map(|p| p.cpu_percent).sum::<f64>()
             + 100.0 * launcher_cpu / total_wall,
-        processes,
-        frames,
-        frames_dropped: l.board.frames_dropped(current),
-        measurements: l.board.measurements,
-        estimates: l.board.estimates,
-        estimates_after_last_restart: l.board.estimates_since_mark,
-        final_position_error_m: l.board.final_error(),
-        rmse_last_half_m: l.board.rmse_last_half(),
-        duration_s: elapsed,
-        detections: l.board.detections,
-        strength_valid: l.board.strength_valid,
-        rejected_frames: l.board.rejected_frames,
-        duplicate_measurements: l.board.duplicate_measurements,
-        estimates_with_state: l.board.estimates_with_state,
-        final_status: l.board.last_status.map(status_name),
-        shm_bytes: l.shm_bytes,
-        iceoryx2_prefix: l.prefix.clone(),
+        processes: reports
+            .into_iter()
+            .map(|report| ProcessSummary {
+                resume_s: b.resume_s(&report.name),
+                report,
+            })
+            .collect(),
+        frames: accounting.sent,
+        measurements: accounting.measured,
+        estimates: estimator.get("estimates"),
+        detections: detector.get("detections"),
+        rejected_frames: detector.get("rejected"),
+        accounting,
+        observer: b.observer_losses(),
+        estimates_after_last_restart: b.estimates_since_mark,
+        final_position_error_m: b.final_error(),
+        rmse_last_half_m: b.rmse_last_half(),
+        duration_s: sup.running_for().map_or(0.0, |d| d.as_secs_f64()),
+        strength_valid: b.strength_valid,
+        estimates_with_state: b.estimates_with_state,
+        final_status: b.last_status.map(status_name),
+        shm_bytes: obs.shm_bytes,
+        iceoryx2_prefix: bus.iceoryx2_prefix.clone(),
         iceoryx2_files_removed: 0,
         counters,
     }

@@ -1,32 +1,57 @@
-//! What the launcher observes of a run: every measurement and estimate, the truth, and the
-//! error of the estimates against the truth (for scoring only: no process sees the truth).
+//! What the launcher observes of a run, beside it: the estimates' error against the truth (for
+//! scoring only: no process sees the truth), the progress line, how fast tracking resumed after a
+//! restart, and what its own samplers lost. It is an observer: nothing here counts the pipeline's
+//! frames (that is `accounting`, from the processes' own counts).
 
 use std::collections::{HashMap, VecDeque};
 
 use emtrack_msgs::{
     Estimate, Measurement, Truth, estimate_flags as ef, measurement_flags as mf, track_status,
 };
+use serde::Serialize;
 
 /// Truth samples kept for matching estimates to frames (40 s at 50 Hz).
 const TRUTH_KEPT: usize = 2048;
+
+/// Sequence gaps one observer stream saw: samples it missed, not the pipeline's losses.
+#[derive(Debug, Default, Clone, Copy)]
+struct Gaps {
+    last: Option<u64>,
+    missed: u64,
+}
+
+impl Gaps {
+    fn see(&mut self, seq: u64) {
+        // A seq at or below the last one is a restarted producer counting from 0 again.
+        if let Some(last) = self.last
+            && seq > last
+        {
+            self.missed = self.missed.saturating_add(seq - last - 1);
+        }
+        self.last = Some(seq);
+    }
+}
+
+/// What the launcher's own samplers lost (their buffers overflowed while it was busy).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct ObserverLosses {
+    /// Measurements the launcher missed.
+    pub measurements_missed: u64,
+    /// Estimates the launcher missed.
+    pub estimates_missed: u64,
+    /// Truth samples the launcher missed.
+    pub truth_missed: u64,
+}
 
 #[derive(Debug, Default)]
 pub struct Scoreboard {
     truth: HashMap<u64, Truth>,
     truth_order: VecDeque<u64>,
-    last_measured: Option<u64>,
-    first_measured: Option<u64>,
-    /// Frames of the camera's earlier incarnations (a restarted camera counts from 0 again):
-    /// up to the last one measured, since a killed camera reports no final count.
-    pub earlier_frames: u64,
-    /// Of which never measured (before the first measured one, and gaps).
-    earlier_dropped: u64,
+    truth_gaps: Gaps,
+    measurement_gaps: Gaps,
+    estimate_gaps: Gaps,
     pub measurements: u64,
-    pub detections: u64,
     pub strength_valid: u64,
-    pub rejected_frames: u64,
-    pub measurement_gaps: u64,
-    pub duplicate_measurements: u64,
     pub estimates: u64,
     pub estimates_with_state: u64,
     pub estimates_since_mark: u64,
@@ -36,6 +61,11 @@ pub struct Scoreboard {
     pub last_observability: f64,
     /// Measurements and detections since the last progress line.
     window: (u64, u64),
+    /// Restarted processes awaiting their first measurement-answering estimate: `(name,
+    /// restart CLOCK_MONOTONIC ns)`.
+    awaiting_resume: Vec<(String, u64)>,
+    /// Restart → first estimate answering a measurement published after it, s, by process.
+    pub resumed: Vec<(String, f64)>,
 }
 
 pub fn status_name(code: u32) -> &'static str {
@@ -50,6 +80,7 @@ pub fn status_name(code: u32) -> &'static str {
 
 impl Scoreboard {
     pub fn truth(&mut self, t: &Truth) {
+        self.truth_gaps.see(t.frame_seq);
         if self.truth.insert(t.frame_seq, *t).is_none() {
             self.truth_order.push_back(t.frame_seq);
         }
@@ -61,40 +92,40 @@ impl Scoreboard {
     }
 
     pub fn measurement(&mut self, m: &Measurement) {
+        self.measurement_gaps.see(m.seq);
         self.measurements += 1;
         self.window.0 += 1;
         if m.has(mf::DETECTED) {
-            self.detections += 1;
             self.window.1 += 1;
         }
         if m.has(mf::STRENGTH_VALID) {
             self.strength_valid += 1;
         }
-        if m.has(mf::FRAME_REJECTED) {
-            self.rejected_frames += 1;
-        }
-        match self.last_measured {
-            None => self.first_measured = Some(m.frame_seq),
-            Some(last) if m.frame_seq > last => self.measurement_gaps += m.frame_seq - last - 1,
-            Some(last) if m.frame_seq == last => self.duplicate_measurements += 1,
-            // The camera restarted and counts from 0 again: close its earlier incarnation.
-            Some(last) => {
-                self.earlier_frames += last + 1;
-                self.earlier_dropped += self.first_measured.unwrap_or(0) + self.measurement_gaps;
-                self.measurement_gaps = 0;
-                self.first_measured = Some(m.frame_seq);
-            }
-        }
-        self.last_measured = Some(m.frame_seq);
     }
 
-    pub fn estimate(&mut self, e: &Estimate) {
+    /// Scores an estimate; returns the processes whose restart it shows resumed, with the
+    /// time from the restart.
+    pub fn estimate(&mut self, e: &Estimate) -> Vec<(String, f64)> {
+        self.estimate_gaps.see(e.seq);
         self.estimates += 1;
         self.estimates_since_mark += 1;
         self.last_status = Some(e.status);
         self.last_observability = e.observability;
+        let mut resumed = Vec::new();
+        // Tracking resumed after a restart: the first estimate answering a measurement,
+        // published after the restarted process was started.
+        if e.measurement_seq != u64::MAX {
+            self.awaiting_resume.retain(|(name, since)| {
+                if e.publish_ns < *since {
+                    return true;
+                }
+                resumed.push((name.clone(), (e.publish_ns - since) as f64 / 1e9));
+                false
+            });
+            self.resumed.extend(resumed.iter().cloned());
+        }
         if !e.has(ef::HAS_STATE) {
-            return;
+            return resumed;
         }
         self.estimates_with_state += 1;
         if let Some(t) = self.truth.get(&e.measurement_seq) {
@@ -104,25 +135,24 @@ impl Scoreboard {
                 .sqrt();
             self.errors.push((e.stamp_ns, err));
         }
+        resumed
     }
 
-    /// Restarts the count of estimates (a process was restarted).
-    pub fn mark(&mut self) {
+    /// Process `name` was restarted at `now_ns` (CLOCK_MONOTONIC): restarts the count of
+    /// estimates and times the resumption.
+    pub fn restarted(&mut self, name: &str, now_ns: u64) {
         self.estimates_since_mark = 0;
+        self.awaiting_resume.retain(|(n, _)| n != name);
+        self.awaiting_resume.push((name.to_owned(), now_ns));
     }
 
-    /// Frames that were never measured, given how many the camera's current incarnation sent:
-    /// gaps between measured sequence numbers, before the first and after the last, plus those
-    /// of its earlier incarnations.
-    pub fn frames_dropped(&self, frames: u64) -> u64 {
-        let lead = self
-            .first_measured
-            .unwrap_or(frames.min(1).saturating_sub(1));
-        let trail = match self.last_measured {
-            Some(last) => frames.saturating_sub(last + 1),
-            None => frames,
-        };
-        self.earlier_dropped + lead + self.measurement_gaps + trail
+    /// The longest resumption of process `name`, s.
+    pub fn resume_s(&self, name: &str) -> Option<f64> {
+        self.resumed
+            .iter()
+            .filter(|(n, _)| n == name)
+            .map(|(_, s)| *s)
+            .reduce(f64::max)
     }
 
     pub fn final_error(&self) -> Option<f64> {
@@ -148,6 +178,15 @@ impl Scoreboard {
         let (m, d) = std::mem::take(&mut self.window);
         (m > 0).then(|| d as f64 / m as f64)
     }
+
+    /// What the launcher's samplers missed.
+    pub fn observer_losses(&self) -> ObserverLosses {
+        ObserverLosses {
+            measurements_missed: self.measurement_gaps.missed,
+            estimates_missed: self.estimate_gaps.missed,
+            truth_missed: self.truth_gaps.missed,
+        }
+    }
 }
 
 #[cfg(test)]
@@ -155,22 +194,22 @@ mod tests {
     use super::*;
 
     fn measured(seq: u64) -> Measurement {
-        Measurement::undetected(seq, seq)
+        Measurement {
+            seq,
+            ..Measurement::undetected(seq, seq)
+        }
     }
 
     #[test]
-    fn frames_are_accounted_across_a_camera_restart() {
+    fn the_observer_counts_what_its_own_samplers_missed() {
         let mut board = Scoreboard::default();
-        // First camera: frames 0..=9 with frame 4 lost; killed after frame 9.
+        // The detector's measurements 0..=9 with 4 never read by the launcher; then a restarted
+        // detector counting from 0 again: no gap across the restart.
         (0..10)
             .filter(|s| *s != 4)
             .for_each(|s| board.measurement(&measured(s)));
-        // Its replacement counts from 0: frames 0..=5 measured, 6 sent and never measured.
         (0..6).for_each(|s| board.measurement(&measured(s)));
-        assert_eq!(board.earlier_frames, 10);
         assert_eq!(board.measurements, 15);
-        let frames = board.earlier_frames + 7;
-        assert_eq!(board.frames_dropped(7), 2);
-        assert_eq!(board.measurements + board.frames_dropped(7), frames);
+        assert_eq!(board.observer_losses().measurements_missed, 1);
     }
 }

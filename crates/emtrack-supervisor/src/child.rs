@@ -1,4 +1,4 @@
-//! The supervised child processes: spawn, reap, restart with backoff, stop in order.
+//! One supervised child process: spawn, reap, restart with backoff, the watchdog, stop.
 
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -36,25 +36,24 @@ pub struct Supervised {
     pub hangs: u32,
     /// The watchdog killed the current incarnation; it is not yet reaped.
     hang_killed: bool,
-    /// CLOCK_MONOTONIC when the current incarnation was restarted, until the first estimate
-    /// answering a measurement is published after it.
-    pub awaiting_resume_since_ns: Option<u64>,
-    /// Longest restart → first measurement-answering estimate, s, over this process's restarts.
-    pub resume_s: Option<f64>,
+    /// Whether the launcher signalled the current incarnation to stop.
+    pub stopping: bool,
 }
 
 /// What the summary says of a process.
 #[derive(Debug, Clone, Serialize)]
 pub struct ProcessReport {
+    /// Process name.
     pub name: String,
+    /// Pid of its last incarnation.
     pub pid: Option<u32>,
+    /// How often it was restarted.
     pub restarts: u32,
     /// Incarnations the watchdog killed because they stopped reporting.
     pub hangs: u32,
-    /// Longest time from a restart of this process to the first estimate answering a new
-    /// measurement, s (`null` if never restarted, or estimates never resumed).
-    pub resume_s: Option<f64>,
+    /// How its last incarnation ended (`running` while it runs).
     pub exit: String,
+    /// CPU time over wall time of its incarnations, % of one core.
     pub cpu_percent: f64,
 }
 
@@ -101,8 +100,7 @@ impl Supervised {
             last_heard: None,
             hangs: 0,
             hang_killed: false,
-            awaiting_resume_since_ns: None,
-            resume_s: None,
+            stopping: false,
         }
     }
 
@@ -150,9 +148,7 @@ impl Supervised {
         self.ready = self.spec.ready == Readiness::Started;
         self.last_heard = Some(Instant::now());
         self.hang_killed = false;
-        if self.restarts > 0 {
-            self.awaiting_resume_since_ns = Some(emtrack_bus::monotonic_ns());
-        }
+        self.stopping = false;
         Ok(pid)
     }
 
@@ -237,6 +233,12 @@ impl Supervised {
         self.started.map_or(Duration::ZERO, |s| s.elapsed())
     }
 
+    /// Asks the current incarnation to stop (SIGTERM), or forces it (SIGKILL).
+    pub fn stop(&mut self, signal: Signal) {
+        self.stopping = true;
+        self.signal(signal);
+    }
+
     pub fn signal(&self, signal: Signal) {
         if let Some(pid) = self.pid.filter(|_| self.running()) {
             let _ = kill(Pid::from_raw(pid as i32), signal);
@@ -265,7 +267,6 @@ impl Supervised {
             pid: self.pid,
             restarts: self.restarts,
             hangs: self.hangs,
-            resume_s: self.resume_s,
             exit,
             cpu_percent: if self.wall_past_s > 0.0 {
                 100.0 * self.cpu_past_s / self.wall_past_s

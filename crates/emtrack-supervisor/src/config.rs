@@ -15,8 +15,12 @@ pub struct RunSection {
     pub iceoryx2_prefix: String,
     /// Sensor the launcher scores (its measurements and truth).
     pub sensor: String,
-    /// Process whose `frames` counter counts the frames of the run.
+    /// The camera process: its counters are the frames the run sent (`docs/accounting.md`).
     pub camera: String,
+    /// The front end (detector) process whose counters the frame accounting reconciles.
+    pub detector: String,
+    /// The estimator process whose counters the frame accounting reconciles.
+    pub estimator: String,
     /// Target the launcher scores (its estimates).
     pub target: String,
     /// Stop after this many seconds (the `--duration` flag overrides); none runs until a signal.
@@ -42,6 +46,9 @@ pub struct RunSection {
     /// summary's `hangs`. Processes report every second; 0 turns the watchdog off. Processes
     /// with `ready = "started"` (no status service) are not watched.
     pub hang_timeout_s: f64,
+    /// A process restarted more often than this in one run makes the run unhealthy (`emtrack
+    /// run` then exits non-zero); it is still restarted.
+    pub max_restarts: u32,
 }
 
 impl Default for RunSection {
@@ -51,6 +58,8 @@ impl Default for RunSection {
             iceoryx2_prefix: "auto".into(),
             sensor: "cam0".into(),
             camera: "camera".into(),
+            detector: "detector".into(),
+            estimator: "estimator".into(),
             target: "target0".into(),
             duration_s: None,
             ready_timeout_s: 10.0,
@@ -61,6 +70,7 @@ impl Default for RunSection {
             progress: true,
             working_dir: None,
             hang_timeout_s: 5.0,
+            max_restarts: 3,
         }
     }
 }
@@ -82,10 +92,12 @@ pub enum Readiness {
 pub struct ProcessSpec {
     /// Process name: its status service is `<ns>/<name>/status`.
     pub name: String,
-    /// Executable: a bare name is looked up next to `emtrack`, then on `PATH`; a path is
-    /// relative to the run config's directory.
+    /// Executable: a name without `/` is looked up next to the `emtrack` binary, then on
+    /// `PATH`; one with a `/` is a path relative to the run config's directory. It is started
+    /// as `EXECUTABLE ARGS... --config FILE --name NAME` (see [`ProcessSpec::args`]).
     pub executable: String,
-    /// Extra arguments, before the `--config FILE --name NAME` the launcher appends.
+    /// Extra arguments, before the `--config FILE --name NAME` the launcher appends (`FILE`
+    /// holds this process's `config` table plus the `[bus]` table).
     #[serde(default)]
     pub args: Vec<String>,
     /// Readiness signal.
@@ -127,6 +139,9 @@ pub struct RunConfig {
     /// serves to remote peers).
     #[serde(skip)]
     pub path: PathBuf,
+    /// Its text, as read (for checks that point at a line of it).
+    #[serde(skip)]
+    pub text: String,
 }
 
 impl RunConfig {
@@ -155,6 +170,7 @@ impl RunConfig {
         }
         config.path =
             std::fs::canonicalize(path).with_context(|| format!("resolving {}", path.display()))?;
+        config.text = text;
         if config.processes.is_empty() {
             bail!("{}: no [[process]] to run", path.display());
         }
@@ -216,7 +232,7 @@ impl RunConfig {
         Ok(config)
     }
 
-    /// Resolves a process's executable.
+    /// Resolves a process's executable (see [`ProcessSpec::executable`]).
     pub fn executable(&self, spec: &ProcessSpec) -> PathBuf {
         if spec.executable.contains('/') {
             return self.dir.join(&spec.executable);
