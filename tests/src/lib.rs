@@ -174,6 +174,63 @@ impl Pipeline {
     }
 }
 
+/// The Python packages the tests use as independent peers, pinned: the iceoryx2 bindings of the
+/// same version as ours (`examples/python/detector.py`), Zenoh's own Python client (the
+/// attacker of the public endpoint, the ground-station example) and numpy.
+pub const PYTHON_PACKAGES: &[&str] = &["iceoryx2==0.10.0", "eclipse-zenoh==1.10.2", "numpy==2.4.6"];
+
+/// The Python interpreter of a virtual environment with [`PYTHON_PACKAGES`], made once under
+/// `target/py-venv` (from PyPI, with the machine's `python3`) and reused while its package list
+/// is unchanged.
+pub fn python() -> PathBuf {
+    static VENV: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    VENV.get_or_init(|| {
+        let exe = std::env::current_exe().expect("the test knows its own path");
+        let target = exe
+            .ancestors()
+            .nth(3)
+            .expect("test executables live in target/<profile>/deps");
+        let venv = target.join("py-venv");
+        let python = venv.join("bin/python");
+        let marker = venv.join("emtrack-packages.txt");
+        let wanted = PYTHON_PACKAGES.join("\n");
+        if std::fs::read_to_string(&marker).ok().as_deref() == Some(wanted.as_str())
+            && python.is_file()
+        {
+            return python;
+        }
+        let run = |cmd: &mut Command| {
+            let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+            assert!(
+                out.status.success(),
+                "{cmd:?}: {}\n{}",
+                out.status,
+                String::from_utf8_lossy(&out.stderr)
+            );
+        };
+        run(Command::new("python3")
+            .args(["-m", "venv", "--clear"])
+            .arg(&venv));
+        run(Command::new(&python)
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+            ])
+            .args(PYTHON_PACKAGES));
+        std::fs::write(&marker, wanted).expect("venv marker");
+        python
+    })
+    .clone()
+}
+
+/// The repository's root.
+pub fn repo_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
 /// Runs `exe` with a broken or absent configuration and checks the answer a deployer needs: a
 /// non-zero exit and a message naming the file and the key, never a panic. Also checks `--help`.
 ///

@@ -200,6 +200,47 @@ fn a_different_detector_executable_is_swapped_in_by_config() {
     assert!(run.leftovers().is_empty());
 }
 
+/// `examples/python/detector.py`, a detector written from `docs/messages.md` alone with the
+/// PyPI iceoryx2 bindings and numpy (no emtrack code), replaces the Rust detector in the demo:
+/// every frame reconciled from its own counts, and the track as good.
+#[test]
+fn the_python_detector_replaces_the_rust_one_in_the_demo() {
+    let python = emtrack_tests::python();
+    let _one = serial();
+    let (mut config, iso) = demo_config();
+    let detector = process(&mut config, "detector");
+    detector.insert("executable".into(), python.display().to_string().into());
+    detector.insert(
+        "args".into(),
+        vec![
+            emtrack_tests::repo_dir()
+                .join("examples/python/detector.py")
+                .display()
+                .to_string(),
+        ]
+        .into(),
+    );
+    let mut run = Pipeline::start(&config, &iso, 20.0);
+    let (status, s) = run.finish(Duration::from_secs(90));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let frames = u(&s, "frames");
+    assert!(frames >= 900, "{frames} frames in 20 s");
+    let lost = reconciled(&s);
+    assert!(lost.is_empty(), "{lost:?}");
+    assert_eq!(
+        counter(&s, "detector", "frames"),
+        frames,
+        "the Python detector's own count"
+    );
+    let error = f(&s, "final_position_error_m");
+    assert!(
+        error < 0.2,
+        "final error {error} m with the Python detector"
+    );
+    assert_eq!(process_report(&s, "detector")["restarts"], 0);
+    assert!(run.leftovers().is_empty());
+}
+
 /// SIGKILLs process `name` of `run` and waits (bounded) for the launcher to reap and restart
 /// it; returns the old and the new pid.
 fn kill_and_await_restart(run: &mut Pipeline, name: &str) -> (u32, u32) {

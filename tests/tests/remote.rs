@@ -406,6 +406,44 @@ fn a_remote_planner_follows_the_vehicle_over_zenoh() {
     demo.finish();
 }
 
+/// The public endpoint is read-only for the peers that connect to it, attacked with two plain
+/// `eclipse-zenoh` clients (PyPI, not our code): one subscribed to the estimates, the other
+/// putting made-up estimates on the same key, deleting it, declaring a liveliness token among
+/// the vehicle's and a queryable that answers with the made-up position. Nothing of it reaches
+/// the subscriber, and the real estimates keep flowing.
+#[test]
+fn a_spoofed_put_on_the_public_endpoint_reaches_no_subscriber() {
+    let python = emtrack_tests::python();
+    let mut demo = Demo::start(14.0);
+    let out = Command::new(&python)
+        .arg(emtrack_tests::repo_dir().join("tests/python/spoof.py"))
+        .args(["--connect", &demo.public, "--vehicle", &demo.vehicle])
+        .output()
+        .expect("python runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_str(text.lines().last().unwrap_or("")).expect("the figures");
+    assert_eq!(r["spoofed"], 0, "a spoofed put reached a subscriber: {r}");
+    assert_eq!(r["deletes"], 0, "{r}");
+    assert_eq!(
+        r["spoofed_replies"], 0,
+        "a peer's queryable answered a get: {r}"
+    );
+    assert!(
+        !r["tokens"].to_string().contains("intruder"),
+        "a peer's liveliness token is listed: {r}"
+    );
+    assert!(r["tokens"].to_string().contains("alive/estimator"), "{r}");
+    // 3 s of the attack and more: the real estimates went on at 50 Hz.
+    assert!(r["real"].as_u64().expect("real") >= 100, "{r}");
+    assert!(r["replies"].as_u64().expect("replies") >= 1, "{r}");
+    demo.finish();
+}
+
 /// A CA and a certificate for `localhost` signed by it, made with `openssl` in `dir`.
 fn tls_certificates(dir: &std::path::Path) {
     let openssl = |args: &[&str]| {
@@ -550,7 +588,9 @@ fn estimates_reach_a_client_over_tls_and_plain_tcp_is_refused() {
         .filter(|l| l["key"].as_str().is_some_and(|k| k.ends_with("/estimate")))
         .count();
     assert_eq!(estimates, 20, "estimates over TLS");
-    // The same port without TLS: no session, no estimate.
+    // The same port without TLS: something listens there (a TCP connection is accepted), but a
+    // plain Zenoh session gets no estimate from it.
+    std::net::TcpStream::connect(("127.0.0.1", port)).expect("the TLS endpoint listens");
     let plain = format!("tcp/127.0.0.1:{port}");
     let out = emtrack(&[
         "watch",

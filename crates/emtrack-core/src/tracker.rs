@@ -204,6 +204,40 @@ pub struct TrackOutput {
 }
 
 /// A single-target tracker.
+///
+/// # Example
+///
+/// A track started from one detection with a range prior, then fed frames; a frame with
+/// nothing detected only predicts.
+///
+/// ```
+/// use emtrack_core::filter::Measurement;
+/// use emtrack_core::geometry::Vec3;
+/// use emtrack_core::tracker::{Observation, TrackStatus, Tracker, TrackerConfig};
+///
+/// let mut tracker = Tracker::new(TrackerConfig::default())?;
+/// let detection = |k: u64| {
+///     Observation::Detected(Measurement {
+///         stamp_ns: k * 20_000_000,
+///         sensor_position: Vec3::new(0.0, 5.0 + 0.02 * k as f64, 0.0),
+///         bearing: Vec3::new(0.0, 1.0, 0.0),
+///         strength: Some((1.0 / (5.0 - 0.02 * k as f64)).powi(2)),
+///         sqrt_strength_sigma: None,
+///     })
+/// };
+/// let first = tracker.process(&detection(0))?;
+/// assert!(first.initialized && first.state.is_some());
+/// for k in 1..100 {
+///     tracker.process(&detection(k))?;
+/// }
+/// let out = tracker.process(&Observation::Missed {
+///     stamp_ns: 100 * 20_000_000,
+///     sensor_position: Vec3::new(0.0, 7.0, 0.0),
+/// })?;
+/// assert_eq!(out.status, TrackStatus::Coasting);
+/// assert_eq!(tracker.counters().frames, 101);
+/// # Ok::<(), emtrack_core::Error>(())
+/// ```
 #[derive(Debug)]
 pub struct Tracker {
     config: TrackerConfig,
@@ -278,8 +312,19 @@ impl Tracker {
         self.window.clear();
     }
 
-    /// Processes one frame. An `Err` means the observation was refused (and counted); the track
-    /// is as it was.
+    /// The current track's state, covariance and stamp (`None` without a track).
+    pub fn belief(&self) -> Option<(State, Covariance, u64)> {
+        self.filter
+            .as_ref()
+            .map(|f| (f.state(), f.covariance(), f.stamp_ns()))
+    }
+
+    /// Processes one frame. An `Err` means the observation was refused (and counted as
+    /// `invalid`). One refused by its checks (a non-finite or non-unit bearing, a non-finite
+    /// sensor position or strength σ, a stamp going back) changes nothing but the counters.
+    /// One that passes them but that the filter then refuses leaves the track predicted to its
+    /// stamp (the time has passed); a numerical failure of the update drops the track
+    /// (`numerical_failures`), since its state can no longer be trusted.
     pub fn process(&mut self, obs: &Observation) -> Result<TrackOutput> {
         self.counters.frames += 1;
         let result = self.process_inner(obs);

@@ -276,6 +276,24 @@ impl Histogram {
 }
 
 /// Detects the brightest flare of `frame`.
+///
+/// # Example
+///
+/// ```
+/// use emtrack_detect::{DetectorConfig, Frame, detect};
+///
+/// // A 64×48 frame at gray 12 with a 3×3 spot centred on (40.0, 20.0).
+/// let mut pixels = vec![12u8; 64 * 48];
+/// for (dx, dy, v) in [(0, 0, 200u8), (-1, 0, 120), (1, 0, 120), (0, -1, 120), (0, 1, 120)] {
+///     pixels[(20 + dy) as usize * 64 + (40 + dx) as usize] = v;
+/// }
+/// let frame = Frame::new(&pixels, 64, 48, 64)?;
+/// let d = detect(&frame, &DetectorConfig::default());
+/// assert!(d.detected && d.strength_valid);
+/// assert!((d.centroid.0 - 40.0).abs() < 1e-9 && (d.centroid.1 - 20.0).abs() < 1e-9);
+/// assert_eq!(d.background, 12.0);
+/// # Ok::<(), emtrack_detect::Error>(())
+/// ```
 pub fn detect(frame: &Frame<'_>, config: &DetectorConfig) -> Detection {
     let (ax, ay, peak) = frame.argmax();
     let r = config.window_radius.max(1);

@@ -454,6 +454,45 @@ impl<const N: usize, U: UpdateRule<N>> Estimator for Filter<N, U> {
 
 /// Builds an estimator of `kind` from a 7-state prior (its `c` entries are ignored by
 /// `bearing-only`).
+///
+/// # Example
+///
+/// An emitter at (0, 10, 0) of unit power, approached straight along the line of sight from
+/// (0, 2, 0) at 2 m/s² (the sensor's motion must be of higher order than the constant-velocity
+/// emitter's, paper §IV): the case bearing-only tracking cannot range, but the strength,
+/// `1 / r²` as the range shrinks, does.
+///
+/// ```
+/// use emtrack_core::filter::{Belief, FilterKind, FilterOptions, Measurement, new_estimator};
+/// use emtrack_core::geometry::Vec3;
+/// use nalgebra::{SMatrix, SVector};
+///
+/// let prior = Belief {
+///     x: SVector::<f64, 7>::from_column_slice(&[0.0, 12.0, 0.0, 0.0, 0.0, 0.0, 1.0]),
+///     p: SMatrix::<f64, 7, 7>::identity() * 4.0,
+///     stamp_ns: 0,
+/// };
+/// let run = |kind| -> Result<f64, emtrack_core::Error> {
+///     let mut filter = new_estimator(kind, &prior, FilterOptions::paper())?;
+///     for k in 1..=100u64 {
+///         let (stamp_ns, t) = (k * 20_000_000, k as f64 * 0.02);
+///         let sensor_y = 2.0 + t * t;
+///         filter.predict(stamp_ns)?;
+///         filter.update(&Measurement {
+///             stamp_ns,
+///             sensor_position: Vec3::new(0.0, sensor_y, 0.0),
+///             bearing: Vec3::new(0.0, 1.0, 0.0),
+///             strength: Some((10.0 - sensor_y).powi(-2)),
+///             sqrt_strength_sigma: None,
+///         })?;
+///     }
+///     Ok(filter.state()[1])
+/// };
+/// let (with_strength, bearing_only) = (run(FilterKind::DEFAULT)?, run(FilterKind::BearingOnly)?);
+/// assert!((with_strength - 10.0).abs() < 0.5, "emitter at y = {with_strength} m");
+/// assert!((bearing_only - 12.0).abs() < 0.5, "bearing-only stays at its prior: {bearing_only} m");
+/// # Ok::<(), emtrack_core::Error>(())
+/// ```
 pub fn new_estimator(
     kind: FilterKind,
     prior: &Belief<7>,

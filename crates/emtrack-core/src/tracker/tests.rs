@@ -139,12 +139,18 @@ fn missed_frames_coast_then_lose_the_track_then_it_restarts() {
 fn invalid_observations_are_counted_and_change_nothing() {
     let mut rng = ChaCha8Rng::seed_from_u64(14);
     let mut t = tracker(FilterKind::DEFAULT);
+    // A twin fed the same valid frames and none of the invalid ones.
+    let mut twin = tracker(FilterKind::DEFAULT);
     for k in 1..=50 {
-        t.process(&detection(k, &mut rng)).expect("valid");
+        let obs = detection(k, &mut rng);
+        t.process(&obs).expect("valid");
+        twin.process(&obs).expect("valid");
     }
     let Observation::Detected(good) = detection(51, &mut rng) else {
         unreachable!()
     };
+    let before = t.belief();
+    assert!(before.is_some());
     let bad = [
         Observation::Detected(Measurement {
             bearing: Vec3::new(f64::NAN, 0.0, 1.0),
@@ -168,8 +174,14 @@ fn invalid_observations_are_counted_and_change_nothing() {
     }
     assert_eq!(t.counters().invalid, 4);
     assert_eq!(t.counters().frames, 54);
-    // The track carries on with the good frame, and zero strengths only lose the strength row.
+    assert_eq!(t.belief(), before, "a refused observation moved the belief");
+    // The track carries on with the good frame exactly as the twin's does: nothing of the
+    // refused observations (stamp, observability window, lifecycle) was kept.
     let out = t.process(&Observation::Detected(good)).expect("valid");
+    assert_eq!(
+        out,
+        twin.process(&Observation::Detected(good)).expect("valid")
+    );
     assert_ne!(out.status, TrackStatus::Lost);
     let out = t
         .process(&Observation::Detected(Measurement {

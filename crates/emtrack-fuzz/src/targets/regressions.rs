@@ -46,22 +46,32 @@ fn an_absurd_initial_velocity_sigma_drops_the_track_instead_of_publishing_it() {
 }
 
 #[test]
-fn a_frame_sequence_at_u64_max_is_counted_not_overflowed() {
-    // Found by fusion: `seq + 1` overflowed when a measurement carried frame_seq = u64::MAX.
+fn a_sequence_at_u64_max_is_counted_not_overflowed() {
+    // Found by fusion: `seq + 1` overflowed when a measurement carried frame_seq = u64::MAX (the
+    // gap counting now runs on the measurement's own `seq`, and must saturate the same way).
     let config: EstimatorConfig = toml::from_str("").unwrap();
     let mut fusion = Fusion::new(&config).unwrap();
-    for (i, event) in scenario_events(4).into_iter().enumerate() {
-        match event {
-            Event::Pose(p) => fusion.pose(&p),
-            Event::Measurement(mut m) => {
-                m.frame_seq = if i < 3 { u64::MAX } else { 0 };
-                check_estimate(&fusion.measurement(&m, m.stamp_ns)).unwrap();
-                m.frame_seq = u64::MAX;
-                fusion.measurement(&m, m.stamp_ns);
-            }
-            _ => {}
-        }
-    }
+    let measurements: Vec<_> = scenario_events(4)
+        .into_iter()
+        .filter_map(|e| match e {
+            Event::Measurement(m) => Some(m),
+            _ => None,
+        })
+        .collect();
+    let mut m = measurements[0];
+    m.seq = 0;
+    check_estimate(&fusion.measurement(&m, m.stamp_ns)).unwrap();
+    m.seq = u64::MAX;
+    m.frame_seq = u64::MAX;
+    check_estimate(&fusion.measurement(&m, m.stamp_ns)).unwrap();
+    // Every measurement between 0 and u64::MAX was lost, and the next expected one stays at the
+    // top instead of wrapping to 0.
+    assert_eq!(fusion.counters.measurements_missed, u64::MAX - 1);
+    assert_eq!(fusion.counters.next_measurement_seq, u64::MAX);
+    // Again at u64::MAX: no gap (not after the last), and the counts saturate, not wrap.
+    fusion.measurement(&m, m.stamp_ns);
+    assert_eq!(fusion.counters.measurements_missed, u64::MAX - 1);
+    assert_eq!(fusion.counters.measurements, 3);
 }
 
 #[test]
