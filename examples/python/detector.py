@@ -205,8 +205,10 @@ def _yaml_data(text: str, key: str) -> list:
 class Detector:
     """The per-frame work: one measurement per frame, every frame counted."""
 
-    def __init__(self, camera: Camera, config: dict):
+    def __init__(self, camera: Camera, config: dict, from_zero: bool):
         self.camera = camera
+        # Started before the camera (the first incarnation): its frames from 0 on were ours.
+        self.from_zero = from_zero
         self.radius = int(config.get("window_radius", 5))
         self.min_above = float(config.get("min_peak_above_background", 12.0))
         self.min_sigmas = float(config.get("min_peak_sigmas", 6.0))
@@ -231,12 +233,18 @@ class Detector:
         c = self.counts
         c["frames"] += 1
         c["next_frame_seq"] = h.seq + 1
-        missed = 0
         # Checklist item 6: a gap in the camera's numbering is frames this detector lost; a seq
-        # going back is a restarted camera counting from 0 again.
-        if self.last_seq is not None and h.seq > self.last_seq:
+        # going back is a restarted camera counting from 0 again, whose frames before it were
+        # lost too (this detector was listening).
+        if self.last_seq is None:
+            missed = h.seq if self.from_zero else 0
+        elif h.seq > self.last_seq:
             missed = h.seq - self.last_seq - 1
-            c["dropped"] += missed
+        elif h.seq < self.last_seq:
+            missed = h.seq
+        else:
+            missed = 0
+        c["dropped"] += missed
         m = Measurement(version=VERSION, seq=c["measurements"], frame_seq=h.seq, stamp_ns=h.stamp_ns)
         m.frames_missed_before = missed
         m.frame_publish_ns = h.publish_ns
@@ -399,7 +407,8 @@ def main() -> int:
     iox_config.global_cfg.prefix = iox2.FileName.new(bus.get("iceoryx2_prefix", "emtrack_"))
     sensor = config.get("sensor", "cam0")
     camera = Camera(config["camera_info"])
-    detector = Detector(camera, config.get("detector", {}))
+    restart = int(os.environ.get("EMTRACK_RESTART", "0"))
+    detector = Detector(camera, config.get("detector", {}), from_zero=restart == 0)
 
     iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
     node = (
@@ -419,7 +428,6 @@ def main() -> int:
     status_name = f"{namespace}/{args.name}/status"
     status_out = pubsub(node, status_name, Status, LATEST_QOS).publisher_builder().create()
     status_notifier = event(node, status_name).notifier_builder().create()
-    restart = int(os.environ.get("EMTRACK_RESTART", "0"))
     board = Board(node, f"{namespace}/{args.name}/counters/{restart}")
 
     def counts() -> dict:
@@ -437,36 +445,40 @@ def main() -> int:
         status_out.loan_uninit().write_payload(s).send()
         status_notifier.notify()
 
+    def drain():
+        """Every frame waiting, measured and answered."""
+        while (sample := subscriber.receive()) is not None:
+            h = sample.user_header().contents
+            # The pixels in place in shared memory: a view, never a copy.
+            pixels = np.frombuffer(sample.payload().as_memory_view(), dtype=np.uint8)
+            m = detector.measure(h, pixels)
+            del pixels
+            sample.delete()
+            # Counted before it is sent: a kill in between is a loss the launcher puts down
+            # to the kill, never a measurement nobody counted.
+            board.write(counts())
+            out = publisher.loan_uninit().write_payload(m)
+            if out.send() == 0:
+                detector.counts["measurements_unread"] += 1
+            notifier.notify()
+
     waitset = iox2.WaitSetBuilder.new().create(iox2.ServiceType.Ipc)
     frame_guard = waitset.attach_notification(listener)
     tick_guard = waitset.attach_interval(iox2.Duration.from_secs(1))
     report(READY)
-    try:
-        while True:
-            attachments, result = waitset.wait_and_process()
-            if result in (iox2.WaitSetRunResult.TerminationRequest, iox2.WaitSetRunResult.StopRequest):
-                break
-            for attachment in attachments:
-                if attachment.has_event_from(frame_guard):
-                    listener.try_wait()
-                    while (sample := subscriber.receive()) is not None:
-                        h = sample.user_header().contents
-                        # The pixels in place in shared memory: a view, never a copy.
-                        pixels = np.frombuffer(sample.payload().as_memory_view(), dtype=np.uint8)
-                        m = detector.measure(h, pixels)
-                        del pixels
-                        sample.delete()
-                        # Counted before it is sent: a kill in between is a loss the launcher
-                        # puts down to the kill, never a measurement nobody counted.
-                        board.write(counts())
-                        out = publisher.loan_uninit().write_payload(m)
-                        if out.send() == 0:
-                            detector.counts["measurements_unread"] += 1
-                        notifier.notify()
-                elif attachment.has_event_from(tick_guard):
-                    report(READY)
-    finally:
-        report(STOPPED)
+    while True:
+        attachments, result = waitset.wait_and_process()
+        if result in (iox2.WaitSetRunResult.TerminationRequest, iox2.WaitSetRunResult.StopRequest):
+            break
+        for attachment in attachments:
+            if attachment.has_event_from(frame_guard):
+                listener.try_wait()
+                drain()
+            elif attachment.has_event_from(tick_guard):
+                report(READY)
+    # The camera stops first: what it sent last is still in the queue.
+    drain()
+    report(STOPPED)
     return 0
 
 

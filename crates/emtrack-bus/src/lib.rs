@@ -23,6 +23,7 @@ mod error;
 pub mod event_loop;
 mod names;
 mod node;
+mod sequence;
 mod service;
 mod status;
 mod topic;
@@ -31,6 +32,7 @@ pub use config::{BusConfig, init_logging, load_camera_info, load_config, monoton
 pub use error::{Error, Result};
 pub use names::Names;
 pub use node::{create_node, remove_dead_nodes, remove_run_files};
+pub use sequence::SequenceGaps;
 pub use service::{ServiceArgs, service_main};
 pub use status::{RESTART_ENV, StatusReporter};
 pub use topic::{FrameReceiver, FrameSender, Qos, Receiver, Sampler, Sender, frame_qos};

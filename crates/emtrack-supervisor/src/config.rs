@@ -208,6 +208,20 @@ impl RunConfig {
             }
         }
         let r = &config.run;
+        // Processes start in order: a consumer listed after its producer would miss what the
+        // producer sent before it listened, uncounted (the accounting assumes this order).
+        let at = |name: &str| config.processes.iter().position(|p| p.name == name);
+        for (consumer, producer) in [(&r.detector, &r.camera), (&r.estimator, &r.detector)] {
+            if let (Some(c), Some(p)) = (at(consumer), at(producer))
+                && c > p
+            {
+                bail!(
+                    "{}: process `{consumer}` must come before `{producer}`: processes start in \
+                     order, consumers first, so that nothing is sent before it is listened for",
+                    path.display()
+                );
+            }
+        }
         if !(r.hang_timeout_s.is_finite() && r.hang_timeout_s >= 0.0) {
             bail!(
                 "{}: `run.hang_timeout_s` must be >= 0 (0 turns the watchdog off), got {}",

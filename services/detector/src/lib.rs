@@ -15,8 +15,8 @@ use std::time::Duration;
 use anyhow::Result;
 use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
-    BusConfig, FrameReceiver, Names, Qos, Sender, StatusReporter, create_node, load_camera_info,
-    load_config,
+    BusConfig, FrameReceiver, Names, Qos, Sender, SequenceGaps, StatusReporter, create_node,
+    load_camera_info, load_config,
 };
 use emtrack_core::camera::CameraModel;
 use emtrack_detect::{DetectorConfig, Frame, detect};
@@ -137,6 +137,8 @@ pub struct FrameDetector {
     config: DetectorConfig,
     /// `(seq, stamp)` of the last frame received and of the last one accepted.
     last: Option<(u64, u64)>,
+    /// The frames the camera sent that never arrived.
+    gaps: SequenceGaps,
     shm_range: Option<(usize, usize)>,
     /// Counters so far.
     pub counters: Counters,
@@ -159,9 +161,18 @@ impl FrameDetector {
             camera,
             config,
             last: None,
+            gaps: SequenceGaps::new(false),
             shm_range: None,
             counters: Counters::default(),
         }
+    }
+
+    /// Counts the frames before the first one received as dropped too: for a detector started
+    /// before its camera (the first incarnation, as `emtrack run` starts them), whose camera's
+    /// frames from 0 on were all sent to it.
+    pub fn counting_from_frame_zero(mut self, yes: bool) -> Self {
+        self.gaps = SequenceGaps::new(yes);
+        self
     }
 
     /// The measurement answering one frame (always exactly one), counted as received and
@@ -177,22 +188,18 @@ impl FrameDetector {
     /// as if it had been handled, and nothing counts it.
     pub fn skip_uncounted(&mut self, header: &FrameHeader) {
         self.last = Some((header.seq, header.stamp_ns));
-        self.counters.next_frame_seq = header.seq.saturating_add(1);
+        self.gaps.see(header.seq);
+        self.counters.next_frame_seq = self.gaps.next();
     }
 
     fn detect(&mut self, header: &FrameHeader, pixels: &[u8]) -> Measurement {
         self.counters.frames += 1;
-        self.counters.next_frame_seq = header.seq.saturating_add(1);
         if self.in_shared_memory(pixels) {
             self.counters.zero_copy_frames += 1;
         }
-        // A gap within the camera's numbering is frames lost to this detector; a seq that goes
-        // back is a restarted camera counting from 0 again.
-        let missed = match self.last {
-            Some((seq, _)) if header.seq > seq => header.seq - seq - 1,
-            _ => 0,
-        };
-        self.counters.dropped = self.counters.dropped.saturating_add(missed);
+        let missed = self.gaps.see(header.seq);
+        self.counters.dropped = self.gaps.missed();
+        self.counters.next_frame_seq = self.gaps.next();
         let reason = self.check(header, pixels.len());
         let frame = (reason == reject_reason::NONE)
             .then(|| {
@@ -343,7 +350,8 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let frames = FrameReceiver::open(&node, &names.frame(&config.sensor)?)?;
     let out: Sender<Measurement> =
         Sender::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
-    let mut detector = FrameDetector::new(camera, config.detector);
+    let mut detector =
+        FrameDetector::new(camera, config.detector).counting_from_frame_zero(status.restart() == 0);
     let skip_every = config.test_faults.skip_uncounted_every;
     if skip_every > 0 {
         tracing::warn!(
@@ -363,28 +371,34 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             Duration::from_millis(config.frame_deadline_ms),
         )
         .tick(Key::Status, Duration::from_secs(1))?;
+    // Every frame waiting, measured and answered: on each wake, and once more on the way out
+    // (the camera stops first, so what it sent last is still in the queue).
+    let mut drain = |detector: &mut FrameDetector| -> emtrack_bus::Result<()> {
+        let mut unsent = None;
+        let drained = frames.drain(|header, pixels| {
+            received += 1;
+            if skip_every > 0 && received.is_multiple_of(skip_every) {
+                detector.skip_uncounted(header);
+                return;
+            }
+            let m = detector.measure(header, pixels);
+            // Counted before it is sent: a kill in between is a loss the launcher
+            // attributes to the kill.
+            status.record(&detector.counters.list());
+            match out.send(m) {
+                Ok(0) => detector.counters.measurements_unread += 1,
+                Ok(_) => {}
+                Err(e) => unsent = Some(e),
+            }
+        });
+        status.record(&detector.counters.list());
+        unsent.map_or(drained.map(|_| ()), Err)
+    };
     events.run(|wake| {
         match wake {
             Wake::Input(_) => {
                 degraded = false;
-                let drained = frames.drain(|header, pixels| {
-                    received += 1;
-                    if skip_every > 0 && received.is_multiple_of(skip_every) {
-                        detector.skip_uncounted(header);
-                        return;
-                    }
-                    let m = detector.measure(header, pixels);
-                    // Counted before it is sent: a kill in between is a loss the launcher
-                    // attributes to the kill.
-                    status.record(&detector.counters.list());
-                    match out.send(m) {
-                        Ok(0) => detector.counters.measurements_unread += 1,
-                        Ok(_) => {}
-                        Err(e) => failure = Some(e),
-                    }
-                });
-                status.record(&detector.counters.list());
-                if let Err(e) = drained {
+                if let Err(e) = drain(&mut detector) {
                     failure = Some(e);
                 }
                 if failure.is_some() {
@@ -413,6 +427,11 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         }
         Flow::Continue
     })?;
+    if failure.is_none()
+        && let Err(e) = drain(&mut detector)
+    {
+        failure = Some(e);
+    }
     status.stopped(&detector.counters.list())?;
     match failure {
         Some(e) => Err(e.into()),
@@ -525,10 +544,23 @@ mod tests {
         let m = d.measure(&header(4, 5), &px);
         assert_eq!(m.frames_missed_before, 3);
         assert_eq!(d.counters.dropped, 3);
-        // The camera restarted: seq back to 0 is no gap.
+        // The camera restarted: seq back to 0 is no gap, and back to 2 is its frames 0 and 1
+        // this detector was listening for and never got.
         let m = d.measure(&header(0, 10), &px);
         assert_eq!(m.frames_missed_before, 0);
         assert_eq!(d.counters.dropped, 3);
+        let mut fresh = FrameDetector::new(camera(), DetectorConfig::default());
+        fresh.measure(&header(5, 1), &px);
+        fresh.measure(&header(2, 2), &px);
+        assert_eq!(
+            fresh.counters.dropped, 2,
+            "not the 5 before its first frame: it joined late"
+        );
+        // A detector started before its camera: what came before its first frame was lost to it.
+        let mut first =
+            FrameDetector::new(camera(), DetectorConfig::default()).counting_from_frame_zero(true);
+        first.measure(&header(3, 1), &px);
+        assert_eq!(first.counters.dropped, 3);
         // Measurements are numbered by the detector, whatever the frames' numbering did.
         assert_eq!(m.seq, 2);
         assert_eq!(d.counters.next_frame_seq, 1);

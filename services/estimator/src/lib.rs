@@ -16,8 +16,8 @@ use std::time::Duration;
 use anyhow::Result;
 use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
-    BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
-    monotonic_ns,
+    BusConfig, Names, Qos, Receiver, Sampler, Sender, SequenceGaps, StatusReporter, create_node,
+    load_config, monotonic_ns,
 };
 use emtrack_core::filter::{FilterKind, Measurement as CoreMeasurement};
 use emtrack_core::geometry::{
@@ -145,8 +145,8 @@ pub struct Fusion {
     tracker: Tracker,
     poses: PoseHistory,
     limits: PoseLookupLimits,
-    /// `seq` of the last measurement received (gaps are counted against it).
-    last_measurement_seq: Option<u64>,
+    /// The measurements the front end published that never arrived.
+    gaps: SequenceGaps,
     /// `(stamp, received)` of the last measurement used: what coasting continues from.
     last_measurement: Option<(u64, u64)>,
     estimate_seq: u64,
@@ -178,12 +178,19 @@ impl Fusion {
                 max_extrapolation_ns: (config.max_pose_extrapolation_ms * 1e6) as u64,
                 max_gap_ns: (config.max_pose_gap_ms * 1e6) as u64,
             },
-            last_measurement_seq: None,
+            gaps: SequenceGaps::new(false),
             last_measurement: None,
             estimate_seq: 0,
             last_output: None,
             counters: Counters::default(),
         })
+    }
+
+    /// Counts the measurements before the first one received as missed too: for an estimator
+    /// started before its front end (the first incarnation, as `emtrack run` starts them).
+    pub fn counting_from_measurement_zero(mut self, yes: bool) -> Self {
+        self.gaps = SequenceGaps::new(yes);
+        self
     }
 
     /// Adds a sensor pose; a bad one is counted and dropped.
@@ -216,16 +223,10 @@ impl Fusion {
     /// The estimate answering one measurement.
     pub fn measurement(&mut self, m: &Measurement, received_ns: u64) -> Estimate {
         self.counters.measurements += 1;
-        // A seq at or below the last one is a restarted front end counting from 0 again.
-        if let Some(seq) = self.last_measurement_seq
-            && m.seq > seq
-        {
-            // Saturating: a sender that jumps its sequence to near u64::MAX must not overflow us.
-            self.counters.measurements_missed =
-                (self.counters.measurements_missed).saturating_add(m.seq - seq - 1);
-        }
-        self.last_measurement_seq = Some(m.seq);
-        self.counters.next_measurement_seq = m.seq.saturating_add(1);
+        // Saturating: a sender that jumps its sequence to near u64::MAX must not overflow us.
+        self.gaps.see(m.seq);
+        self.counters.measurements_missed = self.gaps.missed();
+        self.counters.next_measurement_seq = self.gaps.next();
         if m.version != VERSION {
             self.counters.invalid += 1;
             tracing::warn!(version = m.version, "measurement of another layout version");
@@ -450,7 +451,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         Receiver::open(&node, &names.command(&config.target)?, Qos::LATEST)?;
     let acks: Sender<CommandAck> =
         Sender::open(&node, &names.command_ack(&config.target)?, Qos::LATEST)?;
-    let mut fusion = Fusion::new(&config)?;
+    let mut fusion = Fusion::new(&config)?.counting_from_measurement_zero(status.restart() == 0);
     tracing::info!(filter = %config.tracker.filter, sensor = %config.sensor, target = %config.target, "estimator up");
     status.ready(&fusion.counter_list())?;
     let mut failure = None;
@@ -464,18 +465,35 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         )
         .input(Key::Commands, commands.listener())
         .tick(Key::Status, Duration::from_secs(1))?;
-    events.run(|wake| {
-        // Counted before it is sent: a kill in between is a loss the launcher attributes to
-        // the kill.
-        let mut send = |fusion: &mut Fusion, mut e: Estimate| {
-            status.record(&fusion.counter_list());
-            e.publish_ns = monotonic_ns();
-            match out.send(e) {
-                Ok(0) => fusion.counters.estimates_unread += 1,
-                Ok(_) => {}
-                Err(err) => failure = Some(err),
+    // Counted before it is sent: a kill in between is a loss the launcher attributes to the
+    // kill.
+    let send = |fusion: &mut Fusion, mut e: Estimate| -> emtrack_bus::Result<()> {
+        status.record(&fusion.counter_list());
+        e.publish_ns = monotonic_ns();
+        if out.send(e)? == 0 {
+            fusion.counters.estimates_unread += 1;
+        }
+        Ok(())
+    };
+    // Every measurement waiting, answered: on each wake, and once more on the way out (the
+    // detector stops first, so what it sent last is still in the queue).
+    let answer = |fusion: &mut Fusion| -> emtrack_bus::Result<()> {
+        // Poses first, so the newest bracket the measurements.
+        if let Err(e) = poses.drain(|p| fusion.pose(p)) {
+            tracing::warn!("reading poses: {e}");
+        }
+        let now = monotonic_ns();
+        let mut unsent = None;
+        let drained = measurements.drain(|m| {
+            let mut e = fusion.measurement(m, now);
+            e.frame_publish_ns = m.frame_publish_ns;
+            if let Err(err) = send(fusion, e) {
+                unsent = Some(err);
             }
-        };
+        });
+        unsent.map_or(drained.map(|_| ()), Err)
+    };
+    events.run(|wake| {
         match wake {
             Wake::Input(Key::Commands) => {
                 let drained = commands.drain(|c| {
@@ -489,17 +507,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             }
             Wake::Input(_) => {
                 silent = false;
-                // Poses first, so the newest bracket the measurements.
-                if let Err(e) = poses.drain(|p| fusion.pose(p)) {
-                    tracing::warn!("reading poses: {e}");
-                }
-                let now = monotonic_ns();
-                let drained = measurements.drain(|m| {
-                    let mut e = fusion.measurement(m, now);
-                    e.frame_publish_ns = m.frame_publish_ns;
-                    send(&mut fusion, e)
-                });
-                if let Err(e) = drained {
+                if let Err(e) = answer(&mut fusion) {
                     failure = Some(e);
                 }
             }
@@ -511,8 +519,10 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                 if let Err(e) = poses.drain(|p| fusion.pose(p)) {
                     tracing::warn!("reading poses: {e}");
                 }
-                if let Some(e) = fusion.coast(monotonic_ns()) {
-                    send(&mut fusion, e);
+                if let Some(e) = fusion.coast(monotonic_ns())
+                    && let Err(err) = send(&mut fusion, e)
+                {
+                    failure = Some(err);
                 }
             }
             Wake::Tick(_) | Wake::ChildExited(_) => {
@@ -532,6 +542,11 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             Flow::Continue
         }
     })?;
+    if failure.is_none()
+        && let Err(e) = answer(&mut fusion)
+    {
+        failure = Some(e);
+    }
     status.stopped(&fusion.counter_list())?;
     match failure {
         Some(e) => Err(e.into()),

@@ -14,8 +14,8 @@ use std::time::Duration;
 use anyhow::Result;
 use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
-    BusConfig, FrameReceiver, Names, Qos, Sender, StatusReporter, create_node, load_camera_info,
-    load_config,
+    BusConfig, FrameReceiver, Names, Qos, Sender, SequenceGaps, StatusReporter, create_node,
+    load_camera_info, load_config,
 };
 use emtrack_core::camera::CameraModel;
 use emtrack_msgs::{
@@ -181,41 +181,45 @@ pub fn run(config_path: &std::path::Path, name: &str) -> Result<()> {
     let out: Sender<Measurement> =
         Sender::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
     let mut c = Counters::default();
+    // Started before the camera (the first incarnation): its frames from 0 on were ours.
+    let mut gaps = SequenceGaps::new(status.restart() == 0);
     status.ready(&c.list())?;
     let mut failure = None;
     let mut events = EventLoop::new();
     events
         .input(Key::Frames, frames.listener())
         .tick(Key::Status, Duration::from_secs(1))?;
+    // Every frame waiting, answered: on each wake, and once more on the way out.
+    let mut drain = |c: &mut Counters| -> Result<()> {
+        let mut unsent = None;
+        let drained = frames.drain(|h, pixels| {
+            let mut m = measure(&camera, &config, h, pixels);
+            m.frames_missed_before = gaps.see(h.seq);
+            c.dropped = gaps.missed();
+            c.next_frame_seq = gaps.next();
+            c.frames += 1;
+            m.seq = c.measurements;
+            c.measurements += 1;
+            c.detections += u64::from(m.flags & mf::DETECTED != 0);
+            c.rejected += u64::from(m.flags & mf::FRAME_REJECTED != 0);
+            status.record(&c.list());
+            match out.send(m) {
+                Ok(0) => c.measurements_unread += 1,
+                Ok(_) => {}
+                Err(e) => unsent = Some(e),
+            }
+        });
+        status.record(&c.list());
+        match unsent {
+            Some(e) => Err(e.into()),
+            None => Ok(drained.map(|_| ())?),
+        }
+    };
     events.run(|wake| {
         match wake {
             Wake::Input(_) => {
-                let drained = frames.drain(|h, pixels| {
-                    let mut m = measure(&camera, &config, h, pixels);
-                    // A gap in the camera's numbering is frames this detector never got; a seq
-                    // that goes back is a restarted camera.
-                    if c.next_frame_seq > 0 && h.seq >= c.next_frame_seq {
-                        m.frames_missed_before = h.seq - c.next_frame_seq;
-                        c.dropped += m.frames_missed_before;
-                    }
-                    c.next_frame_seq = h.seq.saturating_add(1);
-                    c.frames += 1;
-                    m.seq = c.measurements;
-                    c.measurements += 1;
-                    c.detections += u64::from(m.flags & mf::DETECTED != 0);
-                    c.rejected += u64::from(m.flags & mf::FRAME_REJECTED != 0);
-                    status.record(&c.list());
-                    match out.send(m) {
-                        Ok(0) => c.measurements_unread += 1,
-                        Ok(_) => {}
-                        Err(e) => failure = Some(anyhow::Error::from(e)),
-                    }
-                });
-                status.record(&c.list());
-                if let Err(e) = drained {
-                    failure = Some(e.into());
-                }
-                if failure.is_some() {
+                if let Err(e) = drain(&mut c) {
+                    failure = Some(e);
                     return Flow::Stop;
                 }
             }
@@ -227,6 +231,11 @@ pub fn run(config_path: &std::path::Path, name: &str) -> Result<()> {
         }
         Flow::Continue
     })?;
+    if failure.is_none()
+        && let Err(e) = drain(&mut c)
+    {
+        failure = Some(e);
+    }
     status.stopped(&c.list())?;
     failure.map_or(Ok(()), Err)
 }

@@ -21,7 +21,8 @@ use std::time::Duration;
 use anyhow::Result;
 use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
-    BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
+    BusConfig, Names, Qos, Receiver, Sampler, Sender, SequenceGaps, StatusReporter, create_node,
+    load_config,
 };
 use emtrack_msgs::{
     Estimate, SensorPose, VERSION, VelocityCommand, estimate_flags as ef, track_status,
@@ -312,8 +313,8 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
     let poses: Sampler<SensorPose> = Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
     let out: Sender<VelocityCommand> =
         Sender::open(&node, &names.cmd_vel(&config.vehicle)?, Qos::LATEST)?;
-    let (mut n_est, mut n_valid, mut n_missed) = (0u64, 0u64, 0u64);
-    let mut last_seq: Option<u64> = None;
+    let (mut n_est, mut n_valid) = (0u64, 0u64);
+    let mut gaps = SequenceGaps::new(false);
     let mut sensor = None;
     let counters = |n_est, n_valid, n_missed| {
         [
@@ -338,19 +339,14 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
                     n_est += 1;
                     // A planner that fell more than the stream's buffer behind (stopped,
                     // starved) loses the oldest estimates: counted from the seq gaps.
-                    if let Some(s) = last_seq
-                        && e.seq > s
-                    {
-                        n_missed = n_missed.saturating_add(e.seq - s - 1);
-                    }
-                    last_seq = Some(e.seq);
+                    gaps.see(e.seq);
                     let cmd = config.guidance.command(e, sensor);
                     n_valid += u64::from(cmd.valid);
                     if let Err(err) = out.send(cmd) {
                         failure = Some(err);
                     }
                 });
-                status.record(&counters(n_est, n_valid, n_missed));
+                status.record(&counters(n_est, n_valid, gaps.missed()));
                 if let Err(e) = drained {
                     failure = Some(e);
                 }
@@ -358,7 +354,7 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
             _ => {
                 if let Err(e) = status.report(
                     emtrack_msgs::process_state::READY,
-                    &counters(n_est, n_valid, n_missed),
+                    &counters(n_est, n_valid, gaps.missed()),
                 ) {
                     tracing::warn!("status not published: {e}");
                 }
@@ -370,7 +366,7 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
             Flow::Continue
         }
     })?;
-    status.stopped(&counters(n_est, n_valid, n_missed))?;
+    status.stopped(&counters(n_est, n_valid, gaps.missed()))?;
     failure.map_or(Ok(()), |e| Err(e.into()))
 }
 

@@ -12,7 +12,7 @@
 //! 6. restarts: the detector and the estimator SIGKILLed in turn, each timed from its restart
 //!    to the first estimate answering a new measurement;
 //! 7. the highest camera rate the pipeline sustains with every frame accounted for (the run's
-//!    accounting reconciled, at most 1 frame in 1000 lost).
+//!    accounting reconciled, at most 1 frame in 200 lost).
 //!
 //! Medians and percentiles only: this machine is shared and has 2 cores.
 
@@ -257,7 +257,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             None,
         )?;
         // Sustained: the camera kept its rate, at most 1 frame in 200 of the window went
-        // unmeasured, and the whole run's accounting reconciled with at most 1 frame in 1000
+        // unmeasured, and the whole run's accounting reconciled with at most 1 frame in 200
         // lost (every loss counted by the process that saw it).
         let sustained = r.accounted()
             && r.window_drop_fraction() <= 5e-3

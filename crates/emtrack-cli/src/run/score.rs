@@ -5,6 +5,7 @@
 
 use std::collections::{HashMap, VecDeque};
 
+use emtrack_bus::SequenceGaps;
 use emtrack_msgs::{
     Estimate, Measurement, Truth, estimate_flags as ef, measurement_flags as mf, track_status,
 };
@@ -12,25 +13,6 @@ use serde::Serialize;
 
 /// Truth samples kept for matching estimates to frames (40 s at 50 Hz).
 const TRUTH_KEPT: usize = 2048;
-
-/// Sequence gaps one observer stream saw: samples it missed, not the pipeline's losses.
-#[derive(Debug, Default, Clone, Copy)]
-struct Gaps {
-    last: Option<u64>,
-    missed: u64,
-}
-
-impl Gaps {
-    fn see(&mut self, seq: u64) {
-        // A seq at or below the last one is a restarted producer counting from 0 again.
-        if let Some(last) = self.last
-            && seq > last
-        {
-            self.missed = self.missed.saturating_add(seq - last - 1);
-        }
-        self.last = Some(seq);
-    }
-}
 
 /// What the launcher's own samplers lost (their buffers overflowed while it was busy).
 #[derive(Debug, Clone, Copy, Serialize)]
@@ -43,13 +25,14 @@ pub struct ObserverLosses {
     pub truth_missed: u64,
 }
 
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Scoreboard {
     truth: HashMap<u64, Truth>,
     truth_order: VecDeque<u64>,
-    truth_gaps: Gaps,
-    measurement_gaps: Gaps,
-    estimate_gaps: Gaps,
+    /// What each of the launcher's samplers missed (it subscribes before anything starts).
+    truth_gaps: SequenceGaps,
+    measurement_gaps: SequenceGaps,
+    estimate_gaps: SequenceGaps,
     pub measurements: u64,
     pub strength_valid: u64,
     pub estimates: u64,
@@ -66,6 +49,29 @@ pub struct Scoreboard {
     awaiting_resume: Vec<(String, u64)>,
     /// Restart → first estimate answering a measurement published after it, s, by process.
     pub resumed: Vec<(String, f64)>,
+}
+
+impl Default for Scoreboard {
+    fn default() -> Self {
+        Self {
+            truth: HashMap::new(),
+            truth_order: VecDeque::new(),
+            truth_gaps: SequenceGaps::new(true),
+            measurement_gaps: SequenceGaps::new(true),
+            estimate_gaps: SequenceGaps::new(true),
+            measurements: 0,
+            strength_valid: 0,
+            estimates: 0,
+            estimates_with_state: 0,
+            estimates_since_mark: 0,
+            errors: Vec::new(),
+            last_status: None,
+            last_observability: 0.0,
+            window: (0, 0),
+            awaiting_resume: Vec::new(),
+            resumed: Vec::new(),
+        }
+    }
 }
 
 pub fn status_name(code: u32) -> &'static str {
@@ -182,9 +188,9 @@ impl Scoreboard {
     /// What the launcher's samplers missed.
     pub fn observer_losses(&self) -> ObserverLosses {
         ObserverLosses {
-            measurements_missed: self.measurement_gaps.missed,
-            estimates_missed: self.estimate_gaps.missed,
-            truth_missed: self.truth_gaps.missed,
+            measurements_missed: self.measurement_gaps.missed(),
+            estimates_missed: self.estimate_gaps.missed(),
+            truth_missed: self.truth_gaps.missed(),
         }
     }
 }
