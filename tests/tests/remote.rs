@@ -360,10 +360,17 @@ fn a_remote_planner_follows_the_vehicle_over_zenoh() {
         remote["config"]["remote"]["zenoh_config"].as_str(),
         Some("zenoh/ground.json5")
     );
+    // Its commands are read where it listens: the vehicle's public endpoint drops puts.
+    let ground = format!(
+        "tcp/127.0.0.1:{}",
+        emtrack_tests::harness::free_port().expect("a free port")
+    );
+    let listen = ground.clone();
     let mut demo = Demo::start_with(12.0, |config, vehicle, public| {
         let mut link = toml::Table::new();
         link.insert("vehicle".into(), vehicle.into());
         link.insert("connect".into(), vec![public.to_owned()].into());
+        link.insert("listen".into(), vec![listen].into());
         remote["config"]
             .as_table_mut()
             .expect("[config]")
@@ -374,16 +381,14 @@ fn a_remote_planner_follows_the_vehicle_over_zenoh() {
             .push(toml::Value::Table(remote));
         assert!(process(config, "remote-planner").contains_key("config"));
     });
-    let (vehicle, public) = (demo.vehicle.clone(), demo.public.clone());
+    let vehicle = demo.vehicle.clone();
     // Two more seconds, so the remote planner has a converged track to follow.
-    for _ in 0..2 {
-        demo.run.seconds(1);
-    }
+    demo.run.seconds(2);
     let key = format!("emtrack/{vehicle}/cmd_vel");
     let out = emtrack(&[
         "watch",
         "--connect",
-        &public,
+        &ground,
         "--key",
         &key,
         "--json",

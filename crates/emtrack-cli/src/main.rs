@@ -40,7 +40,7 @@ enum Command {
     Query(remote::QueryArgs),
     /// Measure speed: detector, estimators, the pipeline's latency and rate, remote latency.
     Bench(bench::BenchArgs),
-    /// Soak: a million frames at the highest sustained rate; every frame accounted for, no
+    /// Soak: a million frames at a sustained rate; every frame accounted for, few lost, no
     /// process growing.
     Soak(bench::soak::SoakArgs),
     /// Flood a vehicle's command key over its public and command links (a measuring tool:

@@ -98,11 +98,14 @@ pub struct Counters {
     pub zero_copy_frames: u64,
     /// Detections whose pixel had no bearing in the camera model.
     pub bearing_failures: u64,
+    /// Frames found waiting on the frame deadline, with no notification: a wake-up that was
+    /// lost (0 in a healthy run).
+    pub received_on_deadline: u64,
 }
 
 impl Counters {
     /// The counters by name, as published.
-    pub fn list(&self) -> [(&'static str, u64); 13] {
+    pub fn list(&self) -> [(&'static str, u64); 14] {
         [
             ("frames", self.frames),
             ("measurements", self.measurements),
@@ -117,6 +120,7 @@ impl Counters {
             ("next_frame_seq", self.next_frame_seq),
             ("zero_copy_frames", self.zero_copy_frames),
             ("bearing_failures", self.bearing_failures),
+            ("received_on_deadline", self.received_on_deadline),
         ]
     }
 
@@ -373,7 +377,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .tick(Key::Status, Duration::from_secs(1))?;
     // Every frame waiting, measured and answered: on each wake, and once more on the way out
     // (the camera stops first, so what it sent last is still in the queue).
-    let mut drain = |detector: &mut FrameDetector| -> emtrack_bus::Result<()> {
+    let mut drain = |detector: &mut FrameDetector| -> emtrack_bus::Result<usize> {
         let mut unsent = None;
         let drained = frames.drain(|header, pixels| {
             received += 1;
@@ -392,7 +396,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             }
         });
         status.record(&detector.counters.list());
-        unsent.map_or(drained.map(|_| ()), Err)
+        unsent.map_or(drained, Err)
     };
     events.run(|wake| {
         match wake {
@@ -406,6 +410,22 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                 }
             }
             Wake::Silent(_) => {
+                // No notification within the deadline: drain anyway, so a lost wake-up costs
+                // latency, not frames (and is counted).
+                match drain(&mut detector) {
+                    Ok(0) => {}
+                    Ok(n) => {
+                        detector.counters.received_on_deadline += n as u64;
+                        if detector.counters.received_on_deadline == n as u64 {
+                            tracing::warn!(n, "frames waiting without a notification");
+                        }
+                        return Flow::Continue;
+                    }
+                    Err(e) => {
+                        failure = Some(e);
+                        return Flow::Stop;
+                    }
+                }
                 if !degraded {
                     tracing::warn!(
                         ms = config.frame_deadline_ms,

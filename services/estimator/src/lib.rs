@@ -106,6 +106,9 @@ pub struct Counters {
     /// `seq + 1` of the last measurement received (0: none yet); the launcher's bound on the
     /// measurements in flight when this process or the front end is killed.
     pub next_measurement_seq: u64,
+    /// Measurements found waiting on a coasting deadline, with no notification: a wake-up that
+    /// was lost (0 in a healthy run).
+    pub received_on_deadline: u64,
     /// Operator commands applied.
     pub commands: u64,
     /// Operator commands refused (invalid values).
@@ -133,6 +136,7 @@ impl Counters {
             ("losses", t.losses),
             ("strength_rejected", t.strength_rejected),
             ("strength_lockouts", t.strength_lockouts),
+            ("received_on_deadline", self.received_on_deadline),
             ("commands", self.commands),
             ("commands_refused", self.commands_refused),
             ("numerical_failures", t.numerical_failures),
@@ -477,7 +481,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     };
     // Every measurement waiting, answered: on each wake, and once more on the way out (the
     // detector stops first, so what it sent last is still in the queue).
-    let answer = |fusion: &mut Fusion| -> emtrack_bus::Result<()> {
+    let answer = |fusion: &mut Fusion| -> emtrack_bus::Result<usize> {
         // Poses first, so the newest bracket the measurements.
         if let Err(e) = poses.drain(|p| fusion.pose(p)) {
             tracing::warn!("reading poses: {e}");
@@ -491,7 +495,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                 unsent = Some(err);
             }
         });
-        unsent.map_or(drained.map(|_| ()), Err)
+        unsent.map_or(drained, Err)
     };
     events.run(|wake| {
         match wake {
@@ -512,13 +516,30 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                 }
             }
             Wake::Silent(_) => {
+                // No notification for a coasting period: drain anyway before coasting, so a
+                // lost wake-up costs latency, not measurements (and is counted).
+                match answer(&mut fusion) {
+                    Ok(0) => {}
+                    Ok(n) => {
+                        fusion.counters.received_on_deadline += n as u64;
+                        if fusion.counters.received_on_deadline == n as u64 {
+                            tracing::warn!(n, "measurements waiting without a notification");
+                        }
+                        return if failure.is_some() {
+                            Flow::Stop
+                        } else {
+                            Flow::Continue
+                        };
+                    }
+                    Err(e) => {
+                        failure = Some(e);
+                        return Flow::Stop;
+                    }
+                }
                 if !silent {
                     tracing::warn!(ms = config.coast_period_ms, "no measurement: coasting");
                 }
                 silent = true;
-                if let Err(e) = poses.drain(|p| fusion.pose(p)) {
-                    tracing::warn!("reading poses: {e}");
-                }
                 if let Some(e) = fusion.coast(monotonic_ns())
                     && let Err(err) = send(&mut fusion, e)
                 {

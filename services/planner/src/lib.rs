@@ -11,7 +11,8 @@
 //! (`source = "iceoryx2"`, the default, on the vehicle; `source = "zenoh"` on another machine):
 //! over Zenoh the planner reads the gateway's bincode estimates and decimated pose, turns them
 //! back into the local [`Estimate`], and publishes its command as JSON on
-//! `emtrack/<vehicle>/cmd_vel`.
+//! `emtrack/<vehicle>/cmd_vel` on its own session (the ground's): the vehicle's public endpoint
+//! is read-only, so ground tools read the commands where the planner listens (`remote.listen`).
 
 #![forbid(unsafe_code)]
 
@@ -166,6 +167,11 @@ pub struct RemoteSource {
     /// Endpoints to connect to (client mode, no scouting), e.g. `["tcp/127.0.0.1:7447"]`.
     #[serde(default)]
     pub connect: Vec<String>,
+    /// Endpoints the planner's own session listens on (then it is a peer, not a client), where
+    /// ground tools read its commands: the vehicle's public endpoint is read-only and drops
+    /// whatever a connecting peer puts on it, the planner's commands included.
+    #[serde(default)]
+    pub listen: Vec<String>,
     /// Or a Zenoh JSON5 config.
     pub zenoh_config: Option<std::path::PathBuf>,
 }
@@ -233,6 +239,11 @@ fn run_remote(config: &PlannerConfig, remote: &RemoteSource) -> Result<()> {
     if !remote.connect.is_empty() {
         overrides.push(("mode", "\"client\"".to_owned()));
         overrides.push(("connect/endpoints", serde_json::to_string(&remote.connect)?));
+        overrides.push(("scouting/multicast/enabled", "false".to_owned()));
+    }
+    if !remote.listen.is_empty() {
+        overrides.push(("mode", "\"peer\"".to_owned()));
+        overrides.push(("listen/endpoints", serde_json::to_string(&remote.listen)?));
         overrides.push(("scouting/multicast/enabled", "false".to_owned()));
     }
     let zenoh_config = emtrack_remote::session_config(remote.zenoh_config.as_deref(), &overrides)?;
