@@ -13,6 +13,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
 pub use emtrack_supervisor::Event;
@@ -38,6 +39,16 @@ pub fn binary(name: &str) -> PathBuf {
         path.display()
     );
     path
+}
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// Held by a test that runs a whole pipeline, so that the tests of one binary (which cargo runs
+/// in parallel) do not share this machine's two cores with each other: a pipeline starved by its
+/// neighbour loses frames, and that is a speed figure for the benchmark, not a test failure.
+/// A test that panicked while holding it does not poison the others.
+pub fn one_at_a_time() -> MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 static COUNTER: AtomicUsize = AtomicUsize::new(0);

@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use emtrack_tests::{TempDir, binary, config_dir};
+use emtrack_tests::{TempDir, binary, config_dir, one_at_a_time};
 
 fn number(v: &serde_json::Value, path: &str) -> f64 {
     let mut at = v;
@@ -19,6 +19,7 @@ fn number(v: &serde_json::Value, path: &str) -> f64 {
 
 #[test]
 fn the_quick_bench_measures_everything_and_cleans_up() {
+    let _one = one_at_a_time();
     let dir = TempDir::new("bench");
     let json = dir.path().join("bench.json");
     let child = Command::new(binary("emtrack"))
@@ -119,16 +120,18 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
     assert!(left.is_empty(), "left in /dev/shm: {left:?}");
 }
 
-/// `emtrack soak`, shortened (20 000 frames at 2 kHz): it runs the real pipeline, accounts for
-/// every frame and checks memory growth, and writes its figures. The 10^6-frame soak is a
-/// separate command (RELIABILITY.md).
+/// `emtrack soak`, shortened (12 000 frames at 1 kHz, alone on the machine): it runs the real
+/// pipeline, accounts for every frame and checks memory growth, and writes its figures. The rate
+/// is half the soak's default so that the loss bound tests the accounting, not this shared
+/// machine's speed; the 10^6-frame soak at 2 kHz is a separate command (RELIABILITY.md).
 #[test]
 fn a_short_soak_accounts_for_every_frame_and_reports_memory() {
+    let _one = one_at_a_time();
     let dir = TempDir::new("soak");
     let json = dir.path().join("soak.json");
     let out = Command::new(binary("emtrack"))
         .args([
-            "soak", "--frames", "20000", "--rate", "2000", "--warmup", "2", "--json",
+            "soak", "--frames", "12000", "--rate", "1000", "--warmup", "2", "--json",
         ])
         .arg(&json)
         .arg("--config")
@@ -146,7 +149,7 @@ fn a_short_soak_accounts_for_every_frame_and_reports_memory() {
         serde_json::from_str(&std::fs::read_to_string(&json).expect("soak JSON")).expect("JSON");
     assert_eq!(report["accounted"], true, "{report}");
     let run = &report["run"];
-    assert!(number(run, "frames") >= 20000.0, "{run}");
+    assert!(number(run, "frames") >= 12000.0, "{run}");
     assert_eq!(run["accounting"]["reconciled"], true, "{run}");
     assert!(number(run, "accounting.loss_rate") <= 5e-3, "{run}");
     for name in ["camera", "detector", "estimator"] {

@@ -7,18 +7,13 @@
 //! `docs/accounting.md`); the tests check that it reconciles, what the losses were put down to,
 //! and, with a detector that drops frames without counting them, that it does not.
 
-use std::sync::Mutex;
 use std::time::Duration;
 
-use emtrack_tests::{Event, Pipeline, alive, binary, config_dir, demo_config, process, signal};
+use emtrack_tests::{
+    Event, Pipeline, alive, binary, config_dir, demo_config, one_at_a_time, process, signal,
+};
 use nix::sys::signal::Signal;
 use serde_json::Value;
-
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 fn u(v: &Value, key: &str) -> u64 {
     v[key]
@@ -65,7 +60,7 @@ fn cause(lost: &serde_json::Map<String, Value>, cause: &str) -> u64 {
 /// bounded shared memory, owner-only iceoryx2 files, and nothing left behind.
 #[test]
 fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (config, iso) = demo_config();
     let mut run = Pipeline::start(&config, &iso, 20.0);
     run.ready();
@@ -136,7 +131,7 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
 /// fault) makes the accounting fail: it cannot come out right by construction.
 #[test]
 fn a_detector_that_drops_frames_without_counting_them_is_caught() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (mut config, iso) = demo_config();
     let faults: toml::Table = toml::from_str("skip_uncounted_every = 25").expect("valid");
     process(&mut config, "detector")["config"]
@@ -165,7 +160,7 @@ fn a_detector_that_drops_frames_without_counting_them_is_caught() {
 /// the detector by configuration; the estimator's configuration is not touched.
 #[test]
 fn a_different_detector_executable_is_swapped_in_by_config() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (mut config, iso) = demo_config();
     let detector = process(&mut config, "detector");
     detector.insert("executable".into(), "emtrack-peak-detector".into());
@@ -206,7 +201,7 @@ fn a_different_detector_executable_is_swapped_in_by_config() {
 #[test]
 fn the_python_detector_replaces_the_rust_one_in_the_demo() {
     let python = emtrack_tests::python();
-    let _one = serial();
+    let _one = one_at_a_time();
     let (mut config, iso) = demo_config();
     let detector = process(&mut config, "detector");
     detector.insert("executable".into(), python.display().to_string().into());
@@ -271,7 +266,7 @@ fn kill_and_await_restart(run: &mut Pipeline, name: &str) -> (u32, u32) {
 /// kill and to the time no detector ran.
 #[test]
 fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (config, iso) = demo_config();
     let mut run = Pipeline::start(&config, &iso, 14.0);
     run.ready();
@@ -310,7 +305,7 @@ fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
 /// tracking resumes is a speed figure: `emtrack bench` does not time it yet; the summary's
 /// `resume_s` shows it.)
 fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize)) -> Value {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (config, iso) = demo_config();
     let mut run = Pipeline::start(&config, &iso, duration_s);
     run.ready();
@@ -377,7 +372,7 @@ fn the_camera_and_then_the_gateway_killed_mid_run_are_restarted_and_tracking_res
 /// frames it never read while hung are put down to its kill; the run counts as unhealthy.
 #[test]
 fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (mut config, iso) = demo_config();
     config["run"]
         .as_table_mut()
@@ -429,7 +424,7 @@ fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
 /// `run.max_restarts` make the run unhealthy and `emtrack run` exit non-zero.
 #[test]
 fn a_process_that_keeps_crashing_makes_the_run_unhealthy() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (mut config, iso) = demo_config();
     config["run"]
         .as_table_mut()
@@ -538,7 +533,7 @@ fn a_typo_in_a_process_table_is_reported_at_its_line_before_anything_starts() {
 /// quaternion, stamps going back) are counted and refused, and nothing crashes.
 #[test]
 fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (mut config, iso) = demo_config();
     let camera = process(&mut config, "camera");
     let faults: toml::Table =
@@ -586,7 +581,7 @@ fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
 /// through the same pipeline; a finished recording ends the camera without a restart.
 #[test]
 fn a_recording_is_replayed_through_the_pipeline() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let rec = emtrack_tests::TempDir::new("recording");
     let frames_dir = rec.path().join("cam0/data");
     std::fs::create_dir_all(&frames_dir).expect("dirs");
@@ -652,7 +647,7 @@ fn a_recording_is_replayed_through_the_pipeline() {
 /// in flight are still measured, and nothing is left behind.
 #[test]
 fn sigint_stops_every_process_cleanly() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (config, iso) = demo_config();
     let mut run = Pipeline::start(&config, &iso, 60.0);
     run.ready();
@@ -693,7 +688,7 @@ fn rate_while_stopped(run: &mut Pipeline, name: &str, pick: fn((f64, u64, u64)) 
 /// restarts (the stops are shorter than the watchdog's timeout), every frame accounted for.
 #[test]
 fn a_consumer_that_stops_reading_never_blocks_its_producer() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (config, iso) = demo_config();
     let mut run = Pipeline::start(&config, &iso, 16.0);
     run.ready();
@@ -742,7 +737,7 @@ fn a_consumer_that_stops_reading_never_blocks_its_producer() {
 /// stopped detector missed are counted.
 #[test]
 fn a_stopped_and_continued_process_carries_on_without_a_restart() {
-    let _one = serial();
+    let _one = one_at_a_time();
     let (config, iso) = demo_config();
     let mut run = Pipeline::start(&config, &iso, 12.0);
     run.ready();

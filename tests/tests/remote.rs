@@ -4,18 +4,13 @@
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Output, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use emtrack_tests::{Pipeline, binary, client_config, config_dir, demo_config, process, signal};
+use emtrack_tests::{
+    Pipeline, binary, client_config, config_dir, demo_config, one_at_a_time, process, signal,
+};
 use nix::sys::signal::Signal;
 use serde_json::Value;
-
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 fn emtrack(args: &[&str]) -> Output {
     Command::new(binary("emtrack"))
@@ -48,7 +43,7 @@ impl Demo {
 
     /// `edit` may change the run config; it gets the vehicle name and public endpoint.
     fn start_with(seconds: f64, edit: impl FnOnce(&mut toml::Table, &str, &str)) -> Self {
-        let one = serial();
+        let one = one_at_a_time();
         let (mut config, iso) = demo_config();
         let g = iso.gateway.clone().expect("the demo has a gateway");
         let (vehicle, public, command) = (g.vehicle, g.public, g.command);
