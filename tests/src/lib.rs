@@ -90,14 +90,21 @@ pub fn config_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../config")
 }
 
-/// `config/demo.toml`, parsed and isolated by the harness: a unique namespace, iceoryx2 prefix
+/// `config/<file>`, parsed and isolated by the harness: a unique namespace, iceoryx2 prefix
 /// and vehicle name, the gateway on free loopback ports, the processes working in `config/`.
-pub fn demo_config() -> (toml::Table, Isolation) {
-    let text = std::fs::read_to_string(config_dir().join("demo.toml")).expect("config/demo.toml");
-    let mut config: toml::Table = toml::from_str(&text).expect("demo.toml is valid TOML");
+pub fn isolated_config(file: &str) -> (toml::Table, Isolation) {
+    let path = config_dir().join(file);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+    let mut config: toml::Table =
+        toml::from_str(&text).unwrap_or_else(|e| panic!("{file} is not valid TOML: {e}"));
     let isolation = harness::isolate(&mut config, &format!("test_{}", unique()), &config_dir())
         .expect("isolated");
     (config, isolation)
+}
+
+/// `config/demo.toml`, isolated ([`isolated_config`]).
+pub fn demo_config() -> (toml::Table, Isolation) {
+    isolated_config("demo.toml")
 }
 
 /// A Zenoh client config (JSON5) connecting to `endpoint`, with credentials if given, written

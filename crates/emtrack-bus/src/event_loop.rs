@@ -65,6 +65,13 @@ pub enum Flow {
     Stop,
 }
 
+impl Flow {
+    /// [`Flow::Stop`] when `failed`, else [`Flow::Continue`].
+    pub fn stop_if(failed: bool) -> Self {
+        if failed { Flow::Stop } else { Flow::Continue }
+    }
+}
+
 /// Why the loop ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Exit {

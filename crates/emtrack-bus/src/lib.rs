@@ -21,7 +21,7 @@ mod config;
 pub mod counters;
 mod error;
 pub mod event_loop;
-mod names;
+pub mod names;
 mod node;
 mod sequence;
 mod service;

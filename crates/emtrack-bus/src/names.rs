@@ -98,3 +98,20 @@ mod tests {
         );
     }
 }
+
+/// The default names every service's config falls back to (`#[serde(default = ...)]`), so a
+/// process configured with none of them finds the others.
+pub mod defaults {
+    /// The sensor: `cam0`.
+    pub fn sensor() -> String {
+        "cam0".into()
+    }
+    /// The target: `target0`.
+    pub fn target() -> String {
+        "target0".into()
+    }
+    /// The vehicle: `vehicle0`.
+    pub fn vehicle() -> String {
+        "vehicle0".into()
+    }
+}

@@ -99,6 +99,15 @@ impl StatusReporter {
             .map(|_| ())
     }
 
+    /// The 1 Hz report of a running process: like [`StatusReporter::report`], but a failure
+    /// is only logged, because the next report is a second away and the launcher's watchdog
+    /// waits `hang_timeout_s` before it acts on a silent process.
+    pub fn heartbeat(&self, state: u32, counters: &[(&str, u64)]) {
+        if let Err(e) = self.report(state, counters) {
+            tracing::warn!("status not published: {e}");
+        }
+    }
+
     /// Ports open, entering the loop.
     pub fn ready(&self, counters: &[(&str, u64)]) -> Result<()> {
         tracing::info!("ready");

@@ -8,6 +8,9 @@
 //! ([`pcrlb`]) and chi-square statistics ([`stats`]) are here so every claim about the filters
 //! can be checked against Monte Carlo figures.
 //!
+//! Frame conventions at the vehicle edge (NED/FRD to ENU/FLU, the camera mounting) are in
+//! [`frames`].
+//!
 //! This crate does no I/O, reads no clock and spawns nothing: the services and the CLI wire it
 //! up. That is what keeps it testable and benchmarkable.
 
@@ -16,6 +19,7 @@
 pub mod camera;
 pub mod error;
 pub mod filter;
+pub mod frames;
 pub mod geometry;
 pub mod observability;
 pub mod pcrlb;

@@ -9,12 +9,14 @@
 
 #![forbid(unsafe_code)]
 
+pub mod emitter;
 pub mod error;
 pub mod montecarlo;
 pub mod render;
 pub mod scenario;
 pub mod truth;
 
+pub use emitter::EmitterPath;
 pub use error::{Error, Result};
 pub use montecarlo::{FilterSeries, FilterSummary, MonteCarloConfig, MonteCarloReport, run};
 pub use scenario::{Scenario, ScenarioKind};

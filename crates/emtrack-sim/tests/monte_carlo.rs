@@ -86,6 +86,47 @@ fn the_default_is_consistent_and_efficient_and_the_paper_filter_is_not() {
     }
 }
 
+/// The fair baseline: a bearing-only EKF does better than the pseudo-linear bearing-only filter
+/// on the radial runs (measured: 1.60 m against 2.55 m final RMSE, seed 7), and bearing-strength
+/// still beats it by two orders of magnitude (0.014 m), because along the line of sight bearings
+/// cannot see range however they are filtered.
+#[test]
+fn the_bearing_only_ekf_is_the_fair_baseline_and_bearing_strength_still_wins() {
+    let filters = vec![
+        FilterKind::BearingOnly,
+        FilterKind::BearingOnlyEkf,
+        FilterKind::DEFAULT,
+    ];
+    let config = MonteCarloConfig::paper(
+        Scenario::new(ScenarioKind::Radial),
+        TruthMode::Consistent,
+        7,
+        filters,
+    );
+    let r = run(&config, &|| {}).expect("valid study");
+    let plkf = final_rmse(&r, FilterKind::BearingOnly);
+    let ekf = final_rmse(&r, FilterKind::BearingOnlyEkf);
+    let default = final_rmse(&r, FilterKind::DEFAULT);
+    eprintln!(
+        "radial, consistent truth: bearing-only {plkf} m, bearing-only-ekf {ekf} m, default {default} m"
+    );
+    assert!(
+        ekf < 0.75 * plkf,
+        "bearing-only-ekf {ekf} m vs pseudo-linear {plkf} m"
+    );
+    assert!(
+        default < 0.1 * ekf,
+        "default {default} m vs bearing-only-ekf {ekf} m"
+    );
+    let series = r
+        .filters
+        .iter()
+        .find(|f| f.kind == FilterKind::BearingOnlyEkf)
+        .expect("ran");
+    assert_eq!(series.nees_dof, 6);
+    assert_eq!(series.errors, 0);
+}
+
 #[test]
 fn moving_emitter_in_3d_is_tracked_consistently() {
     let config = MonteCarloConfig::paper(

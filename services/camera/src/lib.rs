@@ -19,8 +19,8 @@ use std::time::Duration;
 use anyhow::{Result, bail};
 use emtrack_bus::event_loop::{EventLoop, Exit, Flow, Wake};
 use emtrack_bus::{
-    BusConfig, FrameSender, Names, Qos, Sender, StatusReporter, create_node, load_camera_info,
-    load_config, monotonic_ns,
+    BusConfig, FrameSender, Names, Qos, Receiver, Sender, StatusReporter, create_node,
+    load_camera_info, load_config, monotonic_ns,
 };
 use emtrack_msgs::{FrameHeader, SensorPose, Truth, VERSION, pixel_format};
 use serde::Deserialize;
@@ -43,7 +43,7 @@ pub struct CameraConfig {
     #[serde(default)]
     pub bus: BusConfig,
     /// Sensor name in the service names.
-    #[serde(default = "default_sensor")]
+    #[serde(default = "emtrack_bus::names::defaults::sensor")]
     pub sensor: String,
     /// ROS camera_info YAML of the camera (relative to the working directory).
     pub camera_info: PathBuf,
@@ -54,10 +54,6 @@ pub struct CameraConfig {
     pub sim: sim::SimConfig,
     /// Settings of the file source.
     pub files: Option<files::FilesConfig>,
-}
-
-fn default_sensor() -> String {
-    "cam0".into()
 }
 
 /// What a source hands the camera process.
@@ -88,12 +84,20 @@ pub trait FrameSource {
     fn counters(&self) -> Vec<(&'static str, u64)> {
         Vec::new()
     }
+    /// Whether the source renders from the vehicle's pose (then the camera reads
+    /// `<ns>/<sensor>/pose` and publishes none).
+    fn reads_poses(&self) -> bool {
+        false
+    }
+    /// A pose of the vehicle's, for a source that [`FrameSource::reads_poses`].
+    fn offer_pose(&mut self, _pose: &SensorPose) {}
 }
 
 /// Publishes what a source emits, and counts it (`docs/accounting.md`).
 struct Publish {
     frames: FrameSender,
-    poses: Sender<SensorPose>,
+    /// None when the vehicle process owns the pose.
+    poses: Option<Sender<SensorPose>>,
     truth: Sender<Truth>,
     status: StatusReporter,
     /// Frames sent: the next frame's `seq`.
@@ -133,7 +137,9 @@ impl SourceOutput for Publish {
         pose.version = VERSION;
         pose.seq = self.pose_seq;
         self.pose_seq += 1;
-        self.poses.send(pose)?;
+        if let Some(poses) = &self.poses {
+            poses.send(pose)?;
+        }
         Ok(())
     }
 
@@ -182,6 +188,7 @@ impl SourceOutput for Publish {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Key {
     Clock,
+    Poses,
     Status,
 }
 
@@ -228,7 +235,15 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             &names.frame(&config.sensor)?,
             width as usize * height as usize,
         )?,
-        poses: Sender::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?,
+        poses: if source.reads_poses() {
+            None
+        } else {
+            Some(Sender::open(
+                &node,
+                &names.pose(&config.sensor)?,
+                Qos::POSE,
+            )?)
+        },
         truth: Sender::open(&node, &names.truth(&config.sensor)?, Qos::STREAM)?,
         frame_seq: 0,
         pose_seq: 0,
@@ -245,14 +260,32 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         tick_ms = tick.as_secs_f64() * 1e3,
         "camera up"
     );
+    let vehicle_poses: Option<Receiver<SensorPose>> = if source.reads_poses() {
+        Some(Receiver::open(
+            &node,
+            &names.pose(&config.sensor)?,
+            Qos::POSE,
+        )?)
+    } else {
+        None
+    };
     out.status.ready(&out.counters())?;
     let mut failure = None;
     let mut events = EventLoop::new();
     events
         .tick(Key::Clock, tick)?
         .tick(Key::Status, Duration::from_secs(1))?;
+    if let Some(poses) = &vehicle_poses {
+        events.input(Key::Poses, poses.listener());
+    }
     let exit = events.run(|wake| match wake {
-        Wake::Tick(Key::Clock) => {
+        Wake::Tick(Key::Clock) | Wake::Input(Key::Poses) => {
+            if let Some(poses) = &vehicle_poses
+                && let Err(e) = poses.drain(|p| source.offer_pose(p))
+            {
+                failure = Some(e.into());
+                return Flow::Stop;
+            }
             let advanced = source.advance(monotonic_ns(), &mut out);
             out.source_counters = source.counters();
             if let Err(e) = advanced {
@@ -266,12 +299,8 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             Flow::Continue
         }
         _ => {
-            if let Err(e) = out
-                .status
-                .report(emtrack_msgs::process_state::READY, &out.counters())
-            {
-                tracing::warn!("status not published: {e}");
-            }
+            out.status
+                .heartbeat(emtrack_msgs::process_state::READY, &out.counters());
             Flow::Continue
         }
     })?;

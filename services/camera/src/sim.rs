@@ -6,16 +6,27 @@
 //! nominal position, with a constant aim offset and a slow pan/tilt oscillation that moves the
 //! flare across the image and exercises the pose interpolation.
 //!
+//! With `pose = "vehicle"` the camera makes no poses: it renders each frame from the vehicle
+//! process's pose interpolated to mid-exposure ([`FrameSource::offer_pose`]), so a commanded
+//! manoeuvre changes what it sees. A frame waits for the first pose at or after its stamp, and
+//! is dropped (counted, never numbered) when none has come 100 ms later. The emitter then moves
+//! on its own path ([`EmitterPath`]) and its beam axis points at the vehicle's first position.
+//!
 //! Simulation time counts from `EMTRACK_EPOCH_NS` (CLOCK_MONOTONIC, set by `emtrack run` when a
 //! run starts) so a restarted camera continues the same trajectory; without it, from the
 //! camera's own start.
 
 use anyhow::{Result, bail};
+use std::collections::VecDeque;
+
 use emtrack_core::camera::CameraModel;
-use emtrack_core::geometry::{Vec3, look_at, quaternion_to_wxyz};
+use emtrack_core::geometry::{
+    Pose, PoseHistory, PoseLookupLimits, StampedPose, Vec3, look_at, quaternion_from_wxyz,
+    quaternion_to_wxyz,
+};
 use emtrack_msgs::{SensorPose, Truth, VERSION};
 use emtrack_sim::render::{ImageModel, Renderer, Spot};
-use emtrack_sim::{Scenario, ScenarioKind};
+use emtrack_sim::{EmitterPath, Scenario, ScenarioKind};
 use nalgebra::UnitQuaternion;
 use serde::Deserialize;
 
@@ -33,12 +44,30 @@ pub struct Faults {
     pub bad_pose_every: u64,
 }
 
+/// Where the camera's pose comes from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseFrom {
+    /// The scenario's scripted sensor path, aimed at the emitter; the camera publishes it.
+    #[default]
+    Scenario,
+    /// The vehicle process's pose (`<ns>/<sensor>/pose`), which the camera only reads.
+    Vehicle,
+}
+
+/// How long a frame waits for a pose at or after its stamp before it is dropped, ns.
+const POSE_WAIT_NS: u64 = 100_000_000;
+
 /// Settings of the simulated source.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
     /// Scenario (circle, radial, approach, pursuit-3d).
     pub scenario: String,
+    /// Where the pose comes from.
+    pub pose: PoseFrom,
+    /// How the emitter moves (the scenario's emitter by default).
+    pub emitter: EmitterPath,
     /// Frames per second.
     pub frame_rate_hz: f64,
     /// Poses per second (an integer multiple of the frame rate).
@@ -63,6 +92,8 @@ impl Default for SimConfig {
     fn default() -> Self {
         Self {
             scenario: "radial".into(),
+            pose: PoseFrom::Scenario,
+            emitter: EmitterPath::Scenario,
             frame_rate_hz: 50.0,
             pose_rate_hz: 200.0,
             exposure_us: 5000,
@@ -91,6 +122,23 @@ pub struct SimSource {
     skipped_poses: u64,
     faults_injected: u64,
     last_pose_stamp: u64,
+    /// `pose = "vehicle"`: the vehicle's poses, frames waiting for one, and what was refused.
+    vehicle: Option<VehiclePoses>,
+    /// The emitter's beam axis (toward where the sensor started).
+    axis: Option<Vec3>,
+}
+
+/// The vehicle's poses as the camera sees them.
+struct VehiclePoses {
+    history: PoseHistory,
+    /// Mid-exposure stamps of frames due but not yet rendered, oldest first.
+    waiting: VecDeque<u64>,
+    next_frame_ns: Option<u64>,
+    frame_period_ns: u64,
+    /// Poses refused (NaN, non-unit quaternion, stamp not increasing).
+    rejected: u64,
+    /// Frames dropped for want of a pose at their stamp.
+    without_pose: u64,
 }
 
 impl SimSource {
@@ -121,6 +169,20 @@ impl SimSource {
         let epoch_ns = std::env::var("EMTRACK_EPOCH_NS")
             .ok()
             .and_then(|v| v.parse().ok());
+        let emitter = config.emitter.validated()?;
+        let vehicle = (config.pose == PoseFrom::Vehicle).then(|| VehiclePoses {
+            history: PoseHistory::new(64),
+            waiting: VecDeque::new(),
+            next_frame_ns: None,
+            frame_period_ns: (1e9 / config.frame_rate_hz).round() as u64,
+            rejected: 0,
+            without_pose: 0,
+        });
+        let scenario = Scenario::new(kind);
+        let axis = (vehicle.is_none()).then(|| {
+            let (s0, _) = scenario.sensor(0.0);
+            (s0 - emitter.at(&scenario, 0.0).0).normalize()
+        });
         Ok(Self {
             renderer: Renderer::new(
                 config.image,
@@ -129,7 +191,7 @@ impl SimSource {
                 config.seed,
             ),
             config: config.clone(),
-            scenario: Scenario::new(kind),
+            scenario,
             camera,
             poses_per_frame: ratio.round() as u64,
             period_ns,
@@ -140,6 +202,8 @@ impl SimSource {
             skipped_poses: 0,
             faults_injected: 0,
             last_pose_stamp: 0,
+            vehicle,
+            axis,
         })
     }
 
@@ -149,12 +213,7 @@ impl SimSource {
     }
 
     fn emitter(&self, t: f64) -> (Vec3, Vec3) {
-        let x0 = self.scenario.emitter_initial();
-        let (p, v) = (
-            x0.fixed_rows::<3>(0).into_owned(),
-            x0.fixed_rows::<3>(3).into_owned(),
-        );
-        (p + v * t, v)
+        self.config.emitter.at(&self.scenario, t)
     }
 
     /// Camera position and attitude (optical → world) at simulation time `t`.
@@ -197,10 +256,13 @@ impl SimSource {
         out.pose(pose)
     }
 
-    fn emit_frame(&mut self, stamp_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
+    fn emit_frame(&mut self, stamp_ns: u64, pose: Pose, out: &mut dyn SourceOutput) -> Result<()> {
         let t = self.time(stamp_ns);
-        let (sensor, attitude) = self.pose_at(t)?;
+        let (sensor, attitude) = (pose.position, pose.attitude);
         let (emitter, velocity) = self.emitter(t);
+        let axis = *self
+            .axis
+            .get_or_insert_with(|| (sensor - emitter).try_normalize(1e-9).unwrap_or(Vec3::z()));
         let d = emitter - sensor;
         let range = d.norm();
         let optical = attitude.inverse() * d;
@@ -217,7 +279,7 @@ impl SimSource {
                 amplitude: self
                     .config
                     .image
-                    .peak_above_background(range, self.off_axis(&d)),
+                    .peak_above_background(range, off_axis(&d, &axis)),
             });
         let mut header = mono8_header(
             self.camera.width,
@@ -253,12 +315,57 @@ impl SimSource {
         )
     }
 
-    fn off_axis(&self, d: &Vec3) -> f64 {
-        let x0 = self.scenario.emitter_initial();
-        let (s0, _) = self.scenario.sensor(0.0);
-        let axis = (s0 - x0.fixed_rows::<3>(0)).normalize();
-        (-d.normalize()).dot(&axis).clamp(-1.0, 1.0).acos()
+    /// `pose = "vehicle"`: queues the frames due by `now_ns`, then renders every waiting
+    /// frame a pose at or after its stamp has arrived for.
+    fn advance_on_vehicle_poses(&mut self, now_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
+        let exposure_half_ns = u64::from(self.config.exposure_us) * 500;
+        let Some(v) = self.vehicle.as_mut() else {
+            return Ok(());
+        };
+        let mut next = v.next_frame_ns.unwrap_or(now_ns);
+        if now_ns.saturating_sub(next) > 200_000_000 {
+            let skipped = (now_ns - next) / v.frame_period_ns;
+            v.without_pose += skipped;
+            next += skipped * v.frame_period_ns;
+        }
+        while next <= now_ns {
+            v.waiting.push_back(next.saturating_sub(exposure_half_ns));
+            next += v.frame_period_ns;
+        }
+        v.next_frame_ns = Some(next);
+        // The estimator's limits: a frame stamped before the camera's first pose (it subscribed
+        // after the vehicle started) is rendered from that pose, ≤ 10 ms away, like the
+        // estimator would look it up.
+        let limits = PoseLookupLimits::default();
+        loop {
+            let Some(v) = self.vehicle.as_mut() else {
+                return Ok(());
+            };
+            let Some(&stamp) = v.waiting.front() else {
+                return Ok(());
+            };
+            let covered = v.history.latest().is_some_and(|l| l.stamp_ns >= stamp);
+            if !covered {
+                if now_ns.saturating_sub(stamp) > POSE_WAIT_NS {
+                    v.waiting.pop_front();
+                    v.without_pose += 1;
+                    continue;
+                }
+                return Ok(());
+            }
+            v.waiting.pop_front();
+            match v.history.at(stamp, &limits) {
+                Ok(pose) => self.emit_frame(stamp, pose, out)?,
+                Err(_) => v.without_pose += 1,
+            }
+        }
     }
+}
+
+/// The angle between the emitter's beam axis and the direction from it to the sensor
+/// (`d` points from the sensor to the emitter).
+fn off_axis(d: &Vec3, axis: &Vec3) -> f64 {
+    (-d.normalize()).dot(axis).clamp(-1.0, 1.0).acos()
 }
 
 impl FrameSource for SimSource {
@@ -269,6 +376,9 @@ impl FrameSource for SimSource {
     fn advance(&mut self, now_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
         if self.epoch_ns.is_none() {
             self.epoch_ns = Some(now_ns);
+        }
+        if self.vehicle.is_some() {
+            return self.advance_on_vehicle_poses(now_ns, out);
         }
         let mut next = self.next_pose_ns.unwrap_or(now_ns);
         // A stall longer than 200 ms (the process was stopped, the machine starved) is skipped,
@@ -282,7 +392,8 @@ impl FrameSource for SimSource {
             self.emit_pose(next, out)?;
             if self.poses.is_multiple_of(self.poses_per_frame) {
                 let mid_exposure = next.saturating_sub(u64::from(self.config.exposure_us) * 500);
-                self.emit_frame(mid_exposure, out)?;
+                let (position, attitude) = self.pose_at(self.time(mid_exposure))?;
+                self.emit_frame(mid_exposure, Pose { position, attitude }, out)?;
             }
             next += self.period_ns;
         }
@@ -291,10 +402,37 @@ impl FrameSource for SimSource {
     }
 
     fn counters(&self) -> Vec<(&'static str, u64)> {
-        vec![
+        let mut c = vec![
             ("skipped_poses", self.skipped_poses),
             ("faults_injected", self.faults_injected),
-        ]
+        ];
+        if let Some(v) = &self.vehicle {
+            c.push(("vehicle_poses_rejected", v.rejected));
+            c.push(("frames_without_pose", v.without_pose));
+        }
+        c
+    }
+
+    fn reads_poses(&self) -> bool {
+        self.vehicle.is_some()
+    }
+
+    fn offer_pose(&mut self, pose: &SensorPose) {
+        let Some(v) = self.vehicle.as_mut() else {
+            return;
+        };
+        let stamped = quaternion_from_wxyz(pose.orientation_wxyz).and_then(|attitude| {
+            v.history.push(StampedPose {
+                stamp_ns: pose.stamp_ns,
+                pose: Pose {
+                    position: Vec3::from(pose.position),
+                    attitude,
+                },
+            })
+        });
+        if stamped.is_err() {
+            v.rejected += 1;
+        }
     }
 }
 

@@ -34,7 +34,7 @@ pub struct DetectorServiceConfig {
     #[serde(default)]
     pub bus: BusConfig,
     /// Sensor whose frames are read.
-    #[serde(default = "default_sensor")]
+    #[serde(default = "emtrack_bus::names::defaults::sensor")]
     pub sensor: String,
     /// ROS camera_info YAML of that camera.
     pub camera_info: PathBuf,
@@ -59,9 +59,6 @@ pub struct TestFaults {
     pub skip_uncounted_every: u64,
 }
 
-fn default_sensor() -> String {
-    "cam0".into()
-}
 fn default_deadline() -> u64 {
     500
 }
@@ -440,9 +437,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                 } else {
                     process_state::READY
                 };
-                if let Err(e) = status.report(state, &detector.counters.list()) {
-                    tracing::warn!("status not published: {e}");
-                }
+                status.heartbeat(state, &detector.counters.list());
             }
         }
         Flow::Continue

@@ -39,10 +39,10 @@ pub struct EstimatorConfig {
     #[serde(default)]
     pub bus: BusConfig,
     /// Sensor whose poses and measurements are fused.
-    #[serde(default = "default_sensor")]
+    #[serde(default = "emtrack_bus::names::defaults::sensor")]
     pub sensor: String,
     /// Target name of the estimate service.
-    #[serde(default = "default_target")]
+    #[serde(default = "emtrack_bus::names::defaults::target")]
     pub target: String,
     /// Tracker: estimator, noise model, initialization, gating, lifecycle.
     #[serde(default)]
@@ -61,12 +61,6 @@ pub struct EstimatorConfig {
     pub coast_period_ms: u64,
 }
 
-fn default_sensor() -> String {
-    "cam0".into()
-}
-fn default_target() -> String {
-    "target0".into()
-}
 fn default_history() -> usize {
     400
 }
@@ -525,11 +519,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                         if fusion.counters.received_on_deadline == n as u64 {
                             tracing::warn!(n, "measurements waiting without a notification");
                         }
-                        return if failure.is_some() {
-                            Flow::Stop
-                        } else {
-                            Flow::Continue
-                        };
+                        return Flow::stop_if(failure.is_some());
                     }
                     Err(e) => {
                         failure = Some(e);
@@ -552,16 +542,10 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                 } else {
                     process_state::READY
                 };
-                if let Err(e) = status.report(state, &fusion.counter_list()) {
-                    tracing::warn!("status not published: {e}");
-                }
+                status.heartbeat(state, &fusion.counter_list());
             }
         }
-        if failure.is_some() {
-            Flow::Stop
-        } else {
-            Flow::Continue
-        }
+        Flow::stop_if(failure.is_some())
     })?;
     if failure.is_none()
         && let Err(e) = answer(&mut fusion)

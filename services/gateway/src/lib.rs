@@ -118,13 +118,13 @@ pub struct GatewayConfig {
     #[serde(default)]
     pub bus: BusConfig,
     /// Vehicle name in the Zenoh keys.
-    #[serde(default = "default_vehicle")]
+    #[serde(default = "emtrack_bus::names::defaults::vehicle")]
     pub vehicle: String,
     /// Target whose estimates are forwarded.
-    #[serde(default = "default_target")]
+    #[serde(default = "emtrack_bus::names::defaults::target")]
     pub target: String,
     /// Sensor whose pose is forwarded (for a remote planner).
-    #[serde(default = "default_sensor")]
+    #[serde(default = "emtrack_bus::names::defaults::sensor")]
     pub sensor: String,
     /// Rate of the forwarded pose, Hz (the local stream runs at 200 Hz).
     #[serde(default = "default_pose_rate")]
@@ -165,15 +165,6 @@ impl GatewayConfig {
     }
 }
 
-fn default_vehicle() -> String {
-    "vehicle0".into()
-}
-fn default_target() -> String {
-    "target0".into()
-}
-fn default_sensor() -> String {
-    "cam0".into()
-}
 fn default_pose_rate() -> f64 {
     20.0
 }
@@ -631,9 +622,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             }
             // The 1 s report (the loop has no other source).
             _ => {
-                if let Err(e) = status.report(process_state::READY, &counter_list(&counters, &desk)) {
-                    tracing::warn!("status not published: {e}");
-                }
+                status.heartbeat(process_state::READY, &counter_list(&counters, &desk));
             }
         }
         Flow::Continue

@@ -31,7 +31,7 @@ pub struct PeakDetectorConfig {
     #[serde(default)]
     pub bus: BusConfig,
     /// Sensor whose frames are read.
-    #[serde(default = "default_sensor")]
+    #[serde(default = "emtrack_bus::names::defaults::sensor")]
     pub sensor: String,
     /// ROS camera_info YAML of that camera.
     pub camera_info: PathBuf,
@@ -53,9 +53,6 @@ fn default_gain() -> f64 {
     f64::INFINITY
 }
 
-fn default_sensor() -> String {
-    "cam0".into()
-}
 fn default_threshold() -> u8 {
     40
 }
@@ -224,9 +221,7 @@ pub fn run(config_path: &std::path::Path, name: &str) -> Result<()> {
                 }
             }
             _ => {
-                if let Err(e) = status.report(emtrack_msgs::process_state::READY, &c.list()) {
-                    tracing::warn!("status not published: {e}");
-                }
+                status.heartbeat(emtrack_msgs::process_state::READY, &c.list());
             }
         }
         Flow::Continue

@@ -4,8 +4,17 @@
 //! Guidance: with the emitter at `p̂` moving at `v̂` and the sensor at `p_s`, the intercept
 //! time `t` solves `‖p̂ + v̂ t − p_s‖ = speed · t` (the sensor flying at its cruise speed); the
 //! command points at `p̂ + v̂ t`, slows down linearly inside `slow_radius_m` and stops at
-//! `standoff_m`. A command is only marked valid while the track is tracking and observable:
+//! `standoff_m`. Intercept guidance runs only while the track is tracking and observable:
 //! guidance on an unobservable range would fly the vehicle at a guess.
+//!
+//! **Acquisition.** A hovering camera never observes the range of an emitter, so waiting for
+//! observability would never start a pursuit. With `approach_speed_mps > 0`, a tracked but not
+//! yet observable emitter is approached along its bearing (the direction of the estimate, which
+//! is well known even while its distance is not) at that bounded speed: motion along the line of
+//! sight is exactly what makes bearing-strength observable (the paper's §IV) and what leaves
+//! bearing-only blind. Once the observability figure passes its threshold, intercept guidance
+//! takes over. With `hold_altitude`, commands are horizontal (a ground emitter is pursued at the
+//! vehicle's altitude, not dived at).
 //!
 //! [`Guidance`] holds the logic, and the same code runs above either transport
 //! (`source = "iceoryx2"`, the default, on the vehicle; `source = "zenoh"` on another machine):
@@ -31,6 +40,9 @@ use emtrack_msgs::{
 use nalgebra::Vector3;
 use serde::Deserialize;
 
+/// The least fraction of `approach_speed_mps` an acquiring vehicle flies at.
+pub const ACQUISITION_MIN_FRACTION: f64 = 0.3;
+
 /// Guidance parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -41,6 +53,10 @@ pub struct Guidance {
     pub standoff_m: f64,
     /// Start slowing down inside this distance of the standoff, m.
     pub slow_radius_m: f64,
+    /// Speed along the bearing while the track is not yet observable, m/s; 0 waits.
+    pub approach_speed_mps: f64,
+    /// Command no vertical velocity.
+    pub hold_altitude: bool,
 }
 
 impl Default for Guidance {
@@ -49,6 +65,8 @@ impl Default for Guidance {
             speed_mps: 3.0,
             standoff_m: 2.0,
             slow_radius_m: 3.0,
+            approach_speed_mps: 0.0,
+            hold_altitude: false,
         }
     }
 }
@@ -74,11 +92,16 @@ impl Guidance {
                 self.slow_radius_m,
                 self.slow_radius_m > 0.0 && self.slow_radius_m <= 1e4,
             ),
+            (
+                "guidance.approach_speed_mps",
+                self.approach_speed_mps,
+                (0.0..=self.speed_mps).contains(&self.approach_speed_mps),
+            ),
         ];
         for (key, value, ok) in checks {
             anyhow::ensure!(
                 ok,
-                "`{key}` out of range (speed (0, 1000] m/s, standoff [0, 10 km], radius (0, 10 km]): got {value}"
+                "`{key}` out of range (speed (0, 1000] m/s, standoff [0, 10 km], radius (0, 10 km], approach speed [0, speed]): got {value}"
             );
         }
         Ok(self)
@@ -97,11 +120,17 @@ impl Guidance {
         };
         let finite = e.position.iter().chain(&e.velocity).all(|v| v.is_finite())
             && sensor.is_some_and(|s| s.iter().all(|v| v.is_finite()));
-        let usable = finite
+        // A track still initializing (its position not yet converged) is approached but never
+        // intercepted.
+        let held = finite
             && e.has(ef::HAS_STATE)
-            && e.has(ef::OBSERVABLE)
-            && e.status == track_status::TRACKING;
-        let Some(sensor) = sensor.filter(|_| usable) else {
+            && matches!(
+                e.status,
+                track_status::TRACKING | track_status::INITIALIZING
+            );
+        let observable = held && e.has(ef::OBSERVABLE) && e.status == track_status::TRACKING;
+        let acquiring = held && !observable && self.approach_speed_mps > 0.0;
+        let Some(sensor) = sensor.filter(|_| observable || acquiring) else {
             return cmd;
         };
         let (p, v, s) = (
@@ -110,6 +139,31 @@ impl Guidance {
             Vector3::from(sensor),
         );
         let rel = p - s;
+        let flat = |d: Vector3<f64>| {
+            if self.hold_altitude {
+                Vector3::new(d.x, d.y, 0.0)
+            } else {
+                d
+            }
+        };
+        let distance = rel.norm();
+        let scale = ((distance - self.standoff_m) / self.slow_radius_m).clamp(0.0, 1.0);
+        if acquiring {
+            // The distance is a guess until the range is observable: slowing to a stop at a
+            // guessed standoff would hover, and a hovering camera never observes the range of
+            // a moving emitter. So the approach slows by the guess but never below
+            // ACQUISITION_MIN_FRACTION of its speed.
+            if let Some(dir) = flat(rel).try_normalize(1e-9) {
+                let scale = scale.max(ACQUISITION_MIN_FRACTION);
+                cmd.velocity = (dir * self.approach_speed_mps * scale).into();
+            }
+            if cmd.velocity.iter().all(|v| v.is_finite()) {
+                cmd.valid = 1;
+            } else {
+                cmd.velocity = [0.0; 3];
+            }
+            return cmd;
+        }
         // ‖rel + v t‖ = speed t  →  (v·v − speed²) t² + 2 (rel·v) t + rel·rel = 0.
         let a = v.dot(&v) - self.speed_mps * self.speed_mps;
         let b = 2.0 * rel.dot(&v);
@@ -130,9 +184,7 @@ impl Guidance {
             Some(t) => rel + v * t,
             None => rel,
         };
-        let distance = rel.norm();
-        let scale = ((distance - self.standoff_m) / self.slow_radius_m).clamp(0.0, 1.0);
-        if let Some(dir) = aim.try_normalize(1e-9) {
+        if let Some(dir) = flat(aim).try_normalize(1e-9) {
             cmd.velocity = (dir * self.speed_mps * scale).into();
         }
         cmd.time_to_go_s = t.unwrap_or(f64::INFINITY);
@@ -189,27 +241,17 @@ pub struct PlannerConfig {
     #[serde(default)]
     pub bus: BusConfig,
     /// Target whose estimates are followed.
-    #[serde(default = "default_target")]
+    #[serde(default = "emtrack_bus::names::defaults::target")]
     pub target: String,
     /// Sensor whose pose is the vehicle's.
-    #[serde(default = "default_sensor")]
+    #[serde(default = "emtrack_bus::names::defaults::sensor")]
     pub sensor: String,
     /// Vehicle name of the command service.
-    #[serde(default = "default_vehicle")]
+    #[serde(default = "emtrack_bus::names::defaults::vehicle")]
     pub vehicle: String,
     /// Guidance parameters.
     #[serde(default)]
     pub guidance: Guidance,
-}
-
-fn default_target() -> String {
-    "target0".into()
-}
-fn default_sensor() -> String {
-    "cam0".into()
-}
-fn default_vehicle() -> String {
-    "vehicle0".into()
 }
 
 /// Checks a configuration as [`run`] would use it: the guidance can fly, and a remote planner
@@ -363,19 +405,13 @@ fn run_local(config: &PlannerConfig, name: &str) -> Result<()> {
                 }
             }
             _ => {
-                if let Err(e) = status.report(
+                status.heartbeat(
                     emtrack_msgs::process_state::READY,
                     &counters(n_est, n_valid, gaps.missed()),
-                ) {
-                    tracing::warn!("status not published: {e}");
-                }
+                );
             }
         }
-        if failure.is_some() {
-            Flow::Stop
-        } else {
-            Flow::Continue
-        }
+        Flow::stop_if(failure.is_some())
     })?;
     status.stopped(&counters(n_est, n_valid, gaps.missed()))?;
     failure.map_or(Ok(()), |e| Err(e.into()))
@@ -440,8 +476,58 @@ mod tests {
         let g = Guidance::default();
         let mut e = estimate([0.0, 10.0, 0.0], [0.0; 3]);
         e.flags = ef::HAS_STATE;
-        assert_eq!(g.command(&e, Some([0.0; 3])).valid, 0);
+        assert_eq!(g.command(&e, Some([0.0; 3])).valid, 0, "acquisition is off");
         let e = estimate([0.0, 10.0, 0.0], [0.0; 3]);
         assert_eq!(g.command(&e, None).valid, 0, "no pose yet");
+    }
+
+    #[test]
+    fn an_unobservable_track_is_approached_along_its_bearing_at_the_approach_speed() {
+        let g = Guidance {
+            approach_speed_mps: 1.5,
+            hold_altitude: true,
+            ..Guidance::default()
+        };
+        let mut e = estimate([0.0, 20.0, 0.0], [1.0, 0.0, 0.0]);
+        e.flags = ef::HAS_STATE;
+        let c = g.command(&e, Some([0.0, 0.0, 3.0]));
+        assert_eq!(c.valid, 1);
+        // Along the bearing (no lead: the velocity is as unobservable as the range), level.
+        assert!(
+            (Vector3::from(c.velocity) - Vector3::new(0.0, 1.5, 0.0)).norm() < 1e-9,
+            "{:?}",
+            c.velocity
+        );
+        assert_eq!(c.time_to_go_s, f64::INFINITY);
+        // Once observable, intercept guidance at cruise speed, still level, leading the target.
+        e.flags = ef::HAS_STATE | ef::OBSERVABLE;
+        let c = g.command(&e, Some([0.0, 0.0, 3.0]));
+        let v = Vector3::from(c.velocity);
+        assert!(
+            (v.norm() - 3.0).abs() < 1e-9 && v.z == 0.0 && v.x > 0.0,
+            "{v:?}"
+        );
+        // Inside the guessed standoff it still closes in, slowly: hovering would never
+        // observe the range.
+        e.flags = ef::HAS_STATE;
+        let c = g.command(&e, Some([0.0, 19.5, 1.0]));
+        assert!(
+            (Vector3::from(c.velocity).norm() - 1.5 * ACQUISITION_MIN_FRACTION).abs() < 1e-9,
+            "{:?}",
+            c.velocity
+        );
+        // A lost or coasting track is not approached.
+        e.flags = ef::HAS_STATE;
+        e.status = track_status::COASTING;
+        assert_eq!(g.command(&e, Some([0.0; 3])).valid, 0);
+    }
+
+    #[test]
+    fn an_approach_faster_than_the_cruise_is_refused() {
+        let g = Guidance {
+            approach_speed_mps: 4.0,
+            ..Guidance::default()
+        };
+        assert!(g.validated().is_err());
     }
 }

@@ -52,6 +52,7 @@ enum Service {
     Estimator,
     Planner,
     Gateway,
+    Vehicle,
 }
 
 impl Service {
@@ -64,6 +65,7 @@ impl Service {
             "emtrack-estimator" => Self::Estimator,
             "emtrack-planner" => Self::Planner,
             "emtrack-gateway" => Self::Gateway,
+            "emtrack-vehicle" => Self::Vehicle,
             _ => return None,
         })
     }
@@ -90,6 +92,7 @@ impl Service {
             Self::Estimator => with(table, emtrack_estimator::check),
             Self::Planner => with(table, emtrack_planner::check),
             Self::Gateway => with(table, |c: &emtrack_gateway::GatewayConfig| c.check(dir)),
+            Self::Vehicle => with(table, emtrack_vehicle::check),
         }
     }
 }

@@ -14,6 +14,7 @@
 
 mod accounting;
 mod check;
+mod pursuit;
 mod score;
 
 use std::collections::BTreeMap;
@@ -28,10 +29,11 @@ use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sampler, create_node, monotonic_ns, remove_run_files,
 };
 use emtrack_msgs::{Estimate, Measurement, Status, Truth};
-use emtrack_supervisor::{Event, ProcessReport, RunConfig, Supervisor, cpu_seconds};
+use emtrack_supervisor::{Event, ProcessReport, ProcessSpec, RunConfig, Supervisor, cpu_seconds};
 use serde::Serialize;
 
 use accounting::{Accounting, Kill, Peers, Role};
+use pursuit::{PursuitLog, PursuitSummary};
 use score::{ObserverLosses, Scoreboard, status_name};
 
 /// Arguments of `emtrack run`.
@@ -104,6 +106,9 @@ pub struct Summary {
     iceoryx2_files_removed: usize,
     /// Final counters of every process (summed over restarts).
     counters: BTreeMap<String, BTreeMap<String, u64>>,
+    /// How the pursuit went, in a run with a vehicle process and a planner.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pursuit: Option<PursuitSummary>,
 }
 
 /// A process in the summary: the supervisor's report and the scoring's resumption figure.
@@ -157,14 +162,24 @@ struct Observer {
     /// `/dev/shm` bytes of the run's prefix when the stop began (every process still up).
     shm_bytes: u64,
     prefix: String,
+    /// The pursuit's truth, in a run with a vehicle process and a planner.
+    pursuit: Option<PursuitLog>,
 }
 
 impl Observer {
     fn drain(&mut self, s: &Samplers, sup: &mut Supervisor) {
         let board = &mut self.board;
+        let pursuit = &mut self.pursuit;
         let mut resumed = Vec::new();
         let losses = [
-            s.truth.drain(|t| board.truth(t)).err(),
+            s.truth
+                .drain(|t| {
+                    board.truth(t);
+                    if let Some(p) = pursuit.as_mut() {
+                        p.truth(t);
+                    }
+                })
+                .err(),
             s.measurements.drain(|m| board.measurement(m)).err(),
             s.estimates
                 .drain(|e| resumed.extend(board.estimate(e)))
@@ -360,9 +375,22 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut summary = result?;
     summary.iceoryx2_files_removed = removed;
     let value = serde_json::to_value(&summary)?;
-    Output { json: args.events }.emit(&Event::Summary {
-        summary: value.clone(),
-    });
+    // The pursuit's paths (hundreds of rows) go to the summary file and the JSON events, not
+    // onto a terminal.
+    let mut shown = value.clone();
+    if !args.events
+        && let Some(p) = shown.get_mut("pursuit").and_then(|p| p.as_object_mut())
+    {
+        for key in ["emitter_path", "sensor_path"] {
+            if let Some(rows) = p.get(key).and_then(|r| r.as_array()).map(Vec::len) {
+                p.insert(
+                    key.into(),
+                    format!("{rows} rows, in the summary file").into(),
+                );
+            }
+        }
+    }
+    Output { json: args.events }.emit(&Event::Summary { summary: shown });
     if let Some(path) = &args.summary {
         std::fs::write(path, serde_json::to_string_pretty(&value)?)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -416,6 +444,7 @@ fn supervise(
         truth: Sampler::open(&node, &names.truth(&run.sensor)?, Qos::STREAM)?,
     };
     let statuses: Vec<Receiver<Status>> = Supervisor::status_receivers(&config, bus, &node)?;
+    let pursuit = pursuit_of(&config);
     let mut sup = Supervisor::new(config, bus, files, duration)?;
     let mut events = EventLoop::new();
     // Before anything could start a thread: SIGCHLD is blocked for the signalfd.
@@ -433,6 +462,7 @@ fn supervise(
         progress: run.progress,
         shm_bytes: 0,
         prefix: bus.iceoryx2_prefix.clone(),
+        pursuit,
     };
     sup.start()?;
     obs.events(&mut sup);
@@ -471,6 +501,28 @@ fn on_wake(
     obs.drain(samplers, sup);
     obs.maybe_progress(sup);
     flow
+}
+
+/// The process of `config` whose executable is `name` (an emtrack service), if any.
+fn service<'c>(config: &'c RunConfig, name: &str) -> Option<&'c ProcessSpec> {
+    config
+        .processes
+        .iter()
+        .find(|p| Path::new(&p.executable).file_name() == Some(std::ffi::OsStr::new(name)))
+}
+
+/// A pursuit log when the run flies: it has a vehicle process and a planner (whose standoff it
+/// judges the approach by).
+fn pursuit_of(config: &RunConfig) -> Option<PursuitLog> {
+    service(config, "emtrack-vehicle")?;
+    let planner = service(config, "emtrack-planner")?;
+    let standoff = planner
+        .config
+        .get("guidance")
+        .and_then(|g| g.get("standoff_m"))
+        .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+        .unwrap_or(emtrack_planner::Guidance::default().standoff_m);
+    Some(PursuitLog::new(standoff))
 }
 
 fn summarize(sup: &Supervisor, obs: &Observer, started: Instant, bus: &BusConfig) -> Summary {
@@ -516,6 +568,12 @@ fn summarize(sup: &Supervisor, obs: &Observer, started: Instant, bus: &BusConfig
     let launcher_cpu = cpu_seconds(std::process::id()).unwrap_or(0.0);
     let total_wall = started.elapsed().as_secs_f64().max(1e-9);
     let b = &obs.board;
+    let pursuit = obs.pursuit.as_ref().map(|log| {
+        let planner = service(sup.config(), "emtrack-planner")
+            .map(|p| count(&p.name))
+            .unwrap_or_default();
+        log.summary(planner.get("estimates"), planner.get("commands_valid"))
+    });
     Summary {
         healthy: unhealthy.is_empty(),
         unhealthy,
@@ -546,5 +604,6 @@ fn summarize(sup: &Supervisor, obs: &Observer, started: Instant, bus: &BusConfig
         iceoryx2_prefix: bus.iceoryx2_prefix.clone(),
         iceoryx2_files_removed: 0,
         counters,
+        pursuit,
     }
 }

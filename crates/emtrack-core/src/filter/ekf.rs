@@ -9,6 +9,10 @@
 //! - noise `diag(σg², σg², σn²)`: no range scaling and no measured quantity in `H`, which is
 //!   why this family is free of the pseudo-linear bias.
 //!
+//! [`BearingOnlyEkf`] is the same two bearing rows on the 6 position/velocity states, without
+//! `c`: the fair bearing-only baseline (the pseudo-linear bearing-only filter is biased by its
+//! measured `H` and does far worse on the same runs).
+//!
 //! With more than one iteration this is the iterated EKF (Bell & Cathey 1993): Gauss–Newton on
 //! the MAP cost, relinearizing at each new estimate,
 //! `x_{i+1} = x⁻ + K_i (y(x_i) − H_i (x⁻ − x_i))`, stopping when the step is a small fraction
@@ -19,7 +23,7 @@ use nalgebra::{SMatrix, SVector, Vector3};
 use super::belief::{Belief, LinearStep, POS, POW, joseph, kalman_gain};
 use super::{
     CheckedMeasurement, FilterKind, FilterOptions, State, UpdateKind, UpdateReport, UpdateRule,
-    gate_three_rows,
+    gate_three_rows, gated_bearing_update,
 };
 use crate::error::Result;
 use crate::geometry::tangent_basis;
@@ -41,23 +45,46 @@ struct Linearization {
     y: SVector<f64, 3>,
 }
 
-fn linearize(x: &State, m: &CheckedMeasurement) -> Linearization {
-    let d = x.fixed_rows::<3>(POS) - m.sensor;
+/// The bearing rows at a predicted position: the predicted range `r`, unit line of sight `g`,
+/// the Jacobian `Tᵀ / r` on position and the residual `y_b` (log map of the sphere at `g`).
+struct BearingRows {
+    r: f64,
+    g: Vector3<f64>,
+    jacobian: SMatrix<f64, 2, 3>,
+    y: SVector<f64, 2>,
+}
+
+fn bearing_rows(position: &Vector3<f64>, m: &CheckedMeasurement) -> BearingRows {
+    let d = position - m.sensor;
     let r = d.norm().max(MIN_RANGE);
     let g = d / r;
     let t = tangent_basis(&g);
     let v = t.transpose() * m.bearing;
     let sin = v.norm();
     let cos = g.dot(&m.bearing);
-    let y_b = if sin > 1e-12 {
+    let y = if sin > 1e-12 {
         v * (sin.atan2(cos) / sin)
     } else {
         v
     };
+    BearingRows {
+        r,
+        g,
+        jacobian: t.transpose() / r,
+        y,
+    }
+}
+
+fn linearize(x: &State, m: &CheckedMeasurement) -> Linearization {
+    let BearingRows {
+        r,
+        g,
+        jacobian,
+        y: y_b,
+    } = bearing_rows(&x.fixed_rows::<3>(POS).into_owned(), m);
     let c = x[POW];
     let mut h = SMatrix::<f64, 3, 7>::zeros();
-    h.fixed_view_mut::<2, 3>(0, POS)
-        .copy_from(&(t.transpose() / r));
+    h.fixed_view_mut::<2, 3>(0, POS).copy_from(&jacobian);
     h.fixed_view_mut::<1, 3>(2, POS)
         .copy_from(&(g.transpose() * (-c / (r * r))));
     h[(2, POW)] = 1.0 / r;
@@ -160,6 +187,29 @@ impl UpdateRule<7> for TangentEkf {
             }
         };
         Ok((Some(candidate), report))
+    }
+}
+
+/// Bearing-only EKF: the tangent-plane bearing rows on position and velocity.
+#[derive(Debug, Clone, Copy)]
+pub struct BearingOnlyEkf;
+
+impl UpdateRule<6> for BearingOnlyEkf {
+    fn kind(&self) -> FilterKind {
+        FilterKind::BearingOnlyEkf
+    }
+
+    fn update(
+        &self,
+        b: &Belief<6>,
+        m: &CheckedMeasurement,
+        options: &FilterOptions,
+    ) -> Result<(Option<Belief<6>>, UpdateReport)> {
+        let rows = bearing_rows(&b.position(), m);
+        let mut h = SMatrix::<f64, 2, 6>::zeros();
+        h.fixed_view_mut::<2, 3>(0, POS).copy_from(&rows.jacobian);
+        let r = SMatrix::<f64, 2, 2>::identity() * options.noise.bearing_sigma.powi(2);
+        gated_bearing_update(b, &h, &r, &rows.y, options)
     }
 }
 

@@ -32,7 +32,7 @@ mod pseudo_linear;
 
 pub use belief::{Belief, POS, POW, VEL};
 use belief::{LinearStep, bearing_nis, strength_nis};
-pub use ekf::TangentEkf;
+pub use ekf::{BearingOnlyEkf, TangentEkf};
 pub use init::{InitConfig, RangePrior, initial_belief};
 pub use pseudo_linear::{BearingOnlyPlkf, MinimalPlkf, PaperPlkf};
 
@@ -172,20 +172,24 @@ pub enum FilterKind {
     Ekf,
     /// Iterated EKF on the same measurement.
     Iekf,
+    /// EKF on the tangent-plane bearing alone (6 states): the bearing-only baseline.
+    BearingOnlyEkf,
 }
 
 impl FilterKind {
     /// The estimator emtrack recommends and runs unless told otherwise.
     pub const DEFAULT: FilterKind = FilterKind::Ekf;
 
-    /// Every estimator, in the order reports list them.
-    pub const ALL: [FilterKind; 6] = [
+    /// Every estimator, in the order reports list them (new ones at the end: the position is
+    /// the estimate's `filter` code on the wire).
+    pub const ALL: [FilterKind; 7] = [
         FilterKind::BearingOnly,
         FilterKind::Paper,
         FilterKind::Plkf,
         FilterKind::BcPlkf,
         FilterKind::Ekf,
         FilterKind::Iekf,
+        FilterKind::BearingOnlyEkf,
     ];
 
     /// The name used on the command line, in configs and in reports.
@@ -197,6 +201,7 @@ impl FilterKind {
             FilterKind::BcPlkf => "bc-plkf",
             FilterKind::Ekf => "ekf",
             FilterKind::Iekf => "iekf",
+            FilterKind::BearingOnlyEkf => "bearing-only-ekf",
         }
     }
 
@@ -219,7 +224,7 @@ impl FilterKind {
 
     /// Whether the estimator uses strength (and so carries `c`).
     pub fn uses_strength(self) -> bool {
-        self != FilterKind::BearingOnly
+        !matches!(self, FilterKind::BearingOnly | FilterKind::BearingOnlyEkf)
     }
 
     /// Number of estimated states (degrees of freedom of its NEES).
@@ -402,9 +407,9 @@ impl<U: UpdateRule<7>> Filter<7, U> {
     }
 }
 
-impl Filter<6, BearingOnlyPlkf> {
-    /// The bearing-only estimator from the position/velocity part of a 7-state prior.
-    pub fn bearing_only(prior: &Belief<7>, options: FilterOptions) -> Self {
+impl<U: UpdateRule<6>> Filter<6, U> {
+    /// A bearing-only estimator from the position/velocity part of a 7-state prior.
+    pub fn bearing_only(prior: &Belief<7>, options: FilterOptions, rule: U) -> Self {
         Self {
             belief: Belief {
                 x: prior.x.fixed_rows::<6>(0).into_owned(),
@@ -412,9 +417,39 @@ impl Filter<6, BearingOnlyPlkf> {
                 stamp_ns: prior.stamp_ns,
             },
             options,
-            rule: BearingOnlyPlkf,
+            rule,
         }
     }
+}
+
+/// The update of a bearing-only filter from its two rows `h`, noise `r` and residual `y`: the
+/// bearing gate, then the Joseph-form step.
+pub(crate) fn gated_bearing_update(
+    b: &Belief<6>,
+    h: &SMatrix<f64, 2, 6>,
+    r: &SMatrix<f64, 2, 2>,
+    y: &SVector<f64, 2>,
+    options: &FilterOptions,
+) -> Result<(Option<Belief<6>>, UpdateReport)> {
+    let step = belief::kalman_gain(&b.p, h, r, y)?;
+    let rejected = options.gate.is_some_and(|g| step.nis > g.bearing);
+    let report = UpdateReport {
+        kind: if rejected {
+            UpdateKind::Rejected
+        } else {
+            UpdateKind::BearingOnly
+        },
+        degradation: rejected.then_some(Degradation::BearingGated),
+        nis: step.nis,
+        nis_dof: 2,
+        power_clamped: false,
+    };
+    let candidate = (!rejected).then(|| Belief {
+        x: b.x + step.gain * y,
+        p: belief::joseph(&b.p, &step),
+        stamp_ns: b.stamp_ns,
+    });
+    Ok((candidate, report))
 }
 
 impl<const N: usize, U: UpdateRule<N>> Estimator for Filter<N, U> {
@@ -508,7 +543,10 @@ pub fn new_estimator(
         radial_bearing_sigma: 0.0,
     };
     Ok(match kind {
-        FilterKind::BearingOnly => Box::new(Filter::bearing_only(&prior, options)),
+        FilterKind::BearingOnly => Box::new(Filter::bearing_only(&prior, options, BearingOnlyPlkf)),
+        FilterKind::BearingOnlyEkf => {
+            Box::new(Filter::bearing_only(&prior, options, BearingOnlyEkf))
+        }
         FilterKind::Paper => Box::new(Filter::new(
             prior,
             options,

@@ -19,8 +19,8 @@ use nalgebra::{DMatrix, Matrix3, SMatrix, SVector, Vector3};
 
 use super::belief::{Belief, LinearStep, POS, POW, joseph, kalman_gain};
 use super::{
-    CheckedMeasurement, Degradation, FilterKind, FilterOptions, UpdateKind, UpdateReport,
-    UpdateRule, gate_decision, gate_three_rows,
+    CheckedMeasurement, FilterKind, FilterOptions, UpdateKind, UpdateReport, UpdateRule,
+    gate_decision, gate_three_rows, gated_bearing_update,
 };
 use crate::error::{Error, Result};
 use crate::geometry::{Vec3, projector, tangent_basis};
@@ -73,25 +73,7 @@ impl UpdateRule<6> for BearingOnlyPlkf {
         let y = t.transpose() * (m.sensor - b.position());
         let r_hat = predicted_range(&b.position(), &m.sensor);
         let r = SMatrix::<f64, 2, 2>::identity() * (r_hat * options.noise.bearing_sigma).powi(2);
-        let step = kalman_gain(&b.p, &h, &r, &y)?;
-        let rejected = options.gate.is_some_and(|g| step.nis > g.bearing);
-        let report = UpdateReport {
-            kind: if rejected {
-                UpdateKind::Rejected
-            } else {
-                UpdateKind::BearingOnly
-            },
-            degradation: rejected.then_some(Degradation::BearingGated),
-            nis: step.nis,
-            nis_dof: 2,
-            power_clamped: false,
-        };
-        let candidate = (!rejected).then(|| Belief {
-            x: b.x + step.gain * y,
-            p: joseph(&b.p, &step),
-            stamp_ns: b.stamp_ns,
-        });
-        Ok((candidate, report))
+        gated_bearing_update(b, &h, &r, &y, options)
     }
 }
 

@@ -1,0 +1,326 @@
+//! The vehicle process: owns the sensor pose `<ns>/<sensor>/pose` and is the only process that
+//! flies the planner's commands `<ns>/<vehicle>/cmd_vel` (DESIGN.md §3a).
+//!
+//! The sensor pose is the vehicle pose composed with the camera's mounting
+//! ([`emtrack_core::frames::CameraMount`], `camera_to_body` in the config), published at
+//! `pose_rate_hz` stamped on this computer's CLOCK_MONOTONIC. Every command passes through one
+//! [`gate::CommandGate`]: refused when not finite or too fast, held when invalid or stale,
+//! released after `hold_timeout_s` of holding (see the gate for why).
+//!
+//! Sources: `sim`, a [`multirotor::Multirotor`] under a velocity loop that flies the gate's
+//! setpoints, starting at `start_enu` facing `start_yaw_deg`. The camera in simulation renders
+//! from the pose published here (`pose = "vehicle"` in its `[sim]` table), so a commanded
+//! manoeuvre changes what the camera sees.
+
+#![forbid(unsafe_code)]
+
+pub mod gate;
+pub mod multirotor;
+
+use std::path::Path;
+use std::time::Duration;
+
+use anyhow::Result;
+use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
+use emtrack_bus::{
+    BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
+    monotonic_ns,
+};
+use emtrack_core::frames::CameraMount;
+use emtrack_core::geometry::{Vec3, quaternion_to_wxyz};
+use emtrack_msgs::{Estimate, SensorPose, VERSION, VelocityCommand, estimate_flags as ef};
+use serde::Deserialize;
+
+use gate::{CommandGate, GateConfig, Setpoint};
+use multirotor::{Multirotor, MultirotorConfig};
+
+/// Where the vehicle's pose comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceKind {
+    /// A simulated multirotor flying the planner's commands.
+    Sim,
+}
+
+/// How the vehicle turns.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum YawMode {
+    /// Keep `start_yaw_deg`.
+    Fixed,
+    /// Face the estimated emitter (horizontally), holding the heading while there is no track:
+    /// a forward camera then keeps the flare in view while the vehicle moves around it.
+    #[default]
+    TowardEstimate,
+}
+
+/// The camera's place on the vehicle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MountConfig {
+    /// Optical centre in the body frame (FLU: forward, left, up), m.
+    pub translation_m: [f64; 3],
+    /// Roll, pitch, yaw of the camera in the body frame relative to one looking straight
+    /// forward, degrees (FLU: a positive pitch turns the camera down).
+    pub rotation_rpy_deg: [f64; 3],
+}
+
+impl MountConfig {
+    /// The mounting as a transform.
+    pub fn mount(&self) -> Result<CameraMount> {
+        Ok(CameraMount::new(
+            self.translation_m,
+            self.rotation_rpy_deg.map(f64::to_radians),
+        )?)
+    }
+}
+
+/// The vehicle process's configuration.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleConfig {
+    /// iceoryx2 prefix and namespace.
+    #[serde(default)]
+    pub bus: BusConfig,
+    /// Sensor whose pose this process publishes.
+    #[serde(default = "emtrack_bus::names::defaults::sensor")]
+    pub sensor: String,
+    /// Vehicle name of the command service.
+    #[serde(default = "emtrack_bus::names::defaults::vehicle")]
+    pub vehicle: String,
+    /// Target whose estimate the vehicle faces (`yaw = "toward_estimate"`).
+    #[serde(default = "emtrack_bus::names::defaults::target")]
+    pub target: String,
+    /// Which source.
+    pub source: SourceKind,
+    /// Where the vehicle starts (ENU, m).
+    pub start_enu: [f64; 3],
+    /// Its heading at the start, degrees counter-clockwise from east.
+    #[serde(default)]
+    pub start_yaw_deg: f64,
+    /// How it turns.
+    #[serde(default)]
+    pub yaw: YawMode,
+    /// The camera's mounting.
+    #[serde(default)]
+    pub camera_to_body: MountConfig,
+    /// Poses per second.
+    #[serde(default = "default_pose_rate")]
+    pub pose_rate_hz: f64,
+    /// Command limits and timeouts.
+    #[serde(default)]
+    pub gate: GateConfig,
+    /// The simulated airframe.
+    #[serde(default)]
+    pub multirotor: MultirotorConfig,
+}
+
+fn default_pose_rate() -> f64 {
+    200.0
+}
+
+/// Checks a configuration as [`run`] would use it (for `emtrack run --check`).
+pub fn check(config: &VehicleConfig) -> Result<()> {
+    config.gate.validated()?;
+    config.multirotor.validated()?;
+    config.camera_to_body.mount()?;
+    anyhow::ensure!(
+        config.start_enu.iter().all(|v| v.is_finite()) && config.start_yaw_deg.is_finite(),
+        "`start_enu` and `start_yaw_deg` must be finite"
+    );
+    anyhow::ensure!(
+        (1.0..=2000.0).contains(&config.pose_rate_hz),
+        "`pose_rate_hz` must be in [1, 2000]: got {}",
+        config.pose_rate_hz
+    );
+    Ok(())
+}
+
+/// The heading that faces `estimate` from `position`, if the estimate holds a state.
+fn heading_to(estimate: &Estimate, position: &Vec3) -> Option<f64> {
+    if !estimate.has(ef::HAS_STATE) {
+        return None;
+    }
+    let d = Vec3::from(estimate.position) - position;
+    (d.xy().norm() > 0.1 && d.iter().all(|v| v.is_finite())).then(|| d.y.atan2(d.x))
+}
+
+/// What the vehicle process did, for its counter board.
+#[derive(Debug, Default)]
+struct Tally {
+    /// Poses published (the next pose's `seq`).
+    poses: u64,
+    /// Commands received.
+    commands: u64,
+    /// Clock ticks spent flying a command, holding, and released.
+    flying: u64,
+    holding: u64,
+    released: u64,
+}
+
+impl Tally {
+    fn counters(&self, gate: &CommandGate) -> [(&'static str, u64); 11] {
+        let g = gate.counters();
+        [
+            ("poses", self.poses),
+            ("commands", self.commands),
+            ("commands_accepted", g.accepted),
+            ("commands_invalid", g.invalid),
+            ("refused_nonfinite", g.refused_nonfinite),
+            ("refused_overspeed", g.refused_overspeed),
+            ("command_timeouts", g.timeouts),
+            ("releases", g.releases),
+            ("ticks_flying", self.flying),
+            ("ticks_holding", self.holding),
+            ("ticks_released", self.released),
+        ]
+    }
+}
+
+/// The vehicle process's loop sources.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Key {
+    Commands,
+    Clock,
+    Status,
+}
+
+/// Runs the vehicle process until SIGINT/SIGTERM.
+pub fn run(config_path: &Path, name: &str) -> Result<()> {
+    let config: VehicleConfig = load_config(config_path)?;
+    check(&config).map_err(|e| anyhow::anyhow!("{}: {e:#}", config_path.display()))?;
+    let mount = config.camera_to_body.mount()?;
+    let names = Names::new(&config.bus.namespace);
+    let node = create_node(&config.bus, name)?;
+    let status = StatusReporter::open(&node, &names, name)?;
+    let commands: Receiver<VelocityCommand> =
+        Receiver::open(&node, &names.cmd_vel(&config.vehicle)?, Qos::LATEST)?;
+    let estimates: Sampler<Estimate> =
+        Sampler::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?;
+    let poses: Sender<SensorPose> = Sender::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
+
+    let start_yaw = config.start_yaw_deg.to_radians();
+    let mut vehicle = Multirotor::new(config.multirotor, Vec3::from(config.start_enu), start_yaw);
+    let mut gate = CommandGate::new(config.gate, monotonic_ns());
+    let mut tally = Tally::default();
+    let mut heading = None;
+    let mut last_step = monotonic_ns();
+    tracing::info!(
+        sensor = %config.sensor,
+        vehicle = %config.vehicle,
+        source = ?config.source,
+        start = ?config.start_enu,
+        "vehicle up"
+    );
+    status.ready(&tally.counters(&gate))?;
+    let mut failure = None;
+    let mut events = EventLoop::new();
+    events
+        .input(Key::Commands, commands.listener())
+        .tick(
+            Key::Clock,
+            Duration::from_secs_f64(1.0 / config.pose_rate_hz),
+        )?
+        .tick(Key::Status, Duration::from_secs(1))?;
+    events.run(|wake| {
+        let now = monotonic_ns();
+        match wake {
+            Wake::Input(_) => {
+                if let Err(e) = commands.drain(|c| {
+                    tally.commands += 1;
+                    gate.offer(c, now);
+                }) {
+                    failure = Some(e);
+                }
+            }
+            Wake::Tick(Key::Clock) => {
+                if config.yaw == YawMode::TowardEstimate
+                    && let Err(e) = estimates.drain(|e| {
+                        if let Some(h) = heading_to(e, &vehicle.position) {
+                            heading = Some(h);
+                        }
+                    })
+                {
+                    tracing::warn!("reading estimates: {e}");
+                }
+                let setpoint = gate.setpoint(now);
+                let velocity = match setpoint {
+                    Setpoint::Velocity(v) => {
+                        tally.flying += 1;
+                        Some(v)
+                    }
+                    // The simulated autopilot's failsafe is a hover, as holding is.
+                    Setpoint::Hold => {
+                        tally.holding += 1;
+                        None
+                    }
+                    Setpoint::Release => {
+                        tally.released += 1;
+                        None
+                    }
+                };
+                let dt = now.saturating_sub(last_step) as f64 * 1e-9;
+                last_step = now;
+                let want_yaw = match config.yaw {
+                    YawMode::Fixed => Some(start_yaw),
+                    YawMode::TowardEstimate => heading,
+                };
+                vehicle.step(dt, velocity, want_yaw);
+                let (position, attitude) =
+                    mount.sensor_pose(&vehicle.position, &vehicle.attitude());
+                let pose = SensorPose {
+                    version: VERSION,
+                    reserved: 0,
+                    seq: tally.poses,
+                    stamp_ns: now,
+                    position: position.into(),
+                    orientation_wxyz: quaternion_to_wxyz(&attitude),
+                };
+                match poses.send(pose) {
+                    Ok(_) => tally.poses += 1,
+                    Err(e) => failure = Some(e),
+                }
+                status.record(&tally.counters(&gate));
+            }
+            Wake::Tick(_) | Wake::Silent(_) | Wake::ChildExited(_) => {
+                status.heartbeat(emtrack_msgs::process_state::READY, &tally.counters(&gate));
+            }
+        }
+        Flow::stop_if(failure.is_some())
+    })?;
+    status.stopped(&tally.counters(&gate))?;
+    failure.map_or(Ok(()), |e| Err(e.into()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_heading_faces_the_estimate_and_none_without_a_track() {
+        let mut e = Estimate {
+            version: VERSION,
+            status: 0,
+            seq: 0,
+            stamp_ns: 0,
+            measurement_seq: 0,
+            position: [0.0, 10.0, 0.0],
+            velocity: [0.0; 3],
+            sqrt_power: 1.0,
+            covariance: [0.0; 49],
+            nis: 0.0,
+            observability: 0.0,
+            nis_dof: 3,
+            update: 1,
+            flags: ef::HAS_STATE,
+            filter: 4,
+            publish_ns: 0,
+            frame_publish_ns: 0,
+        };
+        let h = heading_to(&e, &Vec3::new(0.0, 0.0, 3.0)).expect("a heading");
+        assert!((h - 90f64.to_radians()).abs() < 1e-12, "north");
+        assert_eq!(heading_to(&e, &Vec3::new(0.0, 10.0, 3.0)), None, "overhead");
+        e.flags = 0;
+        assert_eq!(heading_to(&e, &Vec3::zeros()), None, "no track");
+    }
+}

@@ -1,0 +1,74 @@
+//! The closed loop in simulation (`config/pursuit.toml`): the planner's commands flown by the
+//! simulated vehicle, the camera rendering from the vehicle's pose, until the vehicle holds its
+//! standoff from an emitter driving a figure-eight on the ground.
+
+use std::time::Duration;
+
+use emtrack_tests::{Pipeline, isolated_config, one_at_a_time};
+use serde_json::Value;
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("`{key}` is not a number: {v}"))
+}
+
+/// The closest approach recomputed from the summary's own 10 Hz paths.
+fn closest_from_paths(pursuit: &Value) -> f64 {
+    let path = |key: &str| -> Vec<[f64; 4]> {
+        serde_json::from_value(pursuit[key].clone()).expect("a path of [stamp, e, n, u]")
+    };
+    let (emitter, sensor) = (path("emitter_path"), path("sensor_path"));
+    assert_eq!(emitter.len(), sensor.len());
+    assert!(emitter.len() > 100, "10 Hz over the run: {}", emitter.len());
+    emitter
+        .iter()
+        .zip(&sensor)
+        .map(|(e, s)| {
+            assert_eq!(e[0], s[0], "the paths share their stamps");
+            ((e[1] - s[1]).powi(2) + (e[2] - s[2]).powi(2) + (e[3] - s[3]).powi(2)).sqrt()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn the_simulated_vehicle_flies_the_planners_commands_to_the_standoff() {
+    let _one = one_at_a_time();
+    let (config, isolation) = isolated_config("pursuit.toml");
+    let mut run = Pipeline::start(&config, &isolation, 40.0);
+    run.ready();
+    let (status, summary) = run.finish(Duration::from_secs(90));
+    assert!(status.success(), "{status}: {summary:#}");
+    let pursuit = &summary["pursuit"];
+    let standoff = f(pursuit, "standoff_m");
+    let closest = f(pursuit, "closest_approach_m");
+    // The paths the summary gives let anyone check the figure: sampled at 10 Hz they can only
+    // come out farther than the closest of every frame, and not by more than a tenth of a
+    // second of closing speed.
+    let from_paths = closest_from_paths(pursuit);
+    assert!(
+        from_paths >= closest - 1e-9 && from_paths <= closest + 0.5,
+        "{from_paths} vs {closest}"
+    );
+    // It started ≥ 15 m away and ended up holding the standoff.
+    let first: Vec<f64> =
+        serde_json::from_value(pursuit["sensor_path"][0].clone()).expect("a path row");
+    let emitter0: Vec<f64> =
+        serde_json::from_value(pursuit["emitter_path"][0].clone()).expect("a path row");
+    let start = ((first[1] - emitter0[1]).powi(2)
+        + (first[2] - emitter0[2]).powi(2)
+        + (first[3] - emitter0[3]).powi(2))
+    .sqrt();
+    assert!(start >= 15.0, "started {start} m away");
+    assert_eq!(pursuit["reached_standoff"], true, "{pursuit:#}");
+    assert!(closest <= standoff + 0.5, "{closest} m");
+    // The vehicle flew commands (its own counts), refused none, and the run accounted for
+    // every frame.
+    let vehicle = &summary["counters"]["vehicle"];
+    assert!(f(vehicle, "commands_accepted") > 100.0, "{vehicle}");
+    assert_eq!(f(vehicle, "refused_nonfinite"), 0.0);
+    assert!(f(vehicle, "ticks_flying") > 0.0);
+    assert!(f(pursuit, "commands_valid_fraction") > 0.5, "{pursuit:#}");
+    assert_eq!(summary["accounting"]["reconciled"], true);
+    assert_eq!(summary["counters"]["camera"]["frames_without_pose"], 0);
+}
