@@ -4,7 +4,8 @@
 
 use std::time::Duration;
 
-use emtrack_tests::{Pipeline, isolated_config, one_at_a_time};
+use emtrack_tests::{Pipeline, isolated_config, one_at_a_time, process, signal};
+use nix::sys::signal::Signal;
 use serde_json::Value;
 
 fn f(v: &Value, key: &str) -> f64 {
@@ -71,4 +72,43 @@ fn the_simulated_vehicle_flies_the_planners_commands_to_the_standoff() {
     assert!(f(pursuit, "commands_valid_fraction") > 0.5, "{pursuit:#}");
     assert_eq!(summary["accounting"]["reconciled"], true);
     assert_eq!(summary["counters"]["camera"]["frames_without_pose"], 0);
+}
+
+/// A planner that stops answering (SIGSTOP for 3 s, well inside the watchdog's 5 s) leaves the
+/// vehicle flying its last command for at most `command_timeout_s`, then holding at zero
+/// velocity for `hold_timeout_s`, then released (no setpoints), and flying again once commands
+/// come back: every step counted by the vehicle itself.
+#[test]
+fn a_planner_that_stops_answering_makes_the_vehicle_hold_then_release() {
+    let _one = one_at_a_time();
+    let (mut config, isolation) = isolated_config("pursuit.toml");
+    let gate = process(&mut config, "vehicle")["config"]["gate"]
+        .as_table()
+        .expect("[process.config.gate]")
+        .clone();
+    let hold = gate["hold_timeout_s"].as_float().expect("hold_timeout_s");
+    let pose_rate = 200.0;
+    let mut run = Pipeline::start(&config, &isolation, 14.0);
+    run.ready();
+    run.seconds(3);
+    let planner = run.pid("planner").expect("the planner runs");
+    signal(planner, Signal::SIGSTOP);
+    run.seconds(3);
+    signal(planner, Signal::SIGCONT);
+    let (status, summary) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{status}: {:#}", summary["unhealthy"]);
+    let v = &summary["counters"]["vehicle"];
+    assert!(f(v, "command_timeouts") >= 1.0, "{v}");
+    assert!(f(v, "releases") >= 1.0, "{v}");
+    // Held for hold_timeout_s (at the pose rate, give or take a tick of the clock), then
+    // released for the rest of the 3 s stop (0.5 s of command timeout, 2 s of hold).
+    let held_s = f(v, "ticks_holding") / pose_rate;
+    assert!(held_s >= hold - 0.1, "held {held_s} s, {v}");
+    assert!(f(v, "ticks_released") / pose_rate >= 0.2, "{v}");
+    // And it flew again after: the planner, continued, is answered within the run.
+    assert!(
+        f(v, "ticks_flying") / pose_rate > 14.0 - 4.0 - hold - 2.0,
+        "{v}"
+    );
+    assert_eq!(summary["accounting"]["reconciled"], true);
 }

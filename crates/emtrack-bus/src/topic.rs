@@ -40,10 +40,12 @@ impl Qos {
         buffer: 512,
         history: 0,
     };
-    /// The sensor pose at up to a few hundred Hz: the estimator drains it every frame.
+    /// The sensor pose at up to a few hundred Hz: the estimator drains it every frame. Read by
+    /// the estimator, the planner, the gateway and (rendering from the vehicle's pose) the
+    /// camera, with room for a restarted one beside its dead predecessor.
     pub const POSE: Qos = Qos {
         max_publishers: 2,
-        max_subscribers: 4,
+        max_subscribers: 6,
         buffer: 64,
         history: 0,
     };

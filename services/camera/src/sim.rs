@@ -549,6 +549,65 @@ mod tests {
         );
     }
 
+    fn vehicle_pose(stamp_ns: u64, y: f64) -> SensorPose {
+        let eye = Vec3::new(0.0, y, 0.0);
+        let aim = look_at(&eye, &Vec3::new(0.0, 10.0, 0.0), &Vec3::z()).expect("an aim");
+        SensorPose {
+            version: VERSION,
+            reserved: 0,
+            seq: 0,
+            stamp_ns,
+            position: eye.into(),
+            orientation_wxyz: quaternion_to_wxyz(&aim),
+        }
+    }
+
+    fn counter(s: &SimSource, name: &str) -> u64 {
+        s.counters()
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map_or(u64::MAX, |(_, v)| *v)
+    }
+
+    #[test]
+    fn with_the_vehicles_pose_a_frame_waits_for_it_and_is_dropped_without_it() {
+        let config = SimConfig {
+            pose: PoseFrom::Vehicle,
+            ..SimConfig::default()
+        };
+        let mut s = source(&config);
+        assert!(s.reads_poses());
+        let mut out = Recorded::default();
+        // Due at 1 s (stamped 2.5 ms before), no pose yet: it waits.
+        s.advance(1_000_000_000, &mut out).expect("ok");
+        assert!(out.frames.is_empty());
+        // Poses bracketing its stamp: rendered from their interpolation.
+        s.offer_pose(&vehicle_pose(995_000_000, 5.0));
+        s.offer_pose(&vehicle_pose(1_000_000_000, 6.0));
+        s.advance(1_000_000_000, &mut out).expect("ok");
+        assert_eq!(out.frames.len(), 1);
+        let (header, truth, max) = out.frames[0];
+        assert_eq!(header.stamp_ns, 997_500_000);
+        let sensor = truth.expect("truth").sensor_position;
+        assert!((sensor[1] - 5.5).abs() < 1e-9, "mid-exposure: {sensor:?}");
+        assert!(max > 60, "the emitter is in view");
+        // The source makes no poses of its own.
+        assert!(out.poses.is_empty());
+        // No pose for the next frames: after 100 ms they are dropped and counted, never sent.
+        for now in [1_100_000_000, 1_200_000_000, 1_300_000_000] {
+            s.advance(now, &mut out).expect("ok");
+        }
+        assert_eq!(out.frames.len(), 1);
+        // Due at 1.02 … 1.20 s, each dropped 100 ms after its stamp.
+        assert_eq!(counter(&s, "frames_without_pose"), 10, "{:?}", s.counters());
+        // A pose going back in time, or with NaN, is refused and counted.
+        s.offer_pose(&vehicle_pose(999_000_000, 6.0));
+        let mut nan = vehicle_pose(1_400_000_000, 6.0);
+        nan.position[0] = f64::NAN;
+        s.offer_pose(&nan);
+        assert_eq!(counter(&s, "vehicle_poses_rejected"), 2);
+    }
+
     #[test]
     fn bad_rates_are_refused() {
         for (frame, pose) in [(50.0, 30.0), (0.0, 200.0), (60.0, 200.0)] {
