@@ -322,12 +322,9 @@ impl SimSource {
         let Some(v) = self.vehicle.as_mut() else {
             return Ok(());
         };
-        let mut next = v.next_frame_ns.unwrap_or(now_ns);
-        if now_ns.saturating_sub(next) > 200_000_000 {
-            let skipped = (now_ns - next) / v.frame_period_ns;
-            v.without_pose += skipped;
-            next += skipped * v.frame_period_ns;
-        }
+        let (mut next, skipped) =
+            skip_stall(v.next_frame_ns.unwrap_or(now_ns), now_ns, v.frame_period_ns);
+        v.without_pose += skipped;
         while next <= now_ns {
             v.waiting.push_back(next.saturating_sub(exposure_half_ns));
             next += v.frame_period_ns;
@@ -362,6 +359,18 @@ impl SimSource {
     }
 }
 
+/// A schedule `next` that fell more than 200 ms behind `now_ns` (the process was stopped, the
+/// machine starved) skips the periods it missed rather than replaying them in a burst: the new
+/// `next`, and how many periods were skipped.
+fn skip_stall(next: u64, now_ns: u64, period_ns: u64) -> (u64, u64) {
+    if now_ns.saturating_sub(next) > 200_000_000 {
+        let skipped = (now_ns - next) / period_ns;
+        (next + skipped * period_ns, skipped)
+    } else {
+        (next, 0)
+    }
+}
+
 /// The angle between the emitter's beam axis and the direction from it to the sensor
 /// (`d` points from the sensor to the emitter).
 fn off_axis(d: &Vec3, axis: &Vec3) -> f64 {
@@ -380,14 +389,9 @@ impl FrameSource for SimSource {
         if self.vehicle.is_some() {
             return self.advance_on_vehicle_poses(now_ns, out);
         }
-        let mut next = self.next_pose_ns.unwrap_or(now_ns);
-        // A stall longer than 200 ms (the process was stopped, the machine starved) is skipped,
-        // not replayed in a burst.
-        if now_ns.saturating_sub(next) > 200_000_000 {
-            let skipped = (now_ns - next) / self.period_ns;
-            self.skipped_poses += skipped;
-            next += skipped * self.period_ns;
-        }
+        let (mut next, skipped) =
+            skip_stall(self.next_pose_ns.unwrap_or(now_ns), now_ns, self.period_ns);
+        self.skipped_poses += skipped;
         while next <= now_ns {
             self.emit_pose(next, out)?;
             if self.poses.is_multiple_of(self.poses_per_frame) {
