@@ -194,8 +194,14 @@ impl Pipeline {
 
 /// The Python packages the tests use as independent peers, pinned: the iceoryx2 bindings of the
 /// same version as ours (`examples/python/detector.py`), Zenoh's own Python client (the
-/// attacker of the public endpoint, the ground-station example) and numpy.
-pub const PYTHON_PACKAGES: &[&str] = &["iceoryx2==0.10.0", "eclipse-zenoh==1.10.2", "numpy==2.4.6"];
+/// attacker of the public endpoint, the ground-station example), numpy, and pymavlink (the fake
+/// autopilot `tests/python/fake_autopilot.py`).
+pub const PYTHON_PACKAGES: &[&str] = &[
+    "iceoryx2==0.10.0",
+    "eclipse-zenoh==1.10.2",
+    "numpy==2.4.6",
+    "pymavlink==2.4.50",
+];
 
 /// The Python interpreter of a virtual environment with [`PYTHON_PACKAGES`], made once under
 /// `target/py-venv` (from PyPI, with the machine's `python3`) and reused while its package list

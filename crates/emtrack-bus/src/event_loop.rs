@@ -27,6 +27,7 @@
 //! ```
 
 use std::os::fd::{AsFd, AsRawFd};
+use std::sync::Arc;
 use std::time::Duration;
 
 use iceoryx2::port::listener::Listener;
@@ -35,6 +36,7 @@ use iceoryx2::waitset::{WaitSetAttachmentId, WaitSetRunResult};
 use iceoryx2_bb_posix::file_descriptor::{FileDescriptor, FileDescriptorBased};
 use iceoryx2_bb_posix::file_descriptor_set::SynchronousMultiplexing;
 use iceoryx2_bb_posix::signal::SignalHandler;
+use nix::sys::eventfd::{EfdFlags, EventFd};
 use nix::sys::signal::{SigSet, Signal};
 use nix::sys::signalfd::{SfdFlags, SignalFd};
 use nix::sys::time::TimeSpec;
@@ -162,6 +164,40 @@ impl ChildExits {
     }
 }
 
+/// A wake-up another thread of this process can ring: an eventfd. For inputs that arrive
+/// through a blocking call no WaitSet can attach (a serial or MAVLink link read by a thread of
+/// its own): the thread queues what it read, rings, and the loop wakes with
+/// [`Wake::Input`] under the doorbell's key and drains the queue. Rings merge: one wake may
+/// follow many rings, so the handler must drain everything queued.
+#[derive(Debug, Clone)]
+pub struct Doorbell {
+    event: Arc<EventFd>,
+}
+
+impl Doorbell {
+    /// A doorbell nobody has rung.
+    pub fn new() -> Result<Self> {
+        let event = EventFd::from_flags(EfdFlags::EFD_NONBLOCK | EfdFlags::EFD_CLOEXEC)
+            .map_err(|e| os("creating an eventfd", e))?;
+        Ok(Self {
+            event: Arc::new(event),
+        })
+    }
+
+    /// Wakes the loop the doorbell is attached to (from any thread).
+    pub fn ring(&self) {
+        // Only fails when the counter would overflow (2⁶⁴ − 2 unacknowledged rings): the loop
+        // is then woken already.
+        let _ = self.event.write(1);
+    }
+
+    /// Consumes the rings that made the descriptor readable.
+    fn acknowledge(&self) {
+        // Non-blocking: EAGAIN when a spurious wake found nothing to read.
+        let _ = self.event.read();
+    }
+}
+
 /// An attachment's result with what was being attached.
 fn attach<T>(what: &str, r: std::result::Result<T, impl std::fmt::Debug>) -> Result<T> {
     r.map_err(|e| Error::iox(what, e))
@@ -181,6 +217,7 @@ struct InputSource<'a, K> {
 /// on all of them in one WaitSet.
 pub struct EventLoop<'a, K> {
     inputs: Vec<InputSource<'a, K>>,
+    doorbells: Vec<(K, &'a Doorbell)>,
     ticks: Vec<(K, Ticker)>,
     children: Option<(K, ChildExits)>,
 }
@@ -189,6 +226,7 @@ impl<K> Default for EventLoop<'_, K> {
     fn default() -> Self {
         Self {
             inputs: Vec::new(),
+            doorbells: Vec::new(),
             ticks: Vec::new(),
             children: None,
         }
@@ -225,6 +263,12 @@ impl<'a, K: Copy> EventLoop<'a, K> {
             listener,
             deadline: Some(deadline),
         });
+        self
+    }
+
+    /// Wakes with [`Wake::Input`] when `doorbell` is rung.
+    pub fn doorbell(&mut self, key: K, doorbell: &'a Doorbell) -> &mut Self {
+        self.doorbells.push((key, doorbell));
         self
     }
 
@@ -274,6 +318,17 @@ impl<'a, K: Copy> EventLoop<'a, K> {
             };
             inputs.push(attach("attaching a listener", guard)?);
         }
+        let mut doorbell_fds = Vec::with_capacity(self.doorbells.len());
+        for (_, bell) in &self.doorbells {
+            doorbell_fds.push(Fd::of(bell.event.as_ref())?);
+        }
+        let mut doorbells = Vec::with_capacity(doorbell_fds.len());
+        for fd in &doorbell_fds {
+            doorbells.push(attach(
+                "attaching a doorbell",
+                waitset.attach_notification(fd),
+            )?);
+        }
         let mut ticks = Vec::with_capacity(self.ticks.len());
         for (_, ticker) in &self.ticks {
             ticks.push(attach(
@@ -301,6 +356,12 @@ impl<'a, K: Copy> EventLoop<'a, K> {
                 }
                 if id.has_missed_deadline(guard) {
                     return progression(on(Wake::Silent(input.key)));
+                }
+            }
+            for ((key, bell), guard) in self.doorbells.iter().zip(&doorbells) {
+                if id.has_event_from(guard) {
+                    bell.acknowledge();
+                    return progression(on(Wake::Input(*key)));
                 }
             }
             for ((key, ticker), guard) in self.ticks.iter().zip(&ticks) {

@@ -283,3 +283,51 @@ fn config_errors_name_the_file_and_the_key() {
         .is_err()
     );
 }
+
+/// A thread that reads a blocking link queues what it read and rings: the loop wakes under the
+/// doorbell's key and finds everything queued, however the rings merged, and does not wake for
+/// a doorbell nobody rang.
+#[test]
+fn a_doorbell_rung_from_another_thread_wakes_the_loop() {
+    use emtrack_bus::event_loop::Doorbell;
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    enum Key {
+        Link,
+        Silent,
+        Timeout,
+    }
+    let bell = Doorbell::new().expect("an eventfd");
+    let unrung = Doorbell::new().expect("an eventfd");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let ringer = {
+        let bell = bell.clone();
+        std::thread::spawn(move || {
+            for i in 0..100u32 {
+                tx.send(i).expect("the loop listens");
+                bell.ring();
+            }
+        })
+    };
+    let mut events = EventLoop::new();
+    events
+        .doorbell(Key::Link, &bell)
+        .doorbell(Key::Silent, &unrung)
+        .tick(Key::Timeout, Duration::from_secs(10))
+        .expect("a timerfd");
+    let mut got = Vec::new();
+    let mut wakes = Vec::new();
+    let exit = events
+        .run(|wake| {
+            wakes.push(wake);
+            got.extend(rx.try_iter());
+            Flow::stop_if(got.len() == 100 || wake != Wake::Input(Key::Link))
+        })
+        .expect("the loop runs");
+    ringer.join().expect("the ringer finishes");
+    assert_eq!(exit, Exit::Stopped);
+    assert_eq!(got, (0..100).collect::<Vec<_>>());
+    assert!(
+        wakes.iter().all(|w| *w == Wake::Input(Key::Link)),
+        "{wakes:?}"
+    );
+}

@@ -97,6 +97,20 @@ pub struct GateCounters {
     pub releases: u64,
 }
 
+impl GateCounters {
+    /// The counters under their status-board names.
+    pub fn named(&self) -> [(&'static str, u64); 6] {
+        [
+            ("commands_accepted", self.accepted),
+            ("commands_invalid", self.invalid),
+            ("refused_nonfinite", self.refused_nonfinite),
+            ("refused_overspeed", self.refused_overspeed),
+            ("command_timeouts", self.timeouts),
+            ("releases", self.releases),
+        ]
+    }
+}
+
 /// Decides the setpoint from the commands and the clock.
 #[derive(Debug, Clone)]
 pub struct CommandGate {

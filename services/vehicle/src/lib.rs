@@ -7,32 +7,37 @@
 //! [`gate::CommandGate`]: refused when not finite or too fast, held when invalid or stale,
 //! released after `hold_timeout_s` of holding (see the gate for why).
 //!
-//! Sources: `sim`, a [`multirotor::Multirotor`] under a velocity loop that flies the gate's
-//! setpoints, starting at `start_enu` facing `start_yaw_deg`. The camera in simulation renders
-//! from the pose published here (`pose = "vehicle"` in its `[sim]` table), so a commanded
-//! manoeuvre changes what the camera sees.
+//! Sources:
+//! - `sim`: a [`multirotor::Multirotor`] under a velocity loop that flies the gate's setpoints,
+//!   starting at `start_enu` facing `start_yaw_deg`. The camera in simulation renders from the
+//!   pose published here (`pose = "vehicle"` in its `[sim]` table), so a commanded manoeuvre
+//!   changes what the camera sees.
+//! - `mavlink`: a PX4 or ArduPilot autopilot ([`autopilot`]): its pose in, stamped on this
+//!   computer's clock through `TIMESYNC`; the gate's setpoints out as
+//!   `SET_POSITION_TARGET_LOCAL_NED`. emtrack never arms, takes off, lands or changes the
+//!   flight mode.
 
 #![forbid(unsafe_code)]
 
+pub mod autopilot;
 pub mod gate;
 pub mod multirotor;
+mod sim;
 
 use std::path::Path;
-use std::time::Duration;
 
 use anyhow::Result;
-use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
-    monotonic_ns,
 };
 use emtrack_core::frames::CameraMount;
 use emtrack_core::geometry::{Vec3, quaternion_to_wxyz};
 use emtrack_msgs::{Estimate, SensorPose, VERSION, VelocityCommand, estimate_flags as ef};
+use nalgebra::UnitQuaternion;
 use serde::Deserialize;
 
-use gate::{CommandGate, GateConfig, Setpoint};
-use multirotor::{Multirotor, MultirotorConfig};
+use gate::GateConfig;
+use multirotor::MultirotorConfig;
 
 /// Where the vehicle's pose comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -40,6 +45,8 @@ use multirotor::{Multirotor, MultirotorConfig};
 pub enum SourceKind {
     /// A simulated multirotor flying the planner's commands.
     Sim,
+    /// An autopilot over MAVLink (the `[mavlink]` table).
+    Mavlink,
 }
 
 /// How the vehicle turns.
@@ -104,15 +111,19 @@ pub struct VehicleConfig {
     /// The camera's mounting.
     #[serde(default)]
     pub camera_to_body: MountConfig,
-    /// Poses per second.
+    /// Poses per second: the simulation's clock (`sim`), or the rate asked of the autopilot
+    /// for its pose messages (`mavlink`).
     #[serde(default = "default_pose_rate")]
     pub pose_rate_hz: f64,
     /// Command limits and timeouts.
     #[serde(default)]
     pub gate: GateConfig,
-    /// The simulated airframe.
+    /// The simulated airframe (`source = "sim"`).
     #[serde(default)]
     pub multirotor: MultirotorConfig,
+    /// The autopilot link (`source = "mavlink"`).
+    #[serde(default)]
+    pub mavlink: Option<autopilot::MavlinkConfig>,
 }
 
 fn default_pose_rate() -> f64 {
@@ -124,6 +135,16 @@ pub fn check(config: &VehicleConfig) -> Result<()> {
     config.gate.validated()?;
     config.multirotor.validated()?;
     config.camera_to_body.mount()?;
+    match (config.source, &config.mavlink) {
+        (SourceKind::Mavlink, Some(link)) => link.validated()?,
+        (SourceKind::Mavlink, None) => {
+            anyhow::bail!("`source = \"mavlink\"` needs a `[mavlink]` table with `connect`")
+        }
+        (SourceKind::Sim, Some(_)) => anyhow::bail!(
+            "a `[mavlink]` table is only read with `source = \"mavlink\"`: remove it or change the source"
+        ),
+        (SourceKind::Sim, None) => {}
+    }
     anyhow::ensure!(
         config.start_enu.iter().all(|v| v.is_finite()) && config.start_yaw_deg.is_finite(),
         "`start_enu` and `start_yaw_deg` must be finite"
@@ -145,44 +166,54 @@ fn heading_to(estimate: &Estimate, position: &Vec3) -> Option<f64> {
     (d.xy().norm() > 0.1 && d.iter().all(|v| v.is_finite())).then(|| d.y.atan2(d.x))
 }
 
-/// What the vehicle process did, for its counter board.
-#[derive(Debug, Default)]
-struct Tally {
-    /// Poses published (the next pose's `seq`).
-    poses: u64,
-    /// Commands received.
-    commands: u64,
-    /// Clock ticks spent flying a command, holding, and released.
-    flying: u64,
-    holding: u64,
-    released: u64,
+/// The ports every source uses.
+pub(crate) struct Ports {
+    pub status: StatusReporter,
+    pub commands: Receiver<VelocityCommand>,
+    pub estimates: Sampler<Estimate>,
+    pub poses: Sender<SensorPose>,
 }
 
-impl Tally {
-    fn counters(&self, gate: &CommandGate) -> [(&'static str, u64); 11] {
-        let g = gate.counters();
-        [
-            ("poses", self.poses),
-            ("commands", self.commands),
-            ("commands_accepted", g.accepted),
-            ("commands_invalid", g.invalid),
-            ("refused_nonfinite", g.refused_nonfinite),
-            ("refused_overspeed", g.refused_overspeed),
-            ("command_timeouts", g.timeouts),
-            ("releases", g.releases),
-            ("ticks_flying", self.flying),
-            ("ticks_holding", self.holding),
-            ("ticks_released", self.released),
-        ]
+/// The heading that faces the latest estimate, kept while there is no track.
+#[derive(Debug, Default)]
+pub(crate) struct Heading(Option<f64>);
+
+impl Heading {
+    /// Reads the estimates that arrived and faces the newest one from `position`.
+    pub fn update(&mut self, estimates: &Sampler<Estimate>, position: &Vec3) {
+        if let Err(e) = estimates.drain(|e| {
+            if let Some(h) = heading_to(e, position) {
+                self.0 = Some(h);
+            }
+        }) {
+            tracing::warn!("reading estimates: {e}");
+        }
+    }
+
+    /// The heading, rad counter-clockwise from east, once an estimate was seen.
+    pub fn get(&self) -> Option<f64> {
+        self.0
     }
 }
 
-/// The vehicle process's loop sources.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Key {
-    Commands,
-    Clock,
-    Status,
+/// The sensor pose message of vehicle pose `position`, `attitude` (ENU, `q_ENU←FLU`) through
+/// `mount`.
+pub(crate) fn sensor_pose(
+    mount: &CameraMount,
+    seq: u64,
+    stamp_ns: u64,
+    position: &Vec3,
+    attitude: &UnitQuaternion<f64>,
+) -> SensorPose {
+    let (position, attitude) = mount.sensor_pose(position, attitude);
+    SensorPose {
+        version: VERSION,
+        reserved: 0,
+        seq,
+        stamp_ns,
+        position: position.into(),
+        orientation_wxyz: quaternion_to_wxyz(&attitude),
+    }
 }
 
 /// Runs the vehicle process until SIGINT/SIGTERM.
@@ -192,19 +223,12 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let mount = config.camera_to_body.mount()?;
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;
-    let status = StatusReporter::open(&node, &names, name)?;
-    let commands: Receiver<VelocityCommand> =
-        Receiver::open(&node, &names.cmd_vel(&config.vehicle)?, Qos::LATEST)?;
-    let estimates: Sampler<Estimate> =
-        Sampler::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?;
-    let poses: Sender<SensorPose> = Sender::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
-
-    let start_yaw = config.start_yaw_deg.to_radians();
-    let mut vehicle = Multirotor::new(config.multirotor, Vec3::from(config.start_enu), start_yaw);
-    let mut gate = CommandGate::new(config.gate, monotonic_ns());
-    let mut tally = Tally::default();
-    let mut heading = None;
-    let mut last_step = monotonic_ns();
+    let ports = Ports {
+        status: StatusReporter::open(&node, &names, name)?,
+        commands: Receiver::open(&node, &names.cmd_vel(&config.vehicle)?, Qos::LATEST)?,
+        estimates: Sampler::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?,
+        poses: Sender::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?,
+    };
     tracing::info!(
         sensor = %config.sensor,
         vehicle = %config.vehicle,
@@ -212,84 +236,11 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         start = ?config.start_enu,
         "vehicle up"
     );
-    status.ready(&tally.counters(&gate))?;
-    let mut failure = None;
-    let mut events = EventLoop::new();
-    events
-        .input(Key::Commands, commands.listener())
-        .tick(
-            Key::Clock,
-            Duration::from_secs_f64(1.0 / config.pose_rate_hz),
-        )?
-        .tick(Key::Status, Duration::from_secs(1))?;
-    events.run(|wake| {
-        let now = monotonic_ns();
-        match wake {
-            Wake::Input(_) => {
-                if let Err(e) = commands.drain(|c| {
-                    tally.commands += 1;
-                    gate.offer(c, now);
-                }) {
-                    failure = Some(e);
-                }
-            }
-            Wake::Tick(Key::Clock) => {
-                if config.yaw == YawMode::TowardEstimate
-                    && let Err(e) = estimates.drain(|e| {
-                        if let Some(h) = heading_to(e, &vehicle.position) {
-                            heading = Some(h);
-                        }
-                    })
-                {
-                    tracing::warn!("reading estimates: {e}");
-                }
-                let setpoint = gate.setpoint(now);
-                let velocity = match setpoint {
-                    Setpoint::Velocity(v) => {
-                        tally.flying += 1;
-                        Some(v)
-                    }
-                    // The simulated autopilot's failsafe is a hover, as holding is.
-                    Setpoint::Hold => {
-                        tally.holding += 1;
-                        None
-                    }
-                    Setpoint::Release => {
-                        tally.released += 1;
-                        None
-                    }
-                };
-                let dt = now.saturating_sub(last_step) as f64 * 1e-9;
-                last_step = now;
-                let want_yaw = match config.yaw {
-                    YawMode::Fixed => Some(start_yaw),
-                    YawMode::TowardEstimate => heading,
-                };
-                vehicle.step(dt, velocity, want_yaw);
-                let (position, attitude) =
-                    mount.sensor_pose(&vehicle.position, &vehicle.attitude());
-                let pose = SensorPose {
-                    version: VERSION,
-                    reserved: 0,
-                    seq: tally.poses,
-                    stamp_ns: now,
-                    position: position.into(),
-                    orientation_wxyz: quaternion_to_wxyz(&attitude),
-                };
-                match poses.send(pose) {
-                    Ok(_) => tally.poses += 1,
-                    Err(e) => failure = Some(e),
-                }
-                status.record(&tally.counters(&gate));
-            }
-            Wake::Tick(_) | Wake::Silent(_) | Wake::ChildExited(_) => {
-                status.heartbeat(emtrack_msgs::process_state::READY, &tally.counters(&gate));
-            }
-        }
-        Flow::stop_if(failure.is_some())
-    })?;
-    status.stopped(&tally.counters(&gate))?;
-    failure.map_or(Ok(()), |e| Err(e.into()))
+    match (config.source, &config.mavlink) {
+        (SourceKind::Sim, _) => sim::fly(&config, &ports, &mount),
+        (SourceKind::Mavlink, Some(link)) => autopilot::fly(&config, link, &ports, &mount),
+        (SourceKind::Mavlink, None) => unreachable!("checked: source = \"mavlink\" has a table"),
+    }
 }
 
 #[cfg(test)]
