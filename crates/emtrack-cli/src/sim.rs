@@ -87,8 +87,12 @@ struct JsonReport<'a> {
     truth: &'a str,
     gate_probability: Option<f64>,
     times_s: &'a [f64],
+    /// Mean of the runs' own bounds (what efficiency is computed against).
     pcrlb_position_m: &'a [f64],
     pcrlb_bearing_only_position_m: &'a [f64],
+    /// One recursion on the information averaged over the runs (looser).
+    pcrlb_averaged_position_m: &'a [f64],
+    pcrlb_averaged_bearing_only_position_m: &'a [f64],
     filters: BTreeMap<&'a str, JsonFilter<'a>>,
 }
 
@@ -182,11 +186,7 @@ fn print_table(
     summaries: &[FilterSummary],
     gate: Option<f64>,
 ) {
-    let bound = |t: f64| {
-        report
-            .frame_at(t)
-            .map_or(f64::NAN, |k| report.pcrlb_position_m[k])
-    };
+    let at = |series: &[f64], t: f64| report.frame_at(t).map_or(f64::NAN, |k| series[k]);
     println!(
         "scenario {}, truth {}, {} runs, seed {}, {} frames at {:.0} Hz{}",
         report.scenario,
@@ -227,14 +227,24 @@ fn print_table(
             s.max_bias_first_half_m,
         );
     }
-    println!(
-        "{:<22} {:>9.4} {:>9.4} {:>9.4} {:>9.4}",
-        "sqrt(PCRLB)",
-        bound(1.0),
-        bound(2.0),
-        bound(5.0),
-        report.pcrlb_position_m.last().copied().unwrap_or(f64::NAN)
-    );
+    for (name, series) in [
+        ("sqrt(PCRLB)", &report.pcrlb_position_m),
+        ("  bearing-only", &report.pcrlb_bearing_only_position_m),
+        ("  averaged info", &report.pcrlb_averaged_position_m),
+        (
+            "  averaged, b.-only",
+            &report.pcrlb_averaged_bearing_only_position_m,
+        ),
+    ] {
+        println!(
+            "{:<22} {:>9.4} {:>9.4} {:>9.4} {:>9.4}",
+            name,
+            at(series, 1.0),
+            at(series, 2.0),
+            at(series, 5.0),
+            series.last().copied().unwrap_or(f64::NAN)
+        );
+    }
     let mut bands: Vec<(usize, (f64, f64))> = summaries
         .iter()
         .zip(&report.filters)
@@ -248,7 +258,9 @@ fn print_table(
         );
     }
     println!(
-        "efficiency = mean over the last half of RMSE / sqrt(PCRLB) (bearing-only: its own bound); \
+        "sqrt(PCRLB) = mean of each run's own bound; averaged info = one recursion on the information \
+         averaged over the runs (looser); \
+         efficiency = mean over the last half of RMSE / sqrt(PCRLB) (bearing-only: its own bound); \
          NEES 1st / bias 1st = mean NEES and largest |mean error| (m) over the first half"
     );
 }
@@ -275,6 +287,8 @@ fn write_json(
         times_s: &report.times_s,
         pcrlb_position_m: &report.pcrlb_position_m,
         pcrlb_bearing_only_position_m: &report.pcrlb_bearing_only_position_m,
+        pcrlb_averaged_position_m: &report.pcrlb_averaged_position_m,
+        pcrlb_averaged_bearing_only_position_m: &report.pcrlb_averaged_bearing_only_position_m,
         filters,
     };
     let text = serde_json::to_string_pretty(&doc)?;

@@ -102,10 +102,19 @@ pub struct MonteCarloReport {
     pub seed: u64,
     /// Frame times, s.
     pub times_s: Vec<f64>,
-    /// sqrt of the bearing-strength PCRLB on position at each frame, m.
+    /// sqrt of the bearing-strength PCRLB on position at each frame, m: the mean over the runs
+    /// of each run's own Tichavský recursion (the bound given that run's truth). What
+    /// efficiencies are computed against.
     pub pcrlb_position_m: Vec<f64>,
-    /// sqrt of the bearing-only PCRLB on position at each frame, m.
+    /// The same for the bearing-only model.
     pub pcrlb_bearing_only_position_m: Vec<f64>,
+    /// sqrt of the bearing-strength PCRLB with the measurement information averaged over the
+    /// runs' truths (one recursion): looser, because averaging information from different
+    /// geometries makes directions observable together that no single run observes.
+    pub pcrlb_averaged_position_m: Vec<f64>,
+    /// The same for the bearing-only model: 0.028 m against the per-run 0.111 m at the end of
+    /// `radial` (consistent truth, seed 7), four times looser.
+    pub pcrlb_averaged_bearing_only_position_m: Vec<f64>,
     /// One series per estimator, in the order asked for.
     pub filters: Vec<FilterSeries>,
 }
@@ -123,7 +132,7 @@ pub struct FilterSummary {
     pub nees_mean_first_half: f64,
     /// Two-sided 95 % band of a single frame's mean NEES over `runs` runs.
     pub nees_band_95: (f64, f64),
-    /// Mean over the last half of RMSE / sqrt(PCRLB) (its own model's bound).
+    /// Mean over the last half of RMSE / sqrt(PCRLB) (its own model's per-run bound).
     pub efficiency_last_half: f64,
     /// Largest bias (norm of the mean error) over the first half, m.
     pub max_bias_first_half_m: f64,
@@ -295,22 +304,35 @@ fn reduce(cfg: &MonteCarloConfig, runs: &[RunResult]) -> Result<MonteCarloReport
     let times_s: Vec<f64> = (1..=steps).map(|k| sc.time(k)).collect();
 
     // PCRLB with the measurement information averaged over the runs' truths (the expectation in
-    // the Tichavský recursion).
+    // the Tichavský recursion), and each run's own recursion, averaged after.
     let mut bs = Pcrlb::<7>::new(&cfg.p0, cfg.noise)?;
     let mut bo = Pcrlb::<6>::new(&leading_block::<6>(&cfg.p0), cfg.noise)?;
+    let mut per_run_bs = vec![Pcrlb::<7>::new(&cfg.p0, cfg.noise)?; runs.len()];
+    let mut per_run_bo =
+        vec![Pcrlb::<6>::new(&leading_block::<6>(&cfg.p0), cfg.noise)?; runs.len()];
     let (mut pcrlb_bs, mut pcrlb_bo) = (Vec::with_capacity(steps), Vec::with_capacity(steps));
+    let (mut averaged_bs, mut averaged_bo) = (Vec::with_capacity(steps), Vec::with_capacity(steps));
     for k in 1..=steps {
         let sensor = sc.sensor(sc.time(k)).0;
         let mut j_bs = Covariance::zeros();
         let mut j_bo = Covariance::zeros();
-        for r in runs {
-            j_bs += measurement_information(&r.truth[k], &sensor, &cfg.noise, true);
-            j_bo += measurement_information(&r.truth[k], &sensor, &cfg.noise, false);
+        let (mut mse_bs, mut mse_bo) = (0.0, 0.0);
+        for ((r, b_bs), b_bo) in runs.iter().zip(&mut per_run_bs).zip(&mut per_run_bo) {
+            let i_bs = measurement_information(&r.truth[k], &sensor, &cfg.noise, true);
+            let i_bo = measurement_information(&r.truth[k], &sensor, &cfg.noise, false);
+            b_bs.step(sc.dt_s, &i_bs)?;
+            b_bo.step(sc.dt_s, &leading_block::<6>(&i_bo))?;
+            mse_bs += b_bs.position_mse();
+            mse_bo += b_bo.position_mse();
+            j_bs += i_bs;
+            j_bo += i_bo;
         }
         bs.step(sc.dt_s, &(j_bs / n))?;
         bo.step(sc.dt_s, &leading_block::<6>(&(j_bo / n)))?;
-        pcrlb_bs.push(bs.position_mse().sqrt());
-        pcrlb_bo.push(bo.position_mse().sqrt());
+        averaged_bs.push(bs.position_mse().sqrt());
+        averaged_bo.push(bo.position_mse().sqrt());
+        pcrlb_bs.push((mse_bs / n).sqrt());
+        pcrlb_bo.push((mse_bo / n).sqrt());
     }
 
     let filters = cfg
@@ -373,6 +395,8 @@ fn reduce(cfg: &MonteCarloConfig, runs: &[RunResult]) -> Result<MonteCarloReport
         times_s,
         pcrlb_position_m: pcrlb_bs,
         pcrlb_bearing_only_position_m: pcrlb_bo,
+        pcrlb_averaged_position_m: averaged_bs,
+        pcrlb_averaged_bearing_only_position_m: averaged_bo,
         filters,
     })
 }

@@ -210,3 +210,45 @@ fn impossible_studies_are_refused() {
     config.gate_probability = Some(2.0);
     assert!(run(&config, &|| {}).is_err(), "bad gate");
 }
+
+/// Efficiency is computed against the mean of the runs' own bounds; the bound of one recursion
+/// on the information averaged over the runs is never above it (the inverse of an average
+/// information is at most the average of the inverses) and, for bearing-only along the line
+/// of sight, far below: the runs' different truths make observable together what no single
+/// run observes.
+#[test]
+fn the_per_run_bound_is_never_below_the_averaged_one_and_much_above_it_for_bearing_only() {
+    let config = MonteCarloConfig::paper(
+        Scenario::new(ScenarioKind::Radial),
+        TruthMode::Consistent,
+        7,
+        vec![FilterKind::BearingOnlyEkf],
+    );
+    let r = run(&config, &|| {}).expect("valid study");
+    for (per_run, averaged) in [
+        (&r.pcrlb_position_m, &r.pcrlb_averaged_position_m),
+        (
+            &r.pcrlb_bearing_only_position_m,
+            &r.pcrlb_averaged_bearing_only_position_m,
+        ),
+    ] {
+        for (k, (p, a)) in per_run.iter().zip(averaged).enumerate() {
+            assert!(
+                p >= &(a * (1.0 - 1e-9)),
+                "frame {k}: per-run {p} < averaged {a}"
+            );
+        }
+    }
+    let (p, a) = (
+        r.pcrlb_bearing_only_position_m
+            .last()
+            .copied()
+            .expect("frames"),
+        r.pcrlb_averaged_bearing_only_position_m
+            .last()
+            .copied()
+            .expect("frames"),
+    );
+    eprintln!("radial end, bearing-only bound: per-run {p} m, averaged {a} m");
+    assert!(p > 3.0 * a, "per-run {p} m vs averaged {a} m");
+}
