@@ -166,3 +166,48 @@ fn plot_and_csv_are_written() {
         assert_eq!(lines.count(), 500);
     }
 }
+
+/// The closed loop of `config/pursuit.toml` as a Monte Carlo: the same seed gives the same
+/// figures, and against the bearing-only EKF the default is the filter that knows where the
+/// emitter is when the vehicle gets there: its captures are made while tracking and its final
+/// estimate is better, where the bearing-only EKF mostly flies in along the acquisition bearing.
+#[test]
+fn the_closed_loop_study_is_seeded_and_the_default_captures_while_tracking() {
+    let dir = TempDir::new("sim-closed");
+    let config = emtrack_tests::config_dir().join("pursuit.toml");
+    let args = [
+        "--scenario",
+        "pursuit-closed",
+        "--config",
+        config.to_str().expect("a UTF-8 path"),
+        "--runs",
+        "30",
+        "--seed",
+        "7",
+        "--filters",
+        "bearing-only-ekf,default",
+    ];
+    let (table, first) = sim(&args, &dir);
+    let (_, second) = sim(&args, &dir);
+    assert_eq!(first, second, "seeded");
+    assert!(table.contains("capture"), "{table}");
+    let default = &first["filters"]["default"];
+    let baseline = &first["filters"]["bearing-only-ekf"];
+    for f in [default, baseline] {
+        let rate = num(f, "capture_rate");
+        assert!((0.0..=1.0).contains(&rate), "{f}");
+        if rate > 0.0 {
+            assert!(num(f, "time_to_capture_s") > 0.0, "{f}");
+        }
+    }
+    assert!(num(default, "capture_rate") >= 0.5, "{default}");
+    assert!(num(default, "tracking_at_capture_rate") >= 0.9, "{default}");
+    assert!(
+        num(baseline, "tracking_at_capture_rate") < num(default, "tracking_at_capture_rate"),
+        "{baseline} vs {default}"
+    );
+    assert!(
+        num(default, "final_error_median_m") < num(baseline, "final_error_median_m"),
+        "{default} vs {baseline}"
+    );
+}

@@ -9,6 +9,7 @@
 #![forbid(unsafe_code)]
 
 mod bench;
+mod closed_loop;
 mod measure;
 mod plot;
 mod remote;

@@ -17,9 +17,13 @@ use serde::Serialize;
 /// Arguments of `emtrack sim`.
 #[derive(Debug, Args)]
 pub struct SimArgs {
-    /// Scenario: circle, radial, approach or pursuit-3d.
+    /// Scenario: circle, radial, approach or pursuit-3d; or pursuit-closed, the closed loop of
+    /// `--config` (planner, vehicle and estimator models in one process).
     #[arg(long, default_value = "radial")]
     scenario: String,
+    /// pursuit-closed: the run config its models come from.
+    #[arg(long, default_value = "config/pursuit.toml")]
+    config: PathBuf,
     /// Number of Monte Carlo runs.
     #[arg(long, default_value_t = 100)]
     runs: usize,
@@ -118,6 +122,9 @@ struct JsonFilter<'a> {
 
 /// Runs `emtrack sim`.
 pub fn run(args: &SimArgs) -> Result<()> {
+    if args.scenario == "pursuit-closed" {
+        return run_closed_loop(args);
+    }
     let scenario = Scenario::new(ScenarioKind::parse(&args.scenario)?);
     let truth = TruthMode::parse(&args.truth)?;
     if args.runs == 0 {
@@ -157,6 +164,30 @@ pub fn run(args: &SimArgs) -> Result<()> {
         let labels: Vec<&str> = requested.iter().map(|r| r.label.as_str()).collect();
         crate::plot::write(path, &report, &labels)
             .with_context(|| format!("writing plot {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// `--scenario pursuit-closed`.
+fn run_closed_loop(args: &SimArgs) -> Result<()> {
+    let setup = crate::closed_loop::Setup::load(&args.config)?;
+    let requested = requested_filters(&args.filters)?;
+    let filters: Vec<(String, FilterKind)> = requested
+        .iter()
+        .map(|r| (r.label.clone(), r.kind))
+        .collect();
+    let started = std::time::Instant::now();
+    let report = crate::closed_loop::study(&setup, &args.config, &filters, args.runs, args.seed)?;
+    tracing::info!(
+        runs = args.runs,
+        elapsed_s = started.elapsed().as_secs_f64(),
+        "closed-loop Monte Carlo done"
+    );
+    crate::closed_loop::print(&report);
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        tracing::info!(path = %path.display(), "wrote JSON");
     }
     Ok(())
 }

@@ -158,7 +158,7 @@ pub fn check(config: &VehicleConfig) -> Result<()> {
 }
 
 /// The heading that faces `estimate` from `position`, if the estimate holds a state.
-fn heading_to(estimate: &Estimate, position: &Vec3) -> Option<f64> {
+pub fn heading_to(estimate: &Estimate, position: &Vec3) -> Option<f64> {
     if !estimate.has(ef::HAS_STATE) {
         return None;
     }

@@ -1,0 +1,403 @@
+//! `emtrack sim --scenario pursuit-closed`: the closed loop of `config/pursuit.toml` as a seeded
+//! Monte Carlo, in one process, per estimator.
+//!
+//! Every model is the one the processes run, configured from the same run config: the
+//! estimator's [`Fusion`] (tracker, pose lookup, the `Estimate` it publishes), the planner's
+//! [`Guidance`], the vehicle's [`CommandGate`] and [`Multirotor`], the camera's mounting and
+//! intrinsics. What replaces the camera and detector is the measurement model of the other
+//! Monte Carlo studies, at the frame rate: the bearing to the emitter with tangential noise
+//! `bearing_sigma`, `sqrt(ñ) = c / r + N(0, sqrt_strength_sigma²)` with `c` the flux the camera
+//! table's image model gives, no detection when the emitter is outside the image, and the
+//! strength flagged invalid when the flare would saturate 8 bits. The planner's command of one
+//! frame is flown from the next: one frame of latency, as in the pipeline.
+//!
+//! Each run draws the geometry: the emitter's figure-eight starts at a uniform phase of its lap,
+//! the vehicle at the config's start distance from it, at a uniform azimuth, at the config's
+//! altitude, facing it (±5°). A run *captures* when the 3-D distance comes within the standoff +
+//! 0.5 m before the run's duration ends; whether the track was `tracking` at that moment says
+//! whether the filter knew where the emitter was or the acquisition mode flew into it along
+//! the bearing.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use emtrack_core::camera::CameraModel;
+use emtrack_core::filter::FilterKind;
+use emtrack_core::frames::CameraMount;
+use emtrack_core::geometry::{Vec3, quaternion_to_wxyz};
+use emtrack_estimator::{EstimatorConfig, Fusion};
+use emtrack_msgs::{Measurement, SensorPose, VERSION, measurement_flags as mf, track_status};
+use emtrack_planner::Guidance;
+use emtrack_sim::render::ImageModel;
+use emtrack_sim::{EmitterPath, Scenario, ScenarioKind};
+use emtrack_supervisor::RunConfig;
+use emtrack_vehicle::gate::{CommandGate, Setpoint};
+use emtrack_vehicle::multirotor::Multirotor;
+use emtrack_vehicle::{VehicleConfig, YawMode, heading_to};
+use rand::{Rng, RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::Serialize;
+
+/// The gray level at which an 8-bit flare saturates.
+const SATURATION_GRAY: f64 = 255.0;
+
+/// Everything one closed-loop run needs, from the run config.
+pub struct Setup {
+    estimator: EstimatorConfig,
+    guidance: Guidance,
+    vehicle: VehicleConfig,
+    mount: CameraMount,
+    camera: CameraModel,
+    image: ImageModel,
+    emitter: EmitterPath,
+    frame_rate_hz: f64,
+    duration_s: f64,
+}
+
+/// The `[process.config]` table of the process running `executable`.
+fn table<T: serde::de::DeserializeOwned>(run: &RunConfig, executable: &str) -> Result<T> {
+    let spec = run
+        .processes
+        .iter()
+        .find(|p| p.executable == executable)
+        .with_context(|| format!("{}: no `{executable}` process", run.path.display()))?;
+    toml::Value::Table(spec.config.clone())
+        .try_into()
+        .with_context(|| format!("{}: process `{}`", run.path.display(), spec.name))
+}
+
+impl Setup {
+    /// Reads the closed loop of `path` (a pursuit run config: estimator, planner, a `sim`
+    /// vehicle and a camera rendering from its pose).
+    pub fn load(path: &Path) -> Result<Self> {
+        let run = RunConfig::load(path)?;
+        let estimator: EstimatorConfig = table(&run, "emtrack-estimator")?;
+        let planner: emtrack_planner::PlannerConfig = table(&run, "emtrack-planner")?;
+        let vehicle: VehicleConfig = table(&run, "emtrack-vehicle")?;
+        emtrack_vehicle::check(&vehicle)?;
+        let camera: emtrack_camera::CameraConfig = table(&run, "emtrack-camera")?;
+        let EmitterPath::FigureEight { .. } = camera.sim.emitter else {
+            bail!(
+                "{}: the closed loop needs a moving emitter (`emitter = {{ path = \"figure-eight\", ... }}`)",
+                path.display()
+            );
+        };
+        let info = run.dir.join(&camera.camera_info);
+        Ok(Self {
+            guidance: planner.guidance.validated()?,
+            mount: vehicle.camera_to_body.mount()?,
+            camera: emtrack_bus::load_camera_info(&info)?,
+            image: camera.sim.image,
+            emitter: camera.sim.emitter.validated()?,
+            frame_rate_hz: camera.sim.frame_rate_hz,
+            duration_s: run.run.duration_s.unwrap_or(40.0),
+            estimator,
+            vehicle,
+        })
+    }
+}
+
+/// One run of one estimator.
+#[derive(Debug, Clone, Copy, Default)]
+struct RunOutcome {
+    /// When the distance first came within standoff + 0.5 m, s.
+    captured_s: Option<f64>,
+    /// Whether the track was `tracking` then.
+    tracking_at_capture: bool,
+    closest_m: f64,
+    final_distance_m: f64,
+    final_error_m: f64,
+    losses: u64,
+}
+
+/// Per-estimator results.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClosedLoopFilter {
+    /// Estimator name.
+    pub estimator: &'static str,
+    /// Runs that reached standoff + 0.5 m within the duration.
+    pub capture_rate: f64,
+    /// Of those, the ones whose track was `tracking` at capture (the others flew in on the
+    /// acquisition mode's bearing).
+    pub tracking_at_capture_rate: f64,
+    /// Median time to capture over the captured runs, s (null if none).
+    pub time_to_capture_s: Option<f64>,
+    /// 90th percentile of it, s.
+    pub time_to_capture_p90_s: Option<f64>,
+    /// Median closest approach, m.
+    pub closest_approach_median_m: f64,
+    /// Median distance at the end, m.
+    pub final_distance_median_m: f64,
+    /// Median position error of the estimate at the end, m.
+    pub final_error_median_m: f64,
+    /// Mean track losses per run.
+    pub track_losses_mean: f64,
+}
+
+/// The whole study.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClosedLoopReport {
+    /// `pursuit-closed`.
+    pub scenario: &'static str,
+    /// The run config the models came from.
+    pub config: PathBuf,
+    /// Runs per estimator.
+    pub runs: usize,
+    /// Seed of run 0's stream.
+    pub seed: u64,
+    /// Time limit of a run, s.
+    pub duration_s: f64,
+    /// The capture distance, m (standoff + 0.5).
+    pub capture_distance_m: f64,
+    /// Per estimator, by the name asked for.
+    pub filters: BTreeMap<String, ClosedLoopFilter>,
+}
+
+fn normal<R: Rng + ?Sized>(rng: &mut R) -> f64 {
+    StandardNormal.sample(rng)
+}
+
+/// Runs `runs` seeded closed loops of each filter in `filters`.
+pub fn study(
+    setup: &Setup,
+    config: &Path,
+    filters: &[(String, FilterKind)],
+    runs: usize,
+    seed: u64,
+) -> Result<ClosedLoopReport> {
+    if runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let mut out = BTreeMap::new();
+    for (label, kind) in filters {
+        let outcomes = (0..runs)
+            .map(|run| run_once(setup, *kind, seed, run))
+            .collect::<Result<Vec<_>>>()?;
+        out.insert(label.clone(), summarize(*kind, &outcomes));
+    }
+    Ok(ClosedLoopReport {
+        scenario: "pursuit-closed",
+        config: config.to_owned(),
+        runs,
+        seed,
+        duration_s: setup.duration_s,
+        capture_distance_m: setup.guidance.standoff_m + 0.5,
+        filters: out,
+    })
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    quantile(v, 0.5)
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+fn summarize(kind: FilterKind, outcomes: &[RunOutcome]) -> ClosedLoopFilter {
+    let n = outcomes.len() as f64;
+    let mut times: Vec<f64> = outcomes.iter().filter_map(|o| o.captured_s).collect();
+    let captured = times.len() as f64;
+    let tracking = outcomes.iter().filter(|o| o.tracking_at_capture).count() as f64;
+    let pick = |f: fn(&RunOutcome) -> f64| {
+        let mut v: Vec<f64> = outcomes.iter().map(f).collect();
+        median(&mut v)
+    };
+    ClosedLoopFilter {
+        estimator: kind.name(),
+        capture_rate: captured / n,
+        tracking_at_capture_rate: if captured > 0.0 {
+            tracking / captured
+        } else {
+            0.0
+        },
+        closest_approach_median_m: pick(|o| o.closest_m),
+        final_distance_median_m: pick(|o| o.final_distance_m),
+        final_error_median_m: pick(|o| o.final_error_m),
+        track_losses_mean: outcomes.iter().map(|o| o.losses as f64).sum::<f64>() / n,
+        time_to_capture_p90_s: (!times.is_empty()).then(|| quantile(&mut times, 0.9)),
+        time_to_capture_s: (!times.is_empty()).then(|| median(&mut times)),
+    }
+}
+
+fn run_once(setup: &Setup, kind: FilterKind, seed: u64, run: usize) -> Result<RunOutcome> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(run as u64);
+    let v = &setup.vehicle;
+    let mut est_config = setup.estimator.clone();
+    est_config.tracker.filter = kind;
+    let noise = est_config.tracker.noise;
+    let mut fusion = Fusion::new(&est_config)?;
+    // The scenario argument of `EmitterPath::at` is only read by `EmitterPath::Scenario`.
+    let unused = Scenario::new(ScenarioKind::Radial);
+    let EmitterPath::FigureEight { lap_s, .. } = setup.emitter else {
+        bail!("the closed loop needs a figure-eight emitter");
+    };
+    let phase = rng.random_range(0.0..lap_s);
+    let emitter_at = |t: f64| setup.emitter.at(&unused, phase + t);
+
+    // The start: the config's distance from the emitter's start, at a random azimuth.
+    let (e0, _) = emitter_at(0.0);
+    let start = Vec3::from(v.start_enu);
+    let horizontal = (start - e0).xy().norm();
+    let azimuth = rng.random_range(0.0..std::f64::consts::TAU);
+    let start = Vec3::new(
+        e0.x + horizontal * azimuth.cos(),
+        e0.y + horizontal * azimuth.sin(),
+        start.z,
+    );
+    let facing = (e0.y - start.y).atan2(e0.x - start.x) + 5f64.to_radians() * normal(&mut rng);
+    let mut vehicle = Multirotor::new(v.multirotor, start, facing);
+    let mut gate = CommandGate::new(v.gate, 0);
+    let mut heading = None;
+    let c = setup.image.sqrt_flux_power();
+    let dt = 1.0 / setup.frame_rate_hz;
+    let steps = (setup.duration_s * setup.frame_rate_hz).round() as usize;
+    let capture = setup.guidance.standoff_m + 0.5;
+    let mut outcome = RunOutcome {
+        closest_m: f64::INFINITY,
+        ..RunOutcome::default()
+    };
+    let stamp = |t: f64| (t * 1e9).round() as u64;
+    for k in 1..=steps {
+        let t = k as f64 * dt;
+        let now = stamp(t);
+        let velocity = match gate.setpoint(now) {
+            Setpoint::Velocity(v) => Some(v),
+            Setpoint::Hold | Setpoint::Release => None,
+        };
+        let want_yaw = match v.yaw {
+            YawMode::Fixed => Some(facing),
+            YawMode::TowardEstimate => heading,
+        };
+        vehicle.step(dt, velocity, want_yaw);
+        let (sensor, attitude) = setup
+            .mount
+            .sensor_pose(&vehicle.position, &vehicle.attitude());
+        fusion.pose(&SensorPose {
+            version: VERSION,
+            reserved: 0,
+            seq: k as u64,
+            stamp_ns: now,
+            position: sensor.into(),
+            orientation_wxyz: quaternion_to_wxyz(&attitude),
+        });
+        let (emitter, _) = emitter_at(t);
+        let d = emitter - sensor;
+        let r = d.norm();
+        let noisy = (d / r
+            + Vec3::new(normal(&mut rng), normal(&mut rng), normal(&mut rng))
+                * noise.bearing_sigma)
+            .normalize();
+        let optical = attitude.inverse() * noisy;
+        let seen = setup
+            .camera
+            .project(&(attitude.inverse() * d))
+            .is_ok_and(|px| setup.camera.contains(px.x, px.y));
+        let sqrt_n = c / r + normal(&mut rng) * noise.sqrt_strength_sigma;
+        let saturated =
+            setup.image.background + setup.image.peak_above_background(r, 0.0) >= SATURATION_GRAY;
+        let mut flags = 0;
+        if seen {
+            flags |= mf::DETECTED;
+            if !saturated && sqrt_n > 0.0 {
+                flags |= mf::STRENGTH_VALID;
+            }
+        }
+        let measurement = Measurement {
+            version: VERSION,
+            flags,
+            seq: k as u64,
+            frame_seq: k as u64,
+            stamp_ns: now,
+            bearing: optical.into(),
+            pixel: [0.0; 2],
+            strength: sqrt_n.max(0.0).powi(2),
+            // σ of ñ from σ of sqrt(ñ): dn = 2 sqrt(n) d sqrt(n).
+            strength_sigma: 2.0 * sqrt_n.abs() * noise.sqrt_strength_sigma,
+            peak: 0.0,
+            flux: 0.0,
+            background: 0.0,
+            saturated_pixels: u32::from(saturated),
+            reject_reason: 0,
+            frames_missed_before: 0,
+            frame_publish_ns: 0,
+        };
+        let estimate = fusion.measurement(&measurement, now);
+        if let Some(h) = heading_to(&estimate, &vehicle.position) {
+            heading = Some(h);
+        }
+        let command = setup.guidance.command(&estimate, Some(sensor.into()));
+        gate.offer(&command, now);
+
+        outcome.closest_m = outcome.closest_m.min(r);
+        if outcome.captured_s.is_none() && r <= capture {
+            outcome.captured_s = Some(t);
+            outcome.tracking_at_capture = estimate.status == track_status::TRACKING;
+        }
+        if k == steps {
+            outcome.final_distance_m = r;
+            outcome.final_error_m = if estimate.has(emtrack_msgs::estimate_flags::HAS_STATE) {
+                (Vec3::from(estimate.position) - emitter).norm()
+            } else {
+                f64::NAN
+            };
+        }
+    }
+    outcome.losses = fusion
+        .counter_list()
+        .iter()
+        .find(|(name, _)| *name == "losses")
+        .map_or(0, |(_, v)| *v);
+    Ok(outcome)
+}
+
+/// Prints the study as a table.
+pub fn print(report: &ClosedLoopReport) {
+    println!(
+        "scenario pursuit-closed ({}), {} runs per estimator, seed {}, {:.0} s a run, capture within {:.1} m",
+        report.config.display(),
+        report.runs,
+        report.seed,
+        report.duration_s,
+        report.capture_distance_m
+    );
+    println!(
+        "{:<18} {:>8} {:>14} {:>12} {:>9} {:>10} {:>12} {:>11} {:>7}",
+        "estimator",
+        "capture",
+        "tracking then",
+        "t median s",
+        "t p90 s",
+        "closest m",
+        "final dist m",
+        "final err m",
+        "losses"
+    );
+    let t = |v: Option<f64>| v.map_or("-".to_owned(), |t| format!("{t:.2}"));
+    for (label, f) in &report.filters {
+        println!(
+            "{:<18} {:>8.2} {:>14.2} {:>12} {:>9} {:>10.2} {:>12.2} {:>11.2} {:>7.2}",
+            label,
+            f.capture_rate,
+            f.tracking_at_capture_rate,
+            t(f.time_to_capture_s),
+            t(f.time_to_capture_p90_s),
+            f.closest_approach_median_m,
+            f.final_distance_median_m,
+            f.final_error_median_m,
+            f.track_losses_mean
+        );
+    }
+    println!(
+        "capture = the 3-D distance within standoff + 0.5 m before the end; tracking then = of the \
+         captures, those whose track was `tracking` (not flown in on the acquisition bearing); \
+         medians over all runs"
+    );
+}
