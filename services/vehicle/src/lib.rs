@@ -196,6 +196,18 @@ impl Heading {
     }
 }
 
+/// The counters every source starts its board with: poses published, commands received, and
+/// the gate's.
+pub(crate) fn base_counters(
+    poses: u64,
+    commands: u64,
+    gate: &gate::CommandGate,
+) -> Vec<(&'static str, u64)> {
+    let mut c = vec![("poses", poses), ("commands", commands)];
+    c.extend(gate.counters().named());
+    c
+}
+
 /// The sensor pose message of vehicle pose `position`, `attitude` (ENU, `q_ENU←FLU`) through
 /// `mount`.
 pub(crate) fn sensor_pose(

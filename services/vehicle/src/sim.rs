@@ -28,8 +28,7 @@ struct Tally {
 
 impl Tally {
     fn counters(&self, gate: &CommandGate) -> Vec<(&'static str, u64)> {
-        let mut c = vec![("poses", self.poses), ("commands", self.commands)];
-        c.extend(gate.counters().named());
+        let mut c = crate::base_counters(self.poses, self.commands, gate);
         c.extend([
             ("ticks_flying", self.flying),
             ("ticks_holding", self.holding),

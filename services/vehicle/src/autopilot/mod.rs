@@ -178,8 +178,7 @@ impl Tally {
 
     fn counters(&self, gate: &CommandGate, sync: &TimeSync) -> Vec<(&'static str, u64)> {
         let offset = sync.offset_ns().unwrap_or(0) / 1_000;
-        let mut c = vec![("poses", self.poses), ("commands", self.commands)];
-        c.extend(gate.counters().named());
+        let mut c = crate::base_counters(self.poses, self.commands, gate);
         c.extend([
             ("setpoints", self.setpoints),
             ("setpoints_zero", self.setpoints_zero),
