@@ -49,6 +49,17 @@ pub fn attitude_enu_flu_to_ned_frd(q_enu_flu: &UnitQuaternion<f64>) -> UnitQuate
     enu_from_ned() * q_enu_flu * frd_from_flu()
 }
 
+/// A heading counter-clockwise from east (ENU yaw) as MAVLink's yaw: clockwise from north
+/// (NED), wrapped into (−π, π].
+pub fn yaw_enu_to_ned(yaw_enu_rad: f64) -> f64 {
+    let d = (std::f64::consts::FRAC_PI_2 - yaw_enu_rad).rem_euclid(std::f64::consts::TAU);
+    if d > std::f64::consts::PI {
+        d - std::f64::consts::TAU
+    } else {
+        d
+    }
+}
+
 /// A body attitude in ENU/FLU from a heading: yaw about up, counter-clockwise from east
 /// (REP-103), level.
 pub fn attitude_from_yaw(yaw_rad: f64) -> UnitQuaternion<f64> {
@@ -203,6 +214,24 @@ mod tests {
         // The translation turns with the vehicle: facing north, 0.1 m forward is 0.1 m north.
         let (p, _) = mount.sensor_pose(&Vec3::zeros(), &attitude_from_yaw(90f64.to_radians()));
         assert!(close(&p, &Vec3::new(0.0, 0.1, -0.05)), "{p:?}");
+    }
+
+    #[test]
+    fn an_enu_heading_becomes_the_ned_yaw_that_points_the_nose_the_same_way() {
+        for enu_deg in [0.0, 30.0, 90.0, 180.0, -90.0, 270.0, -170.0] {
+            let enu = f64::to_radians(enu_deg);
+            let ned = yaw_enu_to_ned(enu);
+            assert!(ned > -std::f64::consts::PI && ned <= std::f64::consts::PI);
+            // The nose of a level vehicle at that NED yaw, in ENU, against the ENU heading.
+            let q_ned = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), ned);
+            let want = Vec3::new(enu.cos(), enu.sin(), 0.0);
+            assert!(close(&nose(q_ned), &want), "{enu_deg}°: {ned}");
+        }
+        assert_eq!(
+            yaw_enu_to_ned(std::f64::consts::FRAC_PI_2),
+            0.0,
+            "north is 0"
+        );
     }
 
     #[test]

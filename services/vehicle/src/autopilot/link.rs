@@ -13,7 +13,7 @@ use std::sync::mpsc::{Receiver, Sender, channel};
 use anyhow::{Context, Result};
 use emtrack_bus::event_loop::Doorbell;
 use emtrack_bus::monotonic_ns;
-use emtrack_core::frames::enu_to_ned;
+use emtrack_core::frames::{enu_to_ned, yaw_enu_to_ned};
 use emtrack_core::geometry::Vec3;
 use mavlink::dialects::common::{
     COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag,
@@ -160,11 +160,7 @@ pub fn velocity_setpoint(
 ) -> SET_POSITION_TARGET_LOCAL_NED_DATA {
     let v = enu_to_ned(velocity_enu);
     let (mask, yaw) = match yaw_enu {
-        // NED yaw is clockwise from north: ψ = π/2 − yaw_ENU, wrapped into (−π, π].
-        Some(y) => (
-            VELOCITY_AND_YAW,
-            crate::multirotor::angle_difference(std::f64::consts::FRAC_PI_2 - y, 0.0),
-        ),
+        Some(y) => (VELOCITY_AND_YAW, yaw_enu_to_ned(y)),
         None => (VELOCITY_ONLY, 0.0),
     };
     SET_POSITION_TARGET_LOCAL_NED_DATA {
