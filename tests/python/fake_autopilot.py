@@ -271,7 +271,12 @@ class Autopilot:
                 msg_id, interval_us = int(msg.param1), msg.param2
                 known = {"px4": {331}, "ardupilot": {31, 32}}[self.style]
                 ok = msg_id in known and interval_us > 0 and msg.target_system in (0, 1)
-                if ok:
+                if ok and msg_id in self.streams:
+                    # A repeated request (the vehicle asks again whenever the heartbeat comes
+                    # back) changes the interval, not the schedule: sending at once could repeat
+                    # the last message's `time_boot_ms`.
+                    self.streams[msg_id][0] = int(interval_us * 1000)
+                elif ok:
                     self.streams[msg_id] = [int(interval_us * 1000), now]
                     self.report["interval_requests"][str(msg_id)] = interval_us
                 result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_UNSUPPORTED
@@ -344,7 +349,11 @@ class Autopilot:
                 interval, due = self.streams[msg_id]
                 if now >= due:
                     self.send_pose(msg_id, now)
-                    self.streams[msg_id][1] = max(due + interval, now - interval)
+                    # No catch-up bursts after a late wake-up: two messages of one stream
+                    # within a millisecond would share ArduPilot's `time_boot_ms` (the second
+                    # is then rightly refused as not after the first), which a real autopilot
+                    # never sends.
+                    self.streams[msg_id][1] = max(due + interval, now + interval // 2)
             for item in [p for p in self.pending if p[0] <= now]:
                 self.pending.remove(item)
                 self.send(item[1])
