@@ -289,7 +289,9 @@ impl<'a, K: Copy> EventLoop<'a, K> {
     /// Runs the WaitSet until SIGINT/SIGTERM or [`Flow::Stop`].
     ///
     /// Each notified listener is drained of its events before the handler runs, so a WaitSet
-    /// never spins on a pending notification (iceoryx2 FAQ "100% CPU").
+    /// never spins on a pending notification (iceoryx2 FAQ "100% CPU"). After the handler the
+    /// listener is asked once more: see [`Self::serve`] for why a wake-up can otherwise be
+    /// lost for good.
     pub fn run(&self, on: impl FnMut(Wake<K>) -> Flow) -> Result<Exit> {
         self.run_with(SignalHandlingMode::HandleTerminationRequests, on)
     }
@@ -299,6 +301,32 @@ impl<'a, K: Copy> EventLoop<'a, K> {
     /// signals would return at once after the first one).
     pub fn run_ignoring_signals(&self, on: impl FnMut(Wake<K>) -> Flow) -> Result<Exit> {
         self.run_with(SignalHandlingMode::Disabled, on)
+    }
+
+    /// Serves one notified input: consumes its notifications, runs the handler (which drains
+    /// the samples), then asks the listener again and returns whether notifications arrived
+    /// meanwhile, so the caller wakes the loop once more for them.
+    ///
+    /// The second question is not only for samples sent during the handler. iceoryx2 0.10's
+    /// unix-datagram event (`iceoryx2-cal`, `event/common.rs`) keeps a per-listener state
+    /// (idle, pending, notified) beside its socket; a notifier sends a datagram only from idle
+    /// or pending, and a listener that finds the state pending reads one datagram, sets idle
+    /// and reads again. A notifier that runs between that "set idle" and the second read has
+    /// its datagram taken while it then marks the state notified: notified with an empty
+    /// socket, so no later notification sends anything and the descriptor never becomes
+    /// readable again. That is what a CI soak at 1 kHz showed: 1.2 s into the run its
+    /// detector was no longer woken and lived on its 500 ms deadline drain, losing 90 % of the
+    /// frames. Asking the listener again resets a notified state to idle (and a deadline miss
+    /// asks too); the number of notifications it reports says whether anything was notified
+    /// since the first question.
+    fn serve(input: &InputSource<'a, K>, on: &mut impl FnMut(Wake<K>) -> Flow) -> (Flow, bool) {
+        let _ = input.listener.try_wait(|_| {});
+        let flow = on(Wake::Input(input.key));
+        if flow == Flow::Stop {
+            return (flow, false);
+        }
+        let notified = input.listener.try_wait(|_| {}).unwrap_or(0);
+        (flow, notified > 0)
     }
 
     fn run_with(
@@ -343,20 +371,51 @@ impl<'a, K: Copy> EventLoop<'a, K> {
             )?),
             None => None,
         };
+        let recheck = Doorbell::new()?;
+        let recheck_fd = Fd::of(recheck.event.as_ref())?;
+        let recheck_guard = attach(
+            "attaching the re-check doorbell",
+            waitset.attach_notification(&recheck_fd),
+        )?;
+        let mut unserved = vec![false; self.inputs.len()];
         let progression = |flow| match flow {
             Flow::Continue => CallbackProgression::Continue,
             Flow::Stop => CallbackProgression::Stop,
         };
         let mut dispatch = |id: WaitSetAttachmentId<Ipc>| {
-            for (input, guard) in self.inputs.iter().zip(&inputs) {
+            for (i, (input, guard)) in self.inputs.iter().zip(&inputs).enumerate() {
                 if id.has_event_from(guard) {
-                    // Consume the notifications; the handler reads the samples.
-                    let _ = input.listener.try_wait(|_| {});
-                    return progression(on(Wake::Input(input.key)));
+                    unserved[i] = false;
+                    let (flow, again) = Self::serve(input, &mut on);
+                    if again {
+                        unserved[i] = true;
+                        recheck.ring();
+                    }
+                    return progression(flow);
                 }
                 if id.has_missed_deadline(guard) {
+                    // A listener left notified with its socket empty (see `serve`) would
+                    // never wake the WaitSet again: asking it resets that state, so the
+                    // notifications after this deadline wake the loop.
+                    let _ = input.listener.try_wait(|_| {});
                     return progression(on(Wake::Silent(input.key)));
                 }
+            }
+            if id.has_event_from(&recheck_guard) {
+                recheck.acknowledge();
+                for (i, input) in self.inputs.iter().enumerate() {
+                    if std::mem::take(&mut unserved[i]) {
+                        let (flow, again) = Self::serve(input, &mut on);
+                        if again {
+                            unserved[i] = true;
+                            recheck.ring();
+                        }
+                        if flow == Flow::Stop {
+                            return CallbackProgression::Stop;
+                        }
+                    }
+                }
+                return CallbackProgression::Continue;
             }
             for ((key, bell), guard) in self.doorbells.iter().zip(&doorbells) {
                 if id.has_event_from(guard) {

@@ -331,3 +331,83 @@ fn a_doorbell_rung_from_another_thread_wakes_the_loop() {
         "{wakes:?}"
     );
 }
+
+/// Takes the pending datagram from a listener's socket behind iceoryx2's back, leaving its
+/// event state "notified" with an empty socket: what the race described at
+/// `EventLoop::serve` leaves behind, made on purpose.
+#[allow(unsafe_code)]
+fn steal_wake_up(listener: &iceoryx2::port::listener::Listener<emtrack_bus::Ipc>) {
+    use iceoryx2_bb_posix::file_descriptor::FileDescriptorBased;
+    use std::os::fd::BorrowedFd;
+    // SAFETY: the descriptor is the listener's open socket, and the listener outlives `fd`.
+    let fd = unsafe { BorrowedFd::borrow_raw(listener.file_descriptor().native_handle()) };
+    let mut datagram = [0u8; 32];
+    let n = nix::unistd::read(fd, &mut datagram).expect("a datagram was pending");
+    assert!(n > 0, "a notification datagram");
+}
+
+/// Samples whose wake-up was lost while the handler ran (the listener left notified with an
+/// empty socket) are served at once: the loop asks the listener again after every handler.
+#[test]
+fn a_wake_up_lost_during_the_handler_is_recovered_at_once() {
+    let bus = bus("lostwake");
+    let _cleanup = Cleanup(bus.clone());
+    let names = Names::new(&bus.namespace);
+    let node = create_node(&bus, "t").expect("node");
+    let name = names.truth("cam").expect("name");
+    let rx: Receiver<Truth> = Receiver::open(&node, &name, Qos::STREAM).expect("rx");
+    let tx: Sender<Truth> = Sender::open(&node, &name, Qos::STREAM).expect("tx");
+    tx.send(truth(0)).expect("send");
+    let mut batches = Vec::new();
+    let mut events = EventLoop::new();
+    events
+        .input("truth", rx.listener())
+        .tick("timeout", Duration::from_secs(3))
+        .expect("tick");
+    events
+        .run(|wake| {
+            assert_eq!(wake, Wake::Input("truth"), "not woken for samples waiting");
+            let mut got = Vec::new();
+            rx.drain(|t| got.push(t.frame_seq)).expect("drain");
+            batches.push(got);
+            if batches.len() == 1 {
+                tx.send(truth(1)).expect("send");
+                steal_wake_up(rx.listener());
+                tx.send(truth(2)).expect("send");
+            }
+            Flow::stop_if(batches.len() == 2)
+        })
+        .expect("loop");
+    assert_eq!(batches, vec![vec![0], vec![1, 2]]);
+}
+
+/// A listener left notified with an empty socket between two wakes is reset by its deadline,
+/// so the notifications after it wake the loop again instead of every later deadline.
+#[test]
+fn a_deadline_resets_a_listener_whose_wake_up_was_lost() {
+    let bus = bus("lostwake2");
+    let _cleanup = Cleanup(bus.clone());
+    let names = Names::new(&bus.namespace);
+    let node = create_node(&bus, "t").expect("node");
+    let name = names.truth("cam").expect("name");
+    let rx: Receiver<Truth> = Receiver::open(&node, &name, Qos::STREAM).expect("rx");
+    let tx: Sender<Truth> = Sender::open(&node, &name, Qos::STREAM).expect("tx");
+    tx.send(truth(0)).expect("send");
+    steal_wake_up(rx.listener());
+    let mut wakes = Vec::new();
+    let mut got = Vec::new();
+    let mut events = EventLoop::new();
+    events.input_with_deadline("truth", rx.listener(), Duration::from_millis(50));
+    events
+        .run(|wake| {
+            wakes.push(wake);
+            rx.drain(|t| got.push(t.frame_seq)).expect("drain");
+            if wake == Wake::Silent("truth") {
+                tx.send(truth(got.len() as u64)).expect("send");
+            }
+            Flow::stop_if(wake == Wake::Input("truth") || wakes.len() == 3)
+        })
+        .expect("loop");
+    assert_eq!(wakes, vec![Wake::Silent("truth"), Wake::Input("truth")]);
+    assert_eq!(got, vec![0, 1]);
+}
