@@ -167,8 +167,9 @@ fn plot_and_csv_are_written() {
     }
 }
 
-/// The closed loop of `config/pursuit.toml` as a Monte Carlo: the same seed gives the same
-/// figures, and against the bearing-only EKF the default is the filter that knows where the
+/// The closed loop of `config/pursuit.toml` as a Monte Carlo, the 100 runs at seed 7:
+/// the same seed gives the same figures, the default captures at least 95 % of the runs, and
+/// against the bearing-only EKF the default is the filter that knows where the
 /// emitter is when the vehicle gets there: its captures are made while tracking and its final
 /// estimate is better, where the bearing-only EKF mostly flies in along the acquisition bearing.
 #[test]
@@ -181,7 +182,7 @@ fn the_closed_loop_study_is_seeded_and_the_default_captures_while_tracking() {
         "--config",
         config.to_str().expect("a UTF-8 path"),
         "--runs",
-        "30",
+        "100",
         "--seed",
         "7",
         "--filters",
@@ -200,7 +201,8 @@ fn the_closed_loop_study_is_seeded_and_the_default_captures_while_tracking() {
             assert!(num(f, "time_to_capture_s") > 0.0, "{f}");
         }
     }
-    assert!(num(default, "capture_rate") >= 0.5, "{default}");
+    // The figure for these 100 seeded runs (docs/vehicle.md has the table).
+    assert!(num(default, "capture_rate") >= 0.95, "{default}");
     assert!(num(default, "tracking_at_capture_rate") >= 0.9, "{default}");
     assert!(
         num(baseline, "tracking_at_capture_rate") < num(default, "tracking_at_capture_rate"),

@@ -3,8 +3,11 @@
 //!
 //! Guidance: with the emitter at `p̂` moving at `v̂` and the sensor at `p_s`, the intercept
 //! time `t` solves `‖p̂ + v̂ t − p_s‖ = speed · t` (the sensor flying at its cruise speed); the
-//! command points at `p̂ + v̂ t`, slows down linearly inside `slow_radius_m` and stops at
-//! `standoff_m`. Intercept guidance runs only while the track is tracking and observable:
+//! command points at `p̂ + v̂ t` at the cruise speed; inside `slow_radius_m` of `standoff_m` it
+//! blends linearly into the emitter's own velocity `v̂` (capped at the cruise speed), so at the
+//! standoff the vehicle flies with the emitter: a static one is held still, a moving one is
+//! followed at the standoff rather than trailed by the distance a fading closing speed needs to
+//! match its speed. Intercept guidance runs only while the track is tracking and observable:
 //! guidance on an unobservable range would fly the vehicle at a guess.
 //!
 //! **Acquisition.** A hovering camera never observes the range of an emitter, so waiting for
@@ -184,9 +187,15 @@ impl Guidance {
             Some(t) => rel + v * t,
             None => rel,
         };
-        if let Some(dir) = flat(aim).try_normalize(1e-9) {
-            cmd.velocity = (dir * self.speed_mps * scale).into();
-        }
+        // Near the standoff the closing speed fades to zero; the emitter's own velocity takes
+        // its place, so a moving emitter is held at the standoff instead of trailed at the
+        // distance where the faded closing speed matches its speed (6.2 m for a 1 m/s emitter
+        // with a 5 m standoff, 3 m slow-down radius and 2.5 m/s cruise).
+        let follow = flat(v).cap_magnitude(self.speed_mps);
+        let close = flat(aim)
+            .try_normalize(1e-9)
+            .map_or_else(Vector3::zeros, |dir| dir * self.speed_mps);
+        cmd.velocity = (close * scale + follow * (1.0 - scale)).into();
         cmd.time_to_go_s = t.unwrap_or(f64::INFINITY);
         // Finite inputs can still overflow (positions near f64::MAX): never command NaN.
         if cmd.velocity.iter().all(|v| v.is_finite()) && !cmd.time_to_go_s.is_nan() {
@@ -454,6 +463,36 @@ mod tests {
         assert!(
             Vector3::from(c.velocity).norm() < 1e-9,
             "inside the standoff: hold"
+        );
+    }
+
+    /// At the standoff the command is the emitter's velocity; farther out it closes faster
+    /// than the emitter recedes, so the standoff is an equilibrium rather than a lag.
+    #[test]
+    fn a_moving_emitter_is_followed_at_the_standoff_not_trailed() {
+        let g = Guidance {
+            speed_mps: 2.5,
+            standoff_m: 5.0,
+            slow_radius_m: 3.0,
+            ..Guidance::default()
+        };
+        let away = [0.0, 1.0, 0.0];
+        let at = g.command(&estimate([0.0, 5.0, 0.0], away), Some([0.0; 3]));
+        assert_eq!(at.valid, 1);
+        assert!(
+            (Vector3::from(at.velocity) - Vector3::from(away)).norm() < 1e-9,
+            "{:?}",
+            at.velocity
+        );
+        for d in [5.5, 6.2, 7.0, 8.0] {
+            let c = g.command(&estimate([0.0, d, 0.0], away), Some([0.0; 3]));
+            assert!(c.velocity[1] > 1.0, "{d} m: closes at {:?}", c.velocity);
+        }
+        let fast = g.command(&estimate([0.0, 5.0, 0.0], [0.0, 40.0, 0.0]), Some([0.0; 3]));
+        assert!(
+            (Vector3::from(fast.velocity).norm() - 2.5).abs() < 1e-9,
+            "a wild velocity estimate is capped at the cruise speed: {:?}",
+            fast.velocity
         );
     }
 
