@@ -7,7 +7,7 @@
 use std::time::Duration;
 
 use emtrack_tests::{
-    Isolation, Pipeline, TempDir, isolated_config, one_at_a_time, process, repo_dir,
+    Event, Isolation, Pipeline, TempDir, isolated_config, one_at_a_time, process, repo_dir,
 };
 use serde_json::Value;
 
@@ -160,9 +160,41 @@ fn an_ardupilot_style_autopilot_with_faults_yields_only_valid_poses() {
         ap.insert("faults".into(), faults.into());
     });
     let mut run = Pipeline::start(&config, &isolation, 17.0);
-    run.ready();
+    let Some(Event::AllReady { t_s: ready_s, .. }) = run.wait(Duration::from_secs(30), |e| {
+        matches!(e, Event::AllReady { .. })
+    }) else {
+        panic!("the pipeline did not come up:\n{}", run.output());
+    };
+    // The silence (from 6 s of the autopilot's time, lost 1.5 s later): the vehicle's own
+    // status says DEGRADED, and READY again once the heartbeat and TIMESYNC are back. Any
+    // DEGRADED while it first synchronises is over well before 3 s after every process is up.
+    let degraded = run.wait(Duration::from_secs(15), |e| {
+        matches!(e, Event::Degraded { process, t_s, .. }
+            if process == "vehicle" && *t_s >= ready_s + 3.0)
+    });
+    assert!(
+        degraded.is_some(),
+        "the vehicle never reported DEGRADED while the heartbeat was lost:\n{}",
+        run.output()
+    );
+    let recovered = run.wait(
+        Duration::from_secs(10),
+        |e| matches!(e, Event::Recovered { process, .. } if process == "vehicle"),
+    );
+    let Some(Event::Recovered { after_s, .. }) = recovered else {
+        panic!("the vehicle stayed DEGRADED:\n{}", run.output());
+    };
+    // 4 s of silence less the 1.5 s timeout, plus the TIMESYNC round, to within the 1 Hz
+    // status on either edge.
+    assert!((1.0..=5.0).contains(&after_s), "degraded for {after_s} s");
     let (status, summary) = run.finish(Duration::from_secs(60));
     assert!(status.success(), "{status}: {:#}", summary["unhealthy"]);
+    let vehicle = summary["processes"]
+        .as_array()
+        .and_then(|p| p.iter().find(|p| p["name"] == "vehicle"))
+        .expect("the vehicle's report");
+    assert!(f(vehicle, "degraded_spells") >= 1.0, "{vehicle}");
+    assert!(f(vehicle, "degraded_s") >= after_s, "{vehicle}");
     let r = report(&dir);
     let v = &summary["counters"]["vehicle"];
     let injected = &r["injected"];

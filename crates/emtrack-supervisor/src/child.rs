@@ -6,6 +6,7 @@ use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use emtrack_msgs::process_state;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use serde::Serialize;
@@ -38,6 +39,21 @@ pub struct Supervised {
     hang_killed: bool,
     /// Whether the launcher signalled the current incarnation to stop.
     pub stopping: bool,
+    /// Since when its current incarnation has reported DEGRADED, if it does.
+    degraded_since: Option<Instant>,
+    /// Spells of DEGRADED after ready, over its incarnations.
+    degraded_spells: u32,
+    /// Their length, of the spells that ended, s.
+    degraded_past_s: f64,
+}
+
+/// An edge into or out of DEGRADED that a status made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DegradedEdge {
+    /// The process now says it is degraded.
+    Entered,
+    /// It no longer does, after this long, s.
+    Left(f64),
 }
 
 /// What the summary says of a process.
@@ -55,6 +71,11 @@ pub struct ProcessReport {
     pub exit: String,
     /// CPU time over wall time of its incarnations, % of one core.
     pub cpu_percent: f64,
+    /// Times it reported DEGRADED after it was ready, and for how long in all, s (to within
+    /// its 1 Hz status).
+    pub degraded_spells: u32,
+    /// See `degraded_spells`.
+    pub degraded_s: f64,
 }
 
 /// `utime + stime` of a live process, seconds (USER_HZ is 100 in the Linux ABI for /proc).
@@ -101,6 +122,9 @@ impl Supervised {
             hangs: 0,
             hang_killed: false,
             stopping: false,
+            degraded_since: None,
+            degraded_spells: 0,
+            degraded_past_s: 0.0,
         }
     }
 
@@ -158,6 +182,8 @@ impl Supervised {
         match child.try_wait() {
             Ok(Some(status)) => {
                 self.account();
+                // An exit ends a spell of DEGRADED: the `Exited` event says the rest.
+                let _ = self.end_degraded_spell();
                 self.child = None;
                 self.ready = false;
                 self.last_exit = Some(status);
@@ -204,6 +230,31 @@ impl Supervised {
     /// Its current incarnation published a status.
     pub fn heard(&mut self) {
         self.last_heard = Some(Instant::now());
+    }
+
+    /// The current incarnation, ready, reported `state`: the edge into or out of DEGRADED it
+    /// makes, if any. Before ready a process may say DEGRADED while it waits for its inputs
+    /// (the MAVLink vehicle before the autopilot's heartbeat); that is starting, not a spell.
+    pub fn reported(&mut self, state: u32) -> Option<DegradedEdge> {
+        if !self.ready {
+            return None;
+        }
+        match (state == process_state::DEGRADED, self.degraded_since) {
+            (true, None) => {
+                self.degraded_since = Some(Instant::now());
+                self.degraded_spells += 1;
+                Some(DegradedEdge::Entered)
+            }
+            (false, Some(_)) => self.end_degraded_spell().map(DegradedEdge::Left),
+            _ => None,
+        }
+    }
+
+    /// Ends the current incarnation's spell of DEGRADED, if it is in one: how long it lasted.
+    pub fn end_degraded_spell(&mut self) -> Option<f64> {
+        let spell = self.degraded_since.take()?.elapsed().as_secs_f64();
+        self.degraded_past_s += spell;
+        Some(spell)
     }
 
     /// The watchdog: a running, ready process that reports status (readiness `status`) and
@@ -273,6 +324,11 @@ impl Supervised {
             } else {
                 0.0
             },
+            degraded_spells: self.degraded_spells,
+            degraded_s: self.degraded_past_s
+                + self
+                    .degraded_since
+                    .map_or(0.0, |t| t.elapsed().as_secs_f64()),
         }
     }
 }

@@ -47,6 +47,27 @@ pub enum Event {
         /// How long it had been silent, s.
         silent_s: f64,
     },
+    /// A ready process reported DEGRADED (running, but not doing its job: a lost link, a
+    /// silent input).
+    Degraded {
+        /// Seconds since the launcher started.
+        t_s: f64,
+        /// Process name.
+        process: String,
+        /// Its pid.
+        pid: u32,
+    },
+    /// A degraded process reported READY again (or stopped, or exited).
+    Recovered {
+        /// Seconds since the launcher started.
+        t_s: f64,
+        /// Process name.
+        process: String,
+        /// Its pid.
+        pid: u32,
+        /// How long it had been degraded, s (to within its 1 Hz status).
+        after_s: f64,
+    },
     /// A process exited and was reaped.
     Exited {
         /// Seconds since the launcher started.
@@ -116,6 +137,8 @@ impl Event {
             Event::Started { process, .. }
             | Event::Ready { process, .. }
             | Event::Hung { process, .. }
+            | Event::Degraded { process, .. }
+            | Event::Recovered { process, .. }
             | Event::Exited { process, .. }
             | Event::Resumed { process, .. } => Some(process),
             _ => None,
@@ -131,6 +154,10 @@ impl Event {
             Event::Hung {
                 process, silent_s, ..
             } => format!("{process} hung: no status for {silent_s:.1} s, killing it"),
+            Event::Degraded { process, .. } => format!("{process} degraded"),
+            Event::Recovered {
+                process, after_s, ..
+            } => format!("{process} no longer degraded, after {after_s:.1} s"),
             Event::Exited {
                 process,
                 status,

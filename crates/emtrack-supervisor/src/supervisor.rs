@@ -15,7 +15,7 @@ use iceoryx2::node::Node;
 use nix::sys::signal::Signal;
 use std::os::unix::process::ExitStatusExt;
 
-use crate::child::{ProcessReport, Supervised, describe};
+use crate::child::{DegradedEdge, ProcessReport, Supervised, describe};
 use crate::config::RunConfig;
 use crate::event::Event;
 
@@ -211,6 +211,20 @@ impl Supervisor {
                 process: child.spec.name.clone(),
                 pid: s.pid,
             });
+        }
+        match child.reported(s.state) {
+            Some(DegradedEdge::Entered) => self.events.push(Event::Degraded {
+                t_s,
+                process: child.spec.name.clone(),
+                pid: s.pid,
+            }),
+            Some(DegradedEdge::Left(after_s)) => self.events.push(Event::Recovered {
+                t_s,
+                process: child.spec.name.clone(),
+                pid: s.pid,
+                after_s,
+            }),
+            None => {}
         }
         self.latest[i] = Some(*s);
     }
