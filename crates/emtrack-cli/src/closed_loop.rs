@@ -5,7 +5,7 @@
 //! estimator's [`Fusion`] (tracker, pose lookup, the `Estimate` it publishes), the planner's
 //! [`Guidance`], the vehicle's [`CommandGate`] and [`Multirotor`], the camera's mounting and
 //! intrinsics. What replaces the camera and detector is the measurement model of the other
-//! Monte Carlo studies, at the frame rate: the bearing to the emitter with tangential noise
+//! Monte Carlo studies ([`truth::measure`]), at the frame rate: the bearing to the emitter with noise
 //! `bearing_sigma`, `sqrt(ñ) = c / r + N(0, sqrt_strength_sigma²)` with `c` the flux the camera
 //! table's image model gives, no detection when the emitter is outside the image, and the
 //! strength flagged invalid when the flare would saturate 8 bits. The planner's command of one
@@ -23,14 +23,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use emtrack_core::camera::CameraModel;
-use emtrack_core::filter::FilterKind;
+use emtrack_core::filter::{FilterKind, POS, POW, State, VEL};
 use emtrack_core::frames::CameraMount;
 use emtrack_core::geometry::{Vec3, quaternion_to_wxyz};
 use emtrack_estimator::{EstimatorConfig, Fusion};
 use emtrack_msgs::{Measurement, SensorPose, VERSION, measurement_flags as mf, track_status};
 use emtrack_planner::Guidance;
 use emtrack_sim::render::ImageModel;
-use emtrack_sim::{EmitterPath, Scenario, ScenarioKind};
+use emtrack_sim::{EmitterPath, Scenario, ScenarioKind, truth};
 use emtrack_supervisor::RunConfig;
 use emtrack_vehicle::gate::{CommandGate, Setpoint};
 use emtrack_vehicle::multirotor::Multirotor;
@@ -288,25 +288,26 @@ fn run_once(setup: &Setup, kind: FilterKind, seed: u64, run: usize) -> Result<Ru
             position: sensor.into(),
             orientation_wxyz: quaternion_to_wxyz(&attitude),
         });
-        let (emitter, _) = emitter_at(t);
+        let (emitter, emitter_velocity) = emitter_at(t);
+        let mut x = State::zeros();
+        x.fixed_rows_mut::<3>(POS).copy_from(&emitter);
+        x.fixed_rows_mut::<3>(VEL).copy_from(&emitter_velocity);
+        x[POW] = c;
+        let measured = truth::measure(&x, &sensor, t, &noise, &mut rng);
         let d = emitter - sensor;
         let r = d.norm();
-        let noisy = (d / r
-            + Vec3::new(normal(&mut rng), normal(&mut rng), normal(&mut rng))
-                * noise.bearing_sigma)
-            .normalize();
-        let optical = attitude.inverse() * noisy;
+        let optical = attitude.inverse() * measured.bearing;
         let seen = setup
             .camera
             .project(&(attitude.inverse() * d))
             .is_ok_and(|px| setup.camera.contains(px.x, px.y));
-        let sqrt_n = c / r + normal(&mut rng) * noise.sqrt_strength_sigma;
+        let strength = measured.strength.unwrap_or(0.0);
         let saturated =
             setup.image.background + setup.image.peak_above_background(r, 0.0) >= SATURATION_GRAY;
         let mut flags = 0;
         if seen {
             flags |= mf::DETECTED;
-            if !saturated && sqrt_n > 0.0 {
+            if !saturated && measured.strength.is_some() {
                 flags |= mf::STRENGTH_VALID;
             }
         }
@@ -318,9 +319,9 @@ fn run_once(setup: &Setup, kind: FilterKind, seed: u64, run: usize) -> Result<Ru
             stamp_ns: now,
             bearing: optical.into(),
             pixel: [0.0; 2],
-            strength: sqrt_n.max(0.0).powi(2),
+            strength,
             // σ of ñ from σ of sqrt(ñ): dn = 2 sqrt(n) d sqrt(n).
-            strength_sigma: 2.0 * sqrt_n.abs() * noise.sqrt_strength_sigma,
+            strength_sigma: 2.0 * strength.sqrt() * noise.sqrt_strength_sigma,
             peak: 0.0,
             flux: 0.0,
             background: 0.0,

@@ -36,7 +36,7 @@ use emtrack_msgs::{Estimate, SensorPose, VERSION, VelocityCommand, estimate_flag
 use nalgebra::UnitQuaternion;
 use serde::Deserialize;
 
-use gate::GateConfig;
+use gate::{CommandGate, GateConfig};
 use multirotor::MultirotorConfig;
 
 /// Where the vehicle's pose comes from.
@@ -172,6 +172,21 @@ pub(crate) struct Ports {
     pub commands: Receiver<VelocityCommand>,
     pub estimates: Sampler<Estimate>,
     pub poses: Sender<SensorPose>,
+}
+
+impl Ports {
+    /// Offers every command that arrived to `gate` at `now`, counting them in `received`.
+    pub fn offer_commands(
+        &self,
+        gate: &mut CommandGate,
+        now: u64,
+        received: &mut u64,
+    ) -> emtrack_bus::Result<usize> {
+        self.commands.drain(|c| {
+            *received += 1;
+            gate.offer(c, now);
+        })
+    }
 }
 
 /// The heading that faces the latest estimate, kept while there is no track.

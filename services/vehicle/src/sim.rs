@@ -74,10 +74,7 @@ pub(crate) fn fly(config: &VehicleConfig, ports: &Ports, mount: &CameraMount) ->
         let now = monotonic_ns();
         match wake {
             Wake::Input(_) => {
-                if let Err(e) = commands.drain(|c| {
-                    tally.commands += 1;
-                    gate.offer(c, now);
-                }) {
+                if let Err(e) = ports.offer_commands(&mut gate, now, &mut tally.commands) {
                     failure = Some(e);
                 }
             }

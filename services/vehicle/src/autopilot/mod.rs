@@ -391,10 +391,7 @@ pub(crate) fn fly(
                 status.record(&tally.counters(&gate, &sync));
             }
             Wake::Input(_) => {
-                if let Err(e) = commands.drain(|c| {
-                    tally.commands += 1;
-                    gate.offer(c, now);
-                }) {
+                if let Err(e) = ports.offer_commands(&mut gate, now, &mut tally.commands) {
                     failure = Some(e.into());
                 }
             }
