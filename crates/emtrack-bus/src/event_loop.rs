@@ -304,8 +304,8 @@ impl<'a, K: Copy> EventLoop<'a, K> {
     }
 
     /// Serves one notified input: consumes its notifications, runs the handler (which drains
-    /// the samples), then asks the listener again and returns whether notifications arrived
-    /// meanwhile, so the caller wakes the loop once more for them.
+    /// the samples), then asks the listener again; if notifications arrived meanwhile it marks
+    /// the input `unserved` and rings `recheck`, so the loop wakes once more for them.
     ///
     /// The second question is not only for samples sent during the handler. iceoryx2 0.10's
     /// unix-datagram event (`iceoryx2-cal`, `event/common.rs`) keeps a per-listener state
@@ -319,14 +319,19 @@ impl<'a, K: Copy> EventLoop<'a, K> {
     /// frames. Asking the listener again resets a notified state to idle (and a deadline miss
     /// asks too); the number of notifications it reports says whether anything was notified
     /// since the first question.
-    fn serve(input: &InputSource<'a, K>, on: &mut impl FnMut(Wake<K>) -> Flow) -> (Flow, bool) {
+    fn serve(
+        input: &InputSource<'a, K>,
+        on: &mut impl FnMut(Wake<K>) -> Flow,
+        unserved: &mut bool,
+        recheck: &Doorbell,
+    ) -> Flow {
         let _ = input.listener.try_wait(|_| {});
         let flow = on(Wake::Input(input.key));
-        if flow == Flow::Stop {
-            return (flow, false);
+        *unserved = flow == Flow::Continue && input.listener.try_wait(|_| {}).unwrap_or(0) > 0;
+        if *unserved {
+            recheck.ring();
         }
-        let notified = input.listener.try_wait(|_| {}).unwrap_or(0);
-        (flow, notified > 0)
+        flow
     }
 
     fn run_with(
@@ -385,13 +390,7 @@ impl<'a, K: Copy> EventLoop<'a, K> {
         let mut dispatch = |id: WaitSetAttachmentId<Ipc>| {
             for (i, (input, guard)) in self.inputs.iter().zip(&inputs).enumerate() {
                 if id.has_event_from(guard) {
-                    unserved[i] = false;
-                    let (flow, again) = Self::serve(input, &mut on);
-                    if again {
-                        unserved[i] = true;
-                        recheck.ring();
-                    }
-                    return progression(flow);
+                    return progression(Self::serve(input, &mut on, &mut unserved[i], &recheck));
                 }
                 if id.has_missed_deadline(guard) {
                     // A listener left notified with its socket empty (see `serve`) would
@@ -403,16 +402,9 @@ impl<'a, K: Copy> EventLoop<'a, K> {
             }
             if id.has_event_from(&recheck_guard) {
                 recheck.acknowledge();
-                for (i, input) in self.inputs.iter().enumerate() {
-                    if std::mem::take(&mut unserved[i]) {
-                        let (flow, again) = Self::serve(input, &mut on);
-                        if again {
-                            unserved[i] = true;
-                            recheck.ring();
-                        }
-                        if flow == Flow::Stop {
-                            return CallbackProgression::Stop;
-                        }
+                for (input, unserved) in self.inputs.iter().zip(&mut unserved) {
+                    if *unserved && Self::serve(input, &mut on, unserved, &recheck) == Flow::Stop {
+                        return CallbackProgression::Stop;
                     }
                 }
                 return CallbackProgression::Continue;

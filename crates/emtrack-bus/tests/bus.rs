@@ -346,17 +346,33 @@ fn steal_wake_up(listener: &iceoryx2::port::listener::Listener<emtrack_bus::Ipc>
     assert!(n > 0, "a notification datagram");
 }
 
+/// A truth stream's receiver and sender on one node, on a prefix of its own (fields drop in
+/// order: the ports, the node, then the files).
+struct TruthStream {
+    rx: Receiver<Truth>,
+    tx: Sender<Truth>,
+    _node: iceoryx2::node::Node<emtrack_bus::Ipc>,
+    _cleanup: Cleanup,
+}
+
+fn truth_stream(tag: &str) -> TruthStream {
+    let bus = bus(tag);
+    let names = Names::new(&bus.namespace);
+    let node = create_node(&bus, "t").expect("node");
+    let name = names.truth("cam").expect("name");
+    TruthStream {
+        rx: Receiver::open(&node, &name, Qos::STREAM).expect("rx"),
+        tx: Sender::open(&node, &name, Qos::STREAM).expect("tx"),
+        _node: node,
+        _cleanup: Cleanup(bus),
+    }
+}
+
 /// Samples whose wake-up was lost while the handler ran (the listener left notified with an
 /// empty socket) are served at once: the loop asks the listener again after every handler.
 #[test]
 fn a_wake_up_lost_during_the_handler_is_recovered_at_once() {
-    let bus = bus("lostwake");
-    let _cleanup = Cleanup(bus.clone());
-    let names = Names::new(&bus.namespace);
-    let node = create_node(&bus, "t").expect("node");
-    let name = names.truth("cam").expect("name");
-    let rx: Receiver<Truth> = Receiver::open(&node, &name, Qos::STREAM).expect("rx");
-    let tx: Sender<Truth> = Sender::open(&node, &name, Qos::STREAM).expect("tx");
+    let TruthStream { rx, tx, .. } = &truth_stream("lostwake");
     tx.send(truth(0)).expect("send");
     let mut batches = Vec::new();
     let mut events = EventLoop::new();
@@ -385,13 +401,7 @@ fn a_wake_up_lost_during_the_handler_is_recovered_at_once() {
 /// so the notifications after it wake the loop again instead of every later deadline.
 #[test]
 fn a_deadline_resets_a_listener_whose_wake_up_was_lost() {
-    let bus = bus("lostwake2");
-    let _cleanup = Cleanup(bus.clone());
-    let names = Names::new(&bus.namespace);
-    let node = create_node(&bus, "t").expect("node");
-    let name = names.truth("cam").expect("name");
-    let rx: Receiver<Truth> = Receiver::open(&node, &name, Qos::STREAM).expect("rx");
-    let tx: Sender<Truth> = Sender::open(&node, &name, Qos::STREAM).expect("tx");
+    let TruthStream { rx, tx, .. } = &truth_stream("lostwake2");
     tx.send(truth(0)).expect("send");
     steal_wake_up(rx.listener());
     let mut wakes = Vec::new();
