@@ -15,6 +15,16 @@ use emtrack_tests::{
 use nix::sys::signal::Signal;
 use serde_json::Value;
 
+/// Every process of config/demo.toml.
+const DEMO_PROCESSES: [&str; 6] = [
+    "camera",
+    "detector",
+    "estimator",
+    "planner",
+    "gateway",
+    "vehicle",
+];
+
 fn u(v: &Value, key: &str) -> u64 {
     v[key]
         .as_u64()
@@ -101,12 +111,18 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
     let error = f(&s, "final_position_error_m");
     assert!(error < 0.2, "final error {error} m");
     assert!(f(&s, "rmse_last_half_m") < 0.2);
-    assert_eq!(s["processes"].as_array().map(Vec::len), Some(5));
-    for name in ["camera", "detector", "estimator", "planner", "gateway"] {
+    assert_eq!(s["processes"].as_array().map(Vec::len), Some(6));
+    for name in DEMO_PROCESSES {
         let p = process_report(&s, name);
         assert_eq!(p["restarts"], 0, "{name}");
         assert_eq!(p["exit"], "exit code 0", "{name}");
     }
+    // The vehicle owns the pose and the camera rendered every frame from it.
+    assert_eq!(counter(&s, "camera", "poses"), 0);
+    assert_eq!(counter(&s, "camera", "frames_without_pose"), 0);
+    assert_eq!(counter(&s, "camera", "vehicle_poses_rejected"), 0);
+    assert!(counter(&s, "vehicle", "poses") >= 3600, "200 Hz for 20 s");
+    assert_eq!(counter(&s, "estimator", "no_pose"), 0);
     // Zero copy: every frame the detector read lay in a /dev/shm mapping.
     assert_eq!(
         counter(&s, "detector", "zero_copy_frames"),
@@ -317,7 +333,7 @@ fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize
     }
     let (status, s) = run.finish(Duration::from_secs(60));
     assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
-    for name in ["camera", "detector", "estimator", "planner", "gateway"] {
+    for name in DEMO_PROCESSES {
         let expected = u64::from(name == first.0 || name == second.0);
         let report = process_report(&s, name);
         assert_eq!(report["restarts"], expected, "{name}");
@@ -463,8 +479,8 @@ fn a_typo_in_a_process_table_is_reported_at_its_line_before_anything_starts() {
     let dir = emtrack_tests::TempDir::new("check");
     let text = std::fs::read_to_string(config_dir().join("demo.toml")).expect("demo.toml");
     let typo = text.replace(
-        "pointing_jitter_hz = 0.25\n",
-        "pointing_jitter_hz = 0.25\nexposure_ms = 5\n",
+        "exposure_us = 5000\n",
+        "exposure_us = 5000\nexposure_ms = 5\n",
     );
     let line = typo
         .lines()
@@ -529,19 +545,22 @@ fn a_typo_in_a_process_table_is_reported_at_its_line_before_anything_starts() {
     );
 }
 
-/// Bad frames (wrong size, wrong stride, unknown format) and bad poses (NaN, non-unit
-/// quaternion, stamps going back) are counted and refused, and nothing crashes.
+/// Bad frames from the camera (wrong size, wrong stride, unknown format) and bad poses from the
+/// vehicle (NaN, non-unit quaternion, stamps going back) are counted and refused by every
+/// consumer, and nothing crashes.
 #[test]
 fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
     let _one = one_at_a_time();
     let (mut config, iso) = demo_config();
-    let camera = process(&mut config, "camera");
-    let faults: toml::Table =
-        toml::from_str("bad_frame_every = 25\nbad_pose_every = 40").expect("valid");
-    camera["config"]["sim"]
+    let faults = |text: &str| toml::Value::Table(toml::from_str(text).expect("valid"));
+    process(&mut config, "camera")["config"]["sim"]
         .as_table_mut()
         .expect("[sim]")
-        .insert("faults".into(), toml::Value::Table(faults));
+        .insert("faults".into(), faults("bad_frame_every = 25"));
+    process(&mut config, "vehicle")["config"]
+        .as_table_mut()
+        .expect("[config]")
+        .insert("faults".into(), faults("bad_pose_every = 40"));
     let mut run = Pipeline::start(&config, &iso, 8.0);
     let (status, s) = run.finish(Duration::from_secs(60));
     assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
@@ -565,20 +584,33 @@ fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
         lost.is_empty(),
         "refused frames are still answered: {lost:?}"
     );
-    let poses = counter(&s, "camera", "poses");
+    let poses = counter(&s, "vehicle", "poses");
+    let spoiled = counter(&s, "vehicle", "faults_injected");
+    assert!(
+        spoiled >= poses / 40 - 1 && spoiled <= poses / 40 + 1,
+        "{spoiled} of {poses}"
+    );
+    // The estimator listened before the vehicle started: it refused every bad pose. The camera
+    // subscribed later and refused those it saw, never rendering from one.
     let refused = counter(&s, "estimator", "poses_rejected");
     assert!(
-        refused >= poses / 40 - 1 && refused <= poses / 40 + 1,
-        "{refused} of {poses}"
+        refused + 1 >= spoiled && refused <= spoiled,
+        "{refused} of {spoiled}"
     );
-    for name in ["camera", "detector", "estimator", "planner", "gateway"] {
+    let by_camera = counter(&s, "camera", "vehicle_poses_rejected");
+    assert!(
+        by_camera <= spoiled && by_camera + 30 >= spoiled,
+        "{by_camera} of {spoiled}"
+    );
+    for name in DEMO_PROCESSES {
         assert_eq!(process_report(&s, name)["restarts"], 0, "{name} crashed");
     }
     assert!(f(&s, "final_position_error_m") < 0.5);
 }
 
-/// The file source replays an EuRoC-style recording (PGM frames, `data.csv`, a pose CSV)
-/// through the same pipeline; a finished recording ends the camera without a restart.
+/// A recording (PGM frames and `data.csv` read by the camera's file source, the pose CSV by the
+/// vehicle's) replays through the same pipeline, every frame bracketed by recorded poses; a
+/// finished recording ends the camera without a restart.
 #[test]
 fn a_recording_is_replayed_through_the_pipeline() {
     let _one = one_at_a_time();
@@ -620,6 +652,24 @@ fn a_recording_is_replayed_through_the_pipeline() {
     let files: toml::Table =
         toml::from_str(&format!("dir = {:?}", rec.path().display().to_string())).expect("valid");
     cfg.insert("files".into(), toml::Value::Table(files));
+    let vehicle = process(&mut config, "vehicle");
+    let cfg = vehicle["config"].as_table_mut().expect("config");
+    cfg.insert("source".into(), "files".into());
+    cfg.remove("script");
+    let files: toml::Table = toml::from_str(&format!(
+        "poses_csv = {:?}",
+        rec.path().join("pose.csv").display().to_string()
+    ))
+    .expect("valid");
+    cfg.insert("files".into(), toml::Value::Table(files));
+    // The camera listens before the first recorded pose goes out: it starts before the vehicle.
+    let list = config["process"].as_array_mut().expect("processes");
+    let at = list
+        .iter()
+        .position(|p| p["name"].as_str() == Some("vehicle"))
+        .expect("a vehicle");
+    let vehicle = list.remove(at);
+    list.push(vehicle);
     let mut run = Pipeline::start(&config, &iso, 5.0);
     let camera_end = run
         .wait_exit("camera", Duration::from_secs(20))
@@ -638,6 +688,13 @@ fn a_recording_is_replayed_through_the_pipeline() {
         counter(&s, "estimator", "no_pose"),
         0,
         "the recorded poses bracket every frame"
+    );
+    assert_eq!(counter(&s, "camera", "frames_ahead_of_poses"), 0);
+    assert_eq!(counter(&s, "vehicle", "poses"), 401, "every recorded pose");
+    assert_eq!(
+        counter(&s, "camera", "poses"),
+        0,
+        "the camera published none"
     );
     assert_eq!(process_report(&s, "camera")["restarts"], 0);
     assert!(run.leftovers().is_empty());
@@ -706,7 +763,7 @@ fn a_consumer_that_stops_reading_never_blocks_its_producer() {
         estimate_rate > 40.0,
         "estimator published {estimate_rate:.1} estimates/s while the planner was stopped"
     );
-    for name in ["camera", "detector", "estimator", "planner", "gateway"] {
+    for name in DEMO_PROCESSES {
         assert_eq!(process_report(&s, name)["restarts"], 0, "{name}");
     }
     // About 3 s of frames (150) never read by the stopped detector, minus its 5-frame buffer,

@@ -134,7 +134,15 @@ fn a_get_returns_the_latest_estimate_the_health_and_the_config() {
     let processes = health["payload"]["processes"]
         .as_array()
         .expect("processes");
-    assert_eq!(processes.len(), 4);
+    let names: Vec<&str> = processes
+        .iter()
+        .filter_map(|p| p["process"].as_str())
+        .collect();
+    assert_eq!(
+        names,
+        ["estimator", "planner", "vehicle", "detector", "camera"],
+        "the gateway's `processes`"
+    );
     assert!(
         processes.iter().all(|p| p["alive"] == true),
         "{processes:?}"

@@ -92,6 +92,17 @@ pub fn init_logging(process: &str) {
     std::mem::forget(span.entered());
 }
 
+/// The environment variable holding the run's start on CLOCK_MONOTONIC, ns (set by `emtrack run`
+/// for every process it starts).
+pub const EPOCH_ENV: &str = "EMTRACK_EPOCH_NS";
+
+/// The run's start (CLOCK_MONOTONIC, ns) if the launcher set it: the zero of simulated time, so
+/// the vehicle's script and the camera's world agree on the time, and a restarted process
+/// continues where the run is rather than starting over.
+pub fn run_epoch_ns() -> Option<u64> {
+    std::env::var(EPOCH_ENV).ok().and_then(|v| v.parse().ok())
+}
+
 /// CLOCK_MONOTONIC in nanoseconds: the time base of every stamp on a vehicle.
 pub fn monotonic_ns() -> u64 {
     match nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC) {

@@ -19,6 +19,7 @@
 
 mod config;
 pub mod counters;
+pub mod csv;
 mod error;
 pub mod event_loop;
 pub mod names;
@@ -28,7 +29,9 @@ mod service;
 mod status;
 mod topic;
 
-pub use config::{BusConfig, init_logging, load_camera_info, load_config, monotonic_ns};
+pub use config::{
+    BusConfig, EPOCH_ENV, init_logging, load_camera_info, load_config, monotonic_ns, run_epoch_ns,
+};
 pub use error::{Error, Result};
 pub use names::Names;
 pub use node::{create_node, remove_dead_nodes, remove_run_files};

@@ -76,7 +76,8 @@ impl Setup {
         let estimator: EstimatorConfig = table(&run, "emtrack-estimator")?;
         let planner: emtrack_planner::PlannerConfig = table(&run, "emtrack-planner")?;
         let vehicle: VehicleConfig = table(&run, "emtrack-vehicle")?;
-        emtrack_vehicle::check(&vehicle)?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        emtrack_vehicle::check(&vehicle, dir)?;
         let camera: emtrack_camera::CameraConfig = table(&run, "emtrack-camera")?;
         let EmitterPath::FigureEight { .. } = camera.sim.emitter else {
             bail!(
@@ -244,7 +245,10 @@ fn run_once(setup: &Setup, kind: FilterKind, seed: u64, run: usize) -> Result<Ru
 
     // The start: the config's distance from the emitter's start, at a random azimuth.
     let (e0, _) = emitter_at(0.0);
-    let start = Vec3::from(v.start_enu);
+    let start = Vec3::from(
+        v.start_enu
+            .ok_or_else(|| anyhow::anyhow!("the closed loop's vehicle needs `start_enu`"))?,
+    );
     let horizontal = (start - e0).xy().norm();
     let azimuth = rng.random_range(0.0..std::f64::consts::TAU);
     let start = Vec3::new(

@@ -74,6 +74,20 @@ pub struct SensorPose {
     pub orientation_wxyz: [f64; 4],
 }
 
+impl SensorPose {
+    /// A pose of this layout version, `seq` 0 (the publisher numbers it).
+    pub fn new(stamp_ns: u64, position: [f64; 3], orientation_wxyz: [f64; 4]) -> Self {
+        Self {
+            version: VERSION,
+            reserved: 0,
+            seq: 0,
+            stamp_ns,
+            position,
+            orientation_wxyz,
+        }
+    }
+}
+
 /// Bit flags of [`Measurement::flags`].
 pub mod measurement_flags {
     /// A flare was found; `bearing` and `pixel` are meaningful.

@@ -14,10 +14,12 @@ pub mod error;
 pub mod montecarlo;
 pub mod render;
 pub mod scenario;
+pub mod scripted;
 pub mod truth;
 
 pub use emitter::EmitterPath;
 pub use error::{Error, Result};
 pub use montecarlo::{FilterSeries, FilterSummary, MonteCarloConfig, MonteCarloReport, run};
 pub use scenario::{Scenario, ScenarioKind};
+pub use scripted::{ScriptConfig, ScriptedSensor};
 pub use truth::TruthMode;

@@ -152,7 +152,7 @@ impl Supervised {
             .arg("--name")
             .arg(&self.spec.name)
             .current_dir(dir)
-            .env("EMTRACK_EPOCH_NS", epoch_ns.to_string())
+            .env(emtrack_bus::EPOCH_ENV, epoch_ns.to_string())
             .env("EMTRACK_RUN_CONFIG", run_config)
             .env(emtrack_bus::RESTART_ENV, self.restarts.to_string())
             .process_group(0)

@@ -1,23 +1,30 @@
-//! Replays a recording laid out like an EuRoC MAV dataset camera folder:
+//! Replays the frames of a recording laid out like an EuRoC MAV dataset camera folder:
 //!
 //! ```text
 //! <dir>/cam0/data.csv       #timestamp [ns],filename      (one line per frame)
 //! <dir>/cam0/data/<file>    8-bit grayscale PNG or binary PGM (P5), all of the camera's size
-//! <dir>/pose.csv            #timestamp [ns],px,py,pz,qw,qx,qy,qz[,...]   camera optical frame
-//!                           in the world (EuRoC's ground-truth column order; extra columns ignored)
 //! ```
 //!
-//! Frames and poses are emitted in stamp order, paced in real time (scaled by `rate`) from the
-//! first stamp, with their recorded stamps. Lossy formats are refused by design: they destroy the
-//! photometric linearity the strength measurement relies on.
+//! The recording's poses are the vehicle process's (`source = "files"` there, reading the pose
+//! list): the camera publishes none. The replay is paced by them: the first pose that arrives
+//! starts the clock (its recorded stamp is "now"), frames are due in real time (scaled by `rate`)
+//! from there with their recorded stamps, and a due frame waits until a pose at or after its
+//! stamp has come, so the estimator always holds the two poses that bracket it. A frame the poses
+//! never reach (the list ended, the vehicle stopped) goes out `POSE_WAIT_NS` after it was due,
+//! counted as `frames_ahead_of_poses`: the estimator then refuses it or extrapolates, by its
+//! own limits. Lossy formats are refused by design: they destroy the photometric linearity the
+//! strength measurement relies on.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use emtrack_msgs::{SensorPose, VERSION};
+use emtrack_msgs::SensorPose;
 use serde::Deserialize;
 
 use crate::{FrameSource, SourceOutput, mono8_header};
+
+/// How long (ns of this computer's clock) a due frame waits for a pose at or after its stamp.
+pub const POSE_WAIT_NS: u64 = 200_000_000;
 
 /// Settings of the file source.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -31,10 +38,7 @@ pub struct FilesConfig {
     /// Directory of the frame files, relative to `dir`.
     #[serde(default = "default_frames_dir")]
     pub frames_dir: PathBuf,
-    /// Pose list, relative to `dir`.
-    #[serde(default = "default_poses_csv")]
-    pub poses_csv: PathBuf,
-    /// Replay speed (1 = real time).
+    /// Replay speed (1 = real time); the vehicle's `files.rate` must be the same.
     #[serde(default = "one")]
     pub rate: f64,
     /// Exposure to put in the headers, µs.
@@ -48,51 +52,39 @@ fn default_frames_csv() -> PathBuf {
 fn default_frames_dir() -> PathBuf {
     "cam0/data".into()
 }
-fn default_poses_csv() -> PathBuf {
-    "pose.csv".into()
-}
 fn one() -> f64 {
     1.0
 }
 
-enum Item {
-    Pose(SensorPose),
-    Frame { stamp_ns: u64, file: PathBuf },
-}
-
-/// A loaded recording being replayed.
+/// A loaded frame list being replayed.
 pub struct FilesSource {
     width: u32,
     height: u32,
     exposure_us: u32,
     rate: f64,
-    items: Vec<(u64, Item)>,
+    /// Recorded stamp and file of every frame, in stamp order.
+    frames: Vec<(u64, PathBuf)>,
     next: usize,
+    /// The first pose's recorded stamp, once one came.
+    first_pose_ns: Option<u64>,
+    /// The newest pose's recorded stamp.
+    latest_pose_ns: u64,
+    /// This computer's time the first pose was seen at, and that pose's stamp.
     start: Option<(u64, u64)>,
     unreadable: u64,
+    ahead_of_poses: u64,
     pixels: Vec<u8>,
 }
 
-fn csv_lines(path: &Path) -> Result<Vec<(usize, Vec<String>)>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
-        .map(|(i, l)| (i + 1, l.split(',').map(|f| f.trim().to_owned()).collect()))
-        .collect())
-}
-
 impl FilesSource {
-    /// Reads both lists (frames are decoded when replayed).
+    /// Reads the frame list (frames are decoded when replayed).
     pub fn open(config: &FilesConfig, width: u32, height: u32) -> Result<Self> {
         if !(config.rate.is_finite() && config.rate > 0.0) {
             bail!("files: rate must be > 0, got {}", config.rate);
         }
-        let mut items = Vec::new();
+        let mut frames = Vec::new();
         let frames_csv = config.dir.join(&config.frames_csv);
-        for (line, fields) in csv_lines(&frames_csv)? {
+        for (line, fields) in emtrack_bus::csv::records(&frames_csv)? {
             let (Some(stamp), Some(file)) = (fields.first(), fields.get(1)) else {
                 bail!(
                     "{}:{line}: expected `timestamp,filename`",
@@ -102,57 +94,24 @@ impl FilesSource {
             let stamp_ns: u64 = stamp
                 .parse()
                 .with_context(|| format!("{}:{line}: timestamp `{stamp}`", frames_csv.display()))?;
-            let file = config.dir.join(&config.frames_dir).join(file);
-            items.push((stamp_ns, Item::Frame { stamp_ns, file }));
+            frames.push((stamp_ns, config.dir.join(&config.frames_dir).join(file)));
         }
-        let poses_csv = config.dir.join(&config.poses_csv);
-        for (line, fields) in csv_lines(&poses_csv)? {
-            if fields.len() < 8 {
-                bail!(
-                    "{}:{line}: expected `timestamp,px,py,pz,qw,qx,qy,qz`",
-                    poses_csv.display()
-                );
-            }
-            let stamp_ns: u64 = fields[0]
-                .parse()
-                .with_context(|| format!("{}:{line}: timestamp", poses_csv.display()))?;
-            let mut v = [0.0; 7];
-            for (k, f) in fields[1..8].iter().enumerate() {
-                v[k] = f.parse().with_context(|| {
-                    format!("{}:{line}: field {} `{f}`", poses_csv.display(), k + 2)
-                })?;
-            }
-            // Values are passed on as recorded, even if bad: the estimator validates poses.
-            items.push((
-                stamp_ns,
-                Item::Pose(SensorPose {
-                    version: VERSION,
-                    reserved: 0,
-                    seq: 0,
-                    stamp_ns,
-                    position: [v[0], v[1], v[2]],
-                    orientation_wxyz: [v[3], v[4], v[5], v[6]],
-                }),
-            ));
+        if frames.is_empty() {
+            bail!("files: {} lists no frames", frames_csv.display());
         }
-        if items.is_empty() {
-            bail!(
-                "files: {} holds no frames and no poses",
-                config.dir.display()
-            );
-        }
-        // Stable sort: at equal stamps the pose (listed after the frames) comes after the frame;
-        // put poses first so a frame's own pose is already known.
-        items.sort_by_key(|(t, item)| (*t, matches!(item, Item::Frame { .. })));
+        frames.sort_by_key(|(t, _)| *t);
         Ok(Self {
             width,
             height,
             exposure_us: config.exposure_us,
             rate: config.rate,
-            items,
+            frames,
             next: 0,
+            first_pose_ns: None,
+            latest_pose_ns: 0,
             start: None,
             unreadable: 0,
+            ahead_of_poses: 0,
             pixels: vec![0; width as usize * height as usize],
         })
     }
@@ -243,45 +202,145 @@ impl FrameSource for FilesSource {
     }
 
     fn advance(&mut self, now_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
-        let first = self.items.first().map_or(0, |(t, _)| *t);
-        let (wall0, rec0) = *self.start.get_or_insert((now_ns, first));
-        while self.next < self.items.len() {
-            let stamp = self.items[self.next].0;
-            let due = wall0 + (stamp.saturating_sub(rec0) as f64 / self.rate) as u64;
+        let Some(first_pose) = self.first_pose_ns else {
+            return Ok(());
+        };
+        let (wall0, rec0) = *self.start.get_or_insert((now_ns, first_pose));
+        while let Some((stamp_ns, file)) = self.frames.get(self.next) {
+            let stamp_ns = *stamp_ns;
+            let due = wall0 + (stamp_ns.saturating_sub(rec0) as f64 / self.rate) as u64;
             if due > now_ns {
                 break;
             }
-            self.next += 1;
-            match &self.items[self.next - 1].1 {
-                Item::Pose(p) => out.pose(*p)?,
-                Item::Frame { stamp_ns, file } => {
-                    let (stamp_ns, file) = (*stamp_ns, file.clone());
-                    if let Err(e) = self.load(&file) {
-                        self.unreadable += 1;
-                        tracing::warn!("skipping frame: {e:#}");
-                        continue;
-                    }
-                    let header = mono8_header(self.width, self.height, stamp_ns, self.exposure_us);
-                    let pixels = &self.pixels;
-                    out.frame(header, &mut |buf| buf.copy_from_slice(pixels), None)?;
+            if self.latest_pose_ns < stamp_ns {
+                if now_ns < due + POSE_WAIT_NS {
+                    break;
                 }
+                self.ahead_of_poses += 1;
             }
+            let file = file.clone();
+            self.next += 1;
+            if let Err(e) = self.load(&file) {
+                self.unreadable += 1;
+                tracing::warn!("skipping frame: {e:#}");
+                continue;
+            }
+            let header = mono8_header(self.width, self.height, stamp_ns, self.exposure_us);
+            let pixels = &self.pixels;
+            out.frame(header, &mut |buf| buf.copy_from_slice(pixels), None)?;
         }
         Ok(())
     }
 
     fn finished(&self) -> bool {
-        self.next >= self.items.len()
+        self.next >= self.frames.len()
     }
 
     fn counters(&self) -> Vec<(&'static str, u64)> {
-        vec![("frames_unreadable", self.unreadable)]
+        vec![
+            ("frames_unreadable", self.unreadable),
+            ("frames_ahead_of_poses", self.ahead_of_poses),
+        ]
+    }
+
+    fn reads_poses(&self) -> bool {
+        true
+    }
+
+    fn offer_pose(&mut self, pose: &SensorPose) {
+        self.first_pose_ns.get_or_insert(pose.stamp_ns);
+        self.latest_pose_ns = self.latest_pose_ns.max(pose.stamp_ns);
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use emtrack_msgs::{FrameHeader, Truth};
+
+    /// The stamps of the frames a source sent.
+    #[derive(Default)]
+    struct Sent(Vec<u64>);
+
+    impl SourceOutput for Sent {
+        fn pose(&mut self, _: SensorPose) -> Result<()> {
+            panic!("the file source publishes no poses")
+        }
+        fn frame(
+            &mut self,
+            header: FrameHeader,
+            draw: &mut dyn FnMut(&mut [u8]),
+            _: Option<Truth>,
+        ) -> Result<()> {
+            let mut px = vec![0; 6];
+            draw(&mut px);
+            assert_eq!(px, [7; 6]);
+            self.0.push(header.stamp_ns);
+            Ok(())
+        }
+    }
+
+    fn pose(stamp_ns: u64) -> SensorPose {
+        SensorPose::new(stamp_ns, [0.0; 3], [1.0, 0.0, 0.0, 0.0])
+    }
+
+    #[test]
+    fn frames_start_with_the_first_pose_and_wait_for_one_at_their_stamp() {
+        let dir = emtrack_tests::TempDir::new("files");
+        std::fs::create_dir_all(dir.path().join("cam0/data")).expect("dirs");
+        let mut list = String::from("#timestamp [ns],filename\n");
+        for k in 0..3u64 {
+            let stamp = 10_000_000_000 + k * 20_000_000;
+            std::fs::write(
+                dir.path().join(format!("cam0/data/{k}.pgm")),
+                encode_pgm(3, 2, &[7; 6]),
+            )
+            .expect("frame");
+            list.push_str(&format!("{stamp},{k}.pgm\n"));
+        }
+        std::fs::write(dir.path().join("cam0/data.csv"), list).expect("list");
+        let config = FilesConfig {
+            dir: dir.path().to_owned(),
+            frames_csv: default_frames_csv(),
+            frames_dir: default_frames_dir(),
+            rate: 1.0,
+            exposure_us: 0,
+        };
+        let mut s = FilesSource::open(&config, 3, 2).expect("valid");
+        assert!(s.reads_poses());
+        let mut out = Sent::default();
+        // No pose yet: the clock has not started.
+        s.advance(1_000, &mut out).expect("ok");
+        assert!(out.0.is_empty());
+        // The first pose, 5 ms before the first frame, starts it at t = 2 s on this clock.
+        let t = 2_000_000_000;
+        s.offer_pose(&pose(9_995_000_000));
+        s.advance(t, &mut out).expect("ok");
+        assert!(out.0.is_empty(), "frame 0 is due 5 ms later");
+        // Due, but no pose at its stamp yet: it waits.
+        s.advance(t + 5_000_000, &mut out).expect("ok");
+        assert!(out.0.is_empty());
+        s.offer_pose(&pose(10_000_000_000));
+        s.advance(t + 6_000_000, &mut out).expect("ok");
+        assert_eq!(out.0, [10_000_000_000]);
+        // The poses stop: frame 1 goes out POSE_WAIT_NS after it was due, counted.
+        s.advance(t + 25_000_000 + POSE_WAIT_NS - 1, &mut out)
+            .expect("ok");
+        assert_eq!(out.0.len(), 1);
+        s.advance(t + 25_000_000 + POSE_WAIT_NS, &mut out)
+            .expect("ok");
+        assert_eq!(out.0, [10_000_000_000, 10_020_000_000]);
+        // A pose past the last frame releases it at once when due.
+        s.offer_pose(&pose(10_100_000_000));
+        s.advance(t + 45_000_000 + POSE_WAIT_NS, &mut out)
+            .expect("ok");
+        assert_eq!(out.0.len(), 3);
+        assert!(s.finished());
+        assert_eq!(
+            s.counters(),
+            [("frames_unreadable", 0), ("frames_ahead_of_poses", 1)]
+        );
+    }
 
     #[test]
     fn pgm_round_trips_and_comments_are_skipped() {

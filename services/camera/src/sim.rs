@@ -1,14 +1,15 @@
 //! The simulated source: a scenario of `emtrack-sim` seen by the configured camera.
 //!
-//! Poses are emitted on a fixed schedule at `pose_rate_hz`; every `pose_rate / frame_rate`-th
-//! pose is followed by a frame whose mid-exposure stamp lies half an exposure before it, so the
-//! estimator always holds the two poses that bracket a frame. The camera points at the emitter's
-//! nominal position, with a constant aim offset and a slow pan/tilt oscillation that moves the
-//! flare across the image and exercises the pose interpolation.
+//! With `pose = "vehicle"` (the demo and the pursuit) the camera makes no poses: it renders
+//! each frame from the vehicle process's pose interpolated to mid-exposure
+//! ([`FrameSource::offer_pose`]), whether the vehicle flies a script or the planner's commands,
+//! so a commanded manoeuvre changes what it sees.
 //!
-//! With `pose = "vehicle"` the camera makes no poses: it renders each frame from the vehicle
-//! process's pose interpolated to mid-exposure ([`FrameSource::offer_pose`]), so a commanded
-//! manoeuvre changes what it sees. A frame waits for the first pose at or after its stamp, and
+//! With `pose = "scenario"` (a rig without a vehicle: the bench, camera-only tests) the camera
+//! flies the scenario's script itself ([`ScriptedSensor`], the function the vehicle's script
+//! uses) and publishes the poses, on a fixed schedule at `pose_rate_hz`; every
+//! `pose_rate / frame_rate`-th pose is followed by a frame whose mid-exposure stamp lies half an
+//! exposure before it, so the estimator always holds the two poses that bracket a frame. A frame waits for the first pose at or after its stamp, and
 //! is dropped (counted, never numbered) when none has come 100 ms later. The emitter then moves
 //! on its own path ([`EmitterPath`]) and its beam axis points at the vehicle's first position.
 //!
@@ -21,34 +22,33 @@ use std::collections::VecDeque;
 
 use emtrack_core::camera::CameraModel;
 use emtrack_core::geometry::{
-    Pose, PoseHistory, PoseLookupLimits, StampedPose, Vec3, look_at, quaternion_from_wxyz,
+    Pose, PoseHistory, PoseLookupLimits, StampedPose, Vec3, quaternion_from_wxyz,
     quaternion_to_wxyz,
 };
 use emtrack_msgs::{SensorPose, Truth, VERSION};
 use emtrack_sim::render::{ImageModel, Renderer, Spot};
-use emtrack_sim::{EmitterPath, Scenario, ScenarioKind};
+use emtrack_sim::{EmitterPath, ScriptConfig, ScriptedSensor};
 use nalgebra::UnitQuaternion;
 use serde::Deserialize;
 
 use crate::{FrameSource, SourceOutput, mono8_header};
 
-/// Injected faults, to prove the consumers count and reject bad input.
+/// Injected faults, to prove the consumers count and reject bad input. Bad poses are the pose
+/// owner's to inject: the vehicle's `[faults]`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Faults {
     /// Every n-th frame gets a bad header (cycling wrong width, wrong stride, unknown pixel
     /// format); 0 never.
     pub bad_frame_every: u64,
-    /// Every n-th pose is bad (cycling NaN position, non-unit quaternion, stamp going back);
-    /// 0 never.
-    pub bad_pose_every: u64,
 }
 
 /// Where the camera's pose comes from.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PoseFrom {
-    /// The scenario's scripted sensor path, aimed at the emitter; the camera publishes it.
+    /// The scenario's scripted sensor path, aimed at the emitter ([`ScriptedSensor`]); the
+    /// camera publishes it. A rig without a vehicle process (the bench, camera-only tests).
     #[default]
     Scenario,
     /// The vehicle process's pose (`<ns>/<sensor>/pose`), which the camera only reads.
@@ -62,7 +62,8 @@ const POSE_WAIT_NS: u64 = 100_000_000;
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
-    /// Scenario (circle, radial, approach, pursuit-3d).
+    /// Scenario (circle, radial, approach, pursuit-3d): the sensor path with `pose =
+    /// "scenario"`, and the scenario's emitter.
     pub scenario: String,
     /// Where the pose comes from.
     pub pose: PoseFrom,
@@ -76,11 +77,11 @@ pub struct SimConfig {
     pub exposure_us: u32,
     /// Image formation.
     pub image: ImageModel,
-    /// Constant aim offset `[pan, tilt]`, degrees.
+    /// Constant aim offset `[pan, tilt]`, degrees (`pose = "scenario"`).
     pub aim_offset_deg: [f64; 2],
-    /// Amplitude of the pan/tilt oscillation, degrees.
+    /// Amplitude of the pan/tilt oscillation, degrees (`pose = "scenario"`).
     pub pointing_jitter_deg: f64,
-    /// Its frequency, Hz.
+    /// Its frequency, Hz (`pose = "scenario"`).
     pub pointing_jitter_hz: f64,
     /// Seed of the image noise.
     pub seed: u64,
@@ -90,19 +91,34 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
+        let script = ScriptConfig::default();
         Self {
-            scenario: "radial".into(),
+            scenario: script.scenario,
             pose: PoseFrom::Scenario,
-            emitter: EmitterPath::Scenario,
+            emitter: script.emitter,
             frame_rate_hz: 50.0,
             pose_rate_hz: 200.0,
             exposure_us: 5000,
             image: ImageModel::default(),
-            aim_offset_deg: [4.0, -3.0],
-            pointing_jitter_deg: 2.0,
-            pointing_jitter_hz: 0.25,
+            aim_offset_deg: script.aim_offset_deg,
+            pointing_jitter_deg: script.pointing_jitter_deg,
+            pointing_jitter_hz: script.pointing_jitter_hz,
             seed: 1,
             faults: Faults::default(),
+        }
+    }
+}
+
+impl SimConfig {
+    /// The scripted path and aim these settings describe (the vehicle's `[script]` table has
+    /// the same fields).
+    pub fn script(&self) -> ScriptConfig {
+        ScriptConfig {
+            scenario: self.scenario.clone(),
+            emitter: self.emitter,
+            aim_offset_deg: self.aim_offset_deg,
+            pointing_jitter_deg: self.pointing_jitter_deg,
+            pointing_jitter_hz: self.pointing_jitter_hz,
         }
     }
 }
@@ -110,7 +126,7 @@ impl Default for SimConfig {
 /// Renders a scenario.
 pub struct SimSource {
     config: SimConfig,
-    scenario: Scenario,
+    script: ScriptedSensor,
     camera: CameraModel,
     renderer: Renderer,
     poses_per_frame: u64,
@@ -121,7 +137,6 @@ pub struct SimSource {
     frames: u64,
     skipped_poses: u64,
     faults_injected: u64,
-    last_pose_stamp: u64,
     /// `pose = "vehicle"`: the vehicle's poses, frames waiting for one, and what was refused.
     vehicle: Option<VehiclePoses>,
     /// The emitter's beam axis (toward where the sensor started).
@@ -144,7 +159,7 @@ struct VehiclePoses {
 impl SimSource {
     /// Checks the configuration and pre-generates the image noise.
     pub fn new(config: &SimConfig, camera: CameraModel) -> Result<Self> {
-        let kind = ScenarioKind::parse(&config.scenario)?;
+        let script = ScriptedSensor::new(&config.script())?;
         // Bounded rates: a rate of 1e-300 Hz or 1e12 Hz would make periods that overflow the
         // clock arithmetic or a source that never catches up.
         if !((0.01..=100_000.0).contains(&config.frame_rate_hz)
@@ -166,10 +181,7 @@ impl SimSource {
         if u64::from(config.exposure_us) * 1000 >= 2 * period_ns {
             bail!("sim: exposure_us must be shorter than two pose periods");
         }
-        let epoch_ns = std::env::var("EMTRACK_EPOCH_NS")
-            .ok()
-            .and_then(|v| v.parse().ok());
-        let emitter = config.emitter.validated()?;
+        let epoch_ns = emtrack_bus::run_epoch_ns();
         let vehicle = (config.pose == PoseFrom::Vehicle).then(|| VehiclePoses {
             history: PoseHistory::new(64),
             waiting: VecDeque::new(),
@@ -178,10 +190,9 @@ impl SimSource {
             rejected: 0,
             without_pose: 0,
         });
-        let scenario = Scenario::new(kind);
         let axis = (vehicle.is_none()).then(|| {
-            let (s0, _) = scenario.sensor(0.0);
-            (s0 - emitter.at(&scenario, 0.0).0).normalize()
+            let (s0, _) = script.scenario().sensor(0.0);
+            (s0 - script.emitter(0.0).0).normalize()
         });
         Ok(Self {
             renderer: Renderer::new(
@@ -191,7 +202,7 @@ impl SimSource {
                 config.seed,
             ),
             config: config.clone(),
-            scenario,
+            script,
             camera,
             poses_per_frame: ratio.round() as u64,
             period_ns,
@@ -201,7 +212,6 @@ impl SimSource {
             frames: 0,
             skipped_poses: 0,
             faults_injected: 0,
-            last_pose_stamp: 0,
             vehicle,
             axis,
         })
@@ -213,47 +223,22 @@ impl SimSource {
     }
 
     fn emitter(&self, t: f64) -> (Vec3, Vec3) {
-        self.config.emitter.at(&self.scenario, t)
+        self.script.emitter(t)
     }
 
     /// Camera position and attitude (optical → world) at simulation time `t`.
     pub fn pose_at(&self, t: f64) -> Result<(Vec3, UnitQuaternion<f64>)> {
-        let (sensor, _) = self.scenario.sensor(t);
-        let (emitter, _) = self.emitter(t);
-        let aim = look_at(&sensor, &emitter, &Vec3::z())?;
-        let w = 2.0 * std::f64::consts::PI * self.config.pointing_jitter_hz * t;
-        let a = self.config.pointing_jitter_deg.to_radians();
-        let pan = self.config.aim_offset_deg[0].to_radians() + a * w.sin();
-        let tilt = self.config.aim_offset_deg[1].to_radians() + 0.6 * a * (0.7 * w + 1.0).sin();
-        // Pan about the optical y axis (down), tilt about the optical x axis (right).
-        let jitter = UnitQuaternion::from_axis_angle(&Vec3::y_axis(), pan)
-            * UnitQuaternion::from_axis_angle(&Vec3::x_axis(), tilt);
-        Ok((sensor, aim * jitter))
+        Ok(self.script.pose_at(t)?)
     }
 
     fn emit_pose(&mut self, stamp_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
         let (position, attitude) = self.pose_at(self.time(stamp_ns))?;
-        let mut pose = SensorPose {
-            version: VERSION,
-            reserved: 0,
-            seq: 0,
-            stamp_ns,
-            position: position.into(),
-            orientation_wxyz: quaternion_to_wxyz(&attitude),
-        };
         self.poses += 1;
-        let every = self.config.faults.bad_pose_every;
-        if every > 0 && self.poses.is_multiple_of(every) {
-            self.faults_injected += 1;
-            match (self.poses / every) % 3 {
-                0 => pose.position[1] = f64::NAN,
-                1 => pose.orientation_wxyz[0] *= 1.5,
-                _ => pose.stamp_ns = self.last_pose_stamp.saturating_sub(1_000_000),
-            }
-        } else {
-            self.last_pose_stamp = stamp_ns;
-        }
-        out.pose(pose)
+        out.pose(SensorPose::new(
+            stamp_ns,
+            position.into(),
+            quaternion_to_wxyz(&attitude),
+        ))
     }
 
     fn emit_frame(&mut self, stamp_ns: u64, pose: Pose, out: &mut dyn SourceOutput) -> Result<()> {
@@ -443,6 +428,7 @@ impl FrameSource for SimSource {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use emtrack_core::geometry::look_at;
     use emtrack_msgs::FrameHeader;
 
     #[derive(Default)]
@@ -505,10 +491,7 @@ mod tests {
     #[test]
     fn faults_are_injected_on_schedule() {
         let config = SimConfig {
-            faults: Faults {
-                bad_frame_every: 5,
-                bad_pose_every: 10,
-            },
+            faults: Faults { bad_frame_every: 5 },
             ..SimConfig::default()
         };
         let mut s = source(&config);
@@ -522,17 +505,7 @@ mod tests {
             .filter(|(h, _, _)| h.width != 640 || h.stride != 640 || h.pixel_format != 1)
             .count();
         assert_eq!(bad_frames, 10);
-        let bad_poses = out
-            .poses
-            .windows(2)
-            .filter(|w| {
-                let q = w[1].orientation_wxyz;
-                w[1].position.iter().any(|v| !v.is_finite())
-                    || ((q.iter().map(|v| v * v).sum::<f64>()).sqrt() - 1.0).abs() > 1e-3
-                    || w[1].stamp_ns <= w[0].stamp_ns
-            })
-            .count();
-        assert_eq!(bad_poses, 20);
+        assert_eq!(counter(&s, "faults_injected"), 10);
     }
 
     #[test]

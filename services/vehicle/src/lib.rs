@@ -9,20 +9,25 @@
 //!
 //! Sources:
 //! - `sim`: a [`multirotor::Multirotor`] under a velocity loop that flies the gate's setpoints,
-//!   starting at `start_enu` facing `start_yaw_deg`. The camera in simulation renders from the
-//!   pose published here (`pose = "vehicle"` in its `[sim]` table), so a commanded manoeuvre
-//!   changes what the camera sees.
+//!   starting at `start_enu` facing `start_yaw_deg`; or, with a `[script]` table, a scenario's
+//!   scripted camera path ([`emtrack_sim::ScriptedSensor`]: `radial`, `circle`, ..., what the
+//!   demo flies), the commands then read and judged by the gate but not flown. The camera in
+//!   simulation renders from the pose published here (`pose = "vehicle"` in its `[sim]` table),
+//!   so a commanded manoeuvre changes what the camera sees. `[faults]` spoils every n-th pose.
 //! - `mavlink`: a PX4 or ArduPilot autopilot ([`autopilot`]): its pose in, stamped on this
 //!   computer's clock through `TIMESYNC`; the gate's setpoints out as
 //!   `SET_POSITION_TARGET_LOCAL_NED`. emtrack never arms, takes off, lands or changes the
 //!   flight mode.
+//! - `files`: a recorded pose list ([`replay`]), for replaying a recording with the camera's
+//!   `files` source.
 
 #![forbid(unsafe_code)]
 
 pub mod autopilot;
 pub mod gate;
 pub mod multirotor;
-mod sim;
+pub mod replay;
+pub mod sim;
 
 use std::path::Path;
 
@@ -32,7 +37,8 @@ use emtrack_bus::{
 };
 use emtrack_core::frames::CameraMount;
 use emtrack_core::geometry::{Vec3, quaternion_to_wxyz};
-use emtrack_msgs::{Estimate, SensorPose, VERSION, VelocityCommand, estimate_flags as ef};
+use emtrack_msgs::{Estimate, SensorPose, VelocityCommand, estimate_flags as ef};
+use emtrack_sim::ScriptConfig;
 use nalgebra::UnitQuaternion;
 use serde::Deserialize;
 
@@ -47,6 +53,8 @@ pub enum SourceKind {
     Sim,
     /// An autopilot over MAVLink (the `[mavlink]` table).
     Mavlink,
+    /// A recorded pose list (the `[files]` table).
+    Files,
 }
 
 /// How the vehicle turns.
@@ -100,8 +108,10 @@ pub struct VehicleConfig {
     pub target: String,
     /// Which source.
     pub source: SourceKind,
-    /// Where the vehicle starts (ENU, m).
-    pub start_enu: [f64; 3],
+    /// Where the vehicle starts (ENU, m): needed by a commanded `sim` flight (and read by the
+    /// fake autopilot of the MAVLink tests); a script starts where its scenario does.
+    #[serde(default)]
+    pub start_enu: Option<[f64; 3]>,
     /// Its heading at the start, degrees counter-clockwise from east.
     #[serde(default)]
     pub start_yaw_deg: f64,
@@ -124,14 +134,24 @@ pub struct VehicleConfig {
     /// The autopilot link (`source = "mavlink"`).
     #[serde(default)]
     pub mavlink: Option<autopilot::MavlinkConfig>,
+    /// The recording (`source = "files"`).
+    #[serde(default)]
+    pub files: Option<replay::FilesConfig>,
+    /// `source = "sim"`: fly this scripted path instead of the planner's commands.
+    #[serde(default)]
+    pub script: Option<ScriptConfig>,
+    /// Bad poses to publish (`sim` and `files`).
+    #[serde(default)]
+    pub faults: sim::PoseFaults,
 }
 
 fn default_pose_rate() -> f64 {
     200.0
 }
 
-/// Checks a configuration as [`run`] would use it (for `emtrack run --check`).
-pub fn check(config: &VehicleConfig) -> Result<()> {
+/// Checks a configuration as [`run`] would use it, with relative paths resolved against `dir`
+/// (for `emtrack run --check`): also that a recording opens.
+pub fn check(config: &VehicleConfig, dir: &Path) -> Result<()> {
     config.gate.validated()?;
     config.multirotor.validated()?;
     config.camera_to_body.mount()?;
@@ -143,10 +163,49 @@ pub fn check(config: &VehicleConfig) -> Result<()> {
         (SourceKind::Sim, Some(_)) => anyhow::bail!(
             "a `[mavlink]` table is only read with `source = \"mavlink\"`: remove it or change the source"
         ),
-        (SourceKind::Sim, None) => {}
+        (_, Some(_)) => anyhow::bail!(
+            "a `[mavlink]` table is only read with `source = \"mavlink\"`: remove it or change the source"
+        ),
+        (_, None) => {}
+    }
+    match (config.source, &config.files) {
+        (SourceKind::Files, Some(files)) => {
+            replay::PoseReplay::open(files, dir, &config.camera_to_body.mount()?)?;
+        }
+        (SourceKind::Files, None) => {
+            anyhow::bail!("`source = \"files\"` needs a `[files]` table with `poses_csv`")
+        }
+        (_, Some(_)) => anyhow::bail!(
+            "a `[files]` table is only read with `source = \"files\"`: remove it or change the source"
+        ),
+        (_, None) => {}
+    }
+    match (config.source, &config.script, config.start_enu) {
+        (SourceKind::Sim, Some(script), start) => {
+            emtrack_sim::ScriptedSensor::new(script)?;
+            anyhow::ensure!(
+                start.is_none(),
+                "a `[script]` starts where its scenario `{}` does: remove `start_enu`",
+                script.scenario
+            );
+        }
+        (SourceKind::Sim, None, None) => anyhow::bail!(
+            "`source = \"sim\"` flying the planner's commands needs `start_enu = [x, y, z]` (or a `[script]` to fly)"
+        ),
+        (_, Some(_), _) => {
+            anyhow::bail!("a `[script]` is only flown with `source = \"sim\"`")
+        }
+        _ => {}
     }
     anyhow::ensure!(
-        config.start_enu.iter().all(|v| v.is_finite()) && config.start_yaw_deg.is_finite(),
+        config.source != SourceKind::Mavlink || config.faults == sim::PoseFaults::default(),
+        "`[faults]` are injected into simulated and replayed poses only, never an autopilot's"
+    );
+    anyhow::ensure!(
+        config
+            .start_enu
+            .is_none_or(|s| s.iter().all(|v| v.is_finite()))
+            && config.start_yaw_deg.is_finite(),
         "`start_enu` and `start_yaw_deg` must be finite"
     );
     anyhow::ensure!(
@@ -234,19 +293,16 @@ pub(crate) fn sensor_pose(
 ) -> SensorPose {
     let (position, attitude) = mount.sensor_pose(position, attitude);
     SensorPose {
-        version: VERSION,
-        reserved: 0,
         seq,
-        stamp_ns,
-        position: position.into(),
-        orientation_wxyz: quaternion_to_wxyz(&attitude),
+        ..SensorPose::new(stamp_ns, position.into(), quaternion_to_wxyz(&attitude))
     }
 }
 
 /// Runs the vehicle process until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: VehicleConfig = load_config(config_path)?;
-    check(&config).map_err(|e| anyhow::anyhow!("{}: {e:#}", config_path.display()))?;
+    check(&config, Path::new("."))
+        .map_err(|e| anyhow::anyhow!("{}: {e:#}", config_path.display()))?;
     let mount = config.camera_to_body.mount()?;
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;
@@ -261,10 +317,11 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         vehicle = %config.vehicle,
         source = ?config.source,
         start = ?config.start_enu,
+        script = config.script.as_ref().map(|s| s.scenario.as_str()),
         "vehicle up"
     );
     match (config.source, &config.mavlink) {
-        (SourceKind::Sim, _) => sim::fly(&config, &ports, &mount),
+        (SourceKind::Sim | SourceKind::Files, _) => sim::fly(&config, &ports, &mount),
         (SourceKind::Mavlink, Some(link)) => autopilot::fly(&config, link, &ports, &mount),
         (SourceKind::Mavlink, None) => unreachable!("checked: source = \"mavlink\" has a table"),
     }
@@ -273,6 +330,51 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use emtrack_msgs::VERSION;
+
+    fn checked(text: &str) -> std::result::Result<(), String> {
+        let config: VehicleConfig = toml::from_str(text).map_err(|e| e.to_string())?;
+        check(&config, Path::new(".")).map_err(|e| format!("{e:#}"))
+    }
+
+    #[test]
+    fn each_source_gets_what_it_needs_and_nothing_it_would_ignore() {
+        let flown = "source = \"sim\"\nstart_enu = [0.0, -16.0, 3.0]\n";
+        let script = "source = \"sim\"\n[script]\nscenario = \"radial\"\n";
+        assert_eq!(checked(flown), Ok(()));
+        assert_eq!(checked(script), Ok(()));
+        for (text, says) in [
+            ("source = \"sim\"\n", "needs `start_enu"),
+            (
+                "source = \"sim\"\nstart_enu = [0.0, 0.0, 3.0]\n[script]\nscenario = \"radial\"\n",
+                "remove `start_enu`",
+            ),
+            (
+                "source = \"sim\"\n[script]\nscenario = \"spiral\"\n",
+                "unknown scenario `spiral`",
+            ),
+            ("source = \"files\"\n", "needs a `[files]` table"),
+            (
+                "source = \"files\"\n[files]\nposes_csv = \"absent.csv\"\n",
+                "absent.csv",
+            ),
+            (
+                "source = \"sim\"\nstart_enu = [0.0, 0.0, 3.0]\n[files]\nposes_csv = \"p.csv\"\n",
+                "only read with `source = \"files\"`",
+            ),
+            (
+                "source = \"mavlink\"\n[mavlink]\nconnect = \"udpin:0.0.0.0:14540\"\n[faults]\nbad_pose_every = 3\n",
+                "never an autopilot's",
+            ),
+            (
+                "source = \"mavlink\"\n[mavlink]\nconnect = \"udpin:0.0.0.0:14540\"\n[script]\n",
+                "only flown with `source = \"sim\"`",
+            ),
+        ] {
+            let e = checked(text).expect_err(text);
+            assert!(e.contains(says), "{text}: {e}");
+        }
+    }
 
     #[test]
     fn the_heading_faces_the_estimate_and_none_without_a_track() {

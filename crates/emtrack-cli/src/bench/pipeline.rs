@@ -196,6 +196,9 @@ pub fn derive(plan: &Plan<'_>, id: &str) -> Result<Derived> {
         .and_then(|s| s.as_table_mut())
         .ok_or_else(|| anyhow!("the camera has no [process.config.sim]"))?
         .extend([
+            // The camera flies the script itself: the bench measures the frame path, and a
+            // vehicle process would share the two cores without being on it.
+            ("pose".to_owned(), "scenario".into()),
             ("frame_rate_hz".to_owned(), plan.frame_rate_hz.into()),
             // The sim emits at most one frame per pose tick.
             (

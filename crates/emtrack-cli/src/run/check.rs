@@ -92,7 +92,7 @@ impl Service {
             Self::Estimator => with(table, emtrack_estimator::check),
             Self::Planner => with(table, emtrack_planner::check),
             Self::Gateway => with(table, |c: &emtrack_gateway::GatewayConfig| c.check(dir)),
-            Self::Vehicle => with(table, emtrack_vehicle::check),
+            Self::Vehicle => with(table, |c| emtrack_vehicle::check(c, dir)),
         }
     }
 }
@@ -226,8 +226,8 @@ mod tests {
     fn an_unknown_key_is_reported_at_its_line_in_its_table() {
         let (_dir, config) = demo_with(|t| {
             t.replace(
-                "pointing_jitter_hz = 0.25\n",
-                "pointing_jitter_hz = 0.25\nframe_rat = 50\n",
+                "exposure_us = 5000\n",
+                "exposure_us = 5000\nframe_rat = 50\n",
             )
         });
         let line = config

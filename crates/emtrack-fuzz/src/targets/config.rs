@@ -10,6 +10,9 @@ use emtrack_estimator::{EstimatorConfig, Fusion};
 use emtrack_gateway::GatewayConfig;
 use emtrack_msgs::{FrameHeader, SensorPose, Truth};
 use emtrack_planner::PlannerConfig;
+use emtrack_sim::ScriptedSensor;
+use emtrack_vehicle::VehicleConfig;
+use emtrack_vehicle::multirotor::Multirotor;
 use proptest::prelude::*;
 use proptest::test_runner::{TestCaseError, TestRunner};
 
@@ -120,10 +123,20 @@ fn exercise(process: &str, text: &str) -> Result<(), TestCaseError> {
                 return Ok(());
             };
             let mut out = Collect::default();
-            // Three frame periods of a vehicle clock that has run for 1 s.
+            // Three frame periods of a vehicle clock that has run for 1 s, with a vehicle pose
+            // at each (looking north from 5 m south of the origin) when the camera reads them.
             let period_ns = ((1e9 / config.sim.frame_rate_hz) as u64).min(100_000_000_000);
+            let q = std::f64::consts::FRAC_1_SQRT_2;
             for k in 0..3u64 {
                 let now = period_ns.saturating_mul(k).saturating_add(1_000_000_000);
+                source.offer_pose(&SensorPose {
+                    version: emtrack_msgs::VERSION,
+                    reserved: 0,
+                    seq: k,
+                    stamp_ns: now,
+                    position: [0.0, -5.0, 0.0],
+                    orientation_wxyz: [q, -q, 0.0, 0.0],
+                });
                 if source.advance(now, &mut out).is_err() {
                     break;
                 }
@@ -150,6 +163,46 @@ fn exercise(process: &str, text: &str) -> Result<(), TestCaseError> {
         }
         "gateway" => {
             let _ = toml::from_str::<GatewayConfig>(text);
+        }
+        "vehicle" => {
+            let Ok(config) = toml::from_str::<VehicleConfig>(text) else {
+                return Ok(());
+            };
+            if emtrack_vehicle::check(&config, std::path::Path::new(".")).is_err() {
+                return Ok(());
+            }
+            // What passed the check flies: a script gives a finite pose or a clear error, a
+            // commanded airframe stays finite under full-speed commands.
+            if let Some(script) = &config.script {
+                let script = ScriptedSensor::new(script).map_err(|e| {
+                    TestCaseError::fail(format!("checked, yet the script fails: {e}"))
+                })?;
+                for t in [0.0, 1.0, 17.3, 1e6] {
+                    if let Ok((p, q)) = script.pose_at(t) {
+                        prop_assert!(
+                            p.iter().chain(q.coords.iter()).all(|v| v.is_finite()),
+                            "pose at {t}: {p:?} {q:?}"
+                        );
+                    }
+                }
+            }
+            if let Some(start) = config.start_enu {
+                let mut vehicle = Multirotor::new(
+                    config.multirotor,
+                    start.into(),
+                    config.start_yaw_deg.to_radians(),
+                );
+                let fast = config.gate.max_speed_mps;
+                for k in 0..50 {
+                    let v = emtrack_core::geometry::Vec3::new(fast, -fast, 0.5 * fast);
+                    vehicle.step(0.005, (k % 7 != 0).then_some(v), Some(f64::from(k)));
+                }
+                prop_assert!(
+                    vehicle.position.iter().all(|v| v.is_finite()),
+                    "{:?}",
+                    vehicle.position
+                );
+            }
         }
         other => prop_assert!(false, "no exercise for process {other}"),
     }
@@ -196,7 +249,14 @@ mod tests {
     #[test]
     fn every_demo_process_has_a_base_and_parses_unchanged() {
         let names: Vec<&str> = bases().iter().map(|(n, _)| n.as_str()).collect();
-        for expected in ["estimator", "planner", "gateway", "detector", "camera"] {
+        for expected in [
+            "estimator",
+            "planner",
+            "vehicle",
+            "gateway",
+            "detector",
+            "camera",
+        ] {
             assert!(names.contains(&expected), "{names:?}");
         }
         for (name, table) in bases() {
@@ -207,6 +267,7 @@ mod tests {
                 "camera" => toml::from_str::<CameraConfig>(&text).is_ok(),
                 "planner" => toml::from_str::<PlannerConfig>(&text).is_ok(),
                 "gateway" => toml::from_str::<GatewayConfig>(&text).is_ok(),
+                "vehicle" => toml::from_str::<VehicleConfig>(&text).is_ok(),
                 _ => true,
             };
             assert!(parses, "{name}: {text}");
