@@ -204,6 +204,13 @@ fn the_closed_loop_study_is_seeded_and_the_default_captures_while_tracking() {
     // The figure for these 100 seeded runs (docs/vehicle.md has the table).
     assert!(num(default, "capture_rate") >= 0.95, "{default}");
     assert!(num(default, "tracking_at_capture_rate") >= 0.9, "{default}");
+    // And it holds the standoff rather than creeping inside it (following the emitter at the
+    // standoff, without the orbit, came within 3.5 m and lost 0.58 tracks a run).
+    assert!(
+        num(default, "closest_approach_median_m") >= 4.5,
+        "{default}"
+    );
+    assert!(num(default, "track_losses_mean") < 0.2, "{default}");
     assert!(
         num(baseline, "tracking_at_capture_rate") < num(default, "tracking_at_capture_rate"),
         "{baseline} vs {default}"

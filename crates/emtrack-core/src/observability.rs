@@ -10,8 +10,7 @@
 //! [`polynomial_rank`] runs exactly this test on sampled data.
 //!
 //! **The live figure.** [`ObservabilityWindow`] sums the Fisher information of the frames of the
-//! last `W` seconds at the current estimate (static-emitter hypothesis over the window, i.e.
-//! `k = 0`), marginalizes `c`, and reports
+//! last `W` seconds at the current estimate, marginalizes `c`, and reports
 //!
 //! `figure = r̂ · sqrt(λ_min(J_pos))`,
 //!
@@ -21,12 +20,22 @@
 //! tell the range from zero or from twice its value, and the estimate is reported as not
 //! observable**. In the paper's radial scenario (2 s window, σg = σn = 0.01) bearing-only reads
 //! ~0 and bearing-strength ~10²; on the circle both read ~10³ (see the tests).
+//!
+//! Each frame's information is taken where the emitter was at that frame under the estimated
+//! velocity (`p̂ − v̂ (t_now − t_k)`): the window's `k = 0` test in the frame that moves with the
+//! emitter. What observes range is the sensor's motion *relative to the emitter*, and a static-
+//! emitter window would miss exactly the case a pursuit ends in: a vehicle holding its standoff
+//! behind a moving emitter sees the same bearing and strength frame after frame, so range and
+//! power trade off freely (the theorem's `k = 1` emitter with a sensor of the same order), while
+//! the sensor's own metres of travel would read as a well-observed range. For a static emitter
+//! (`v̂ = 0`) the two hypotheses are the same. The velocity is taken as known, so the figure
+//! is still an upper bound on what the window delivers.
 
 use std::collections::VecDeque;
 
 use nalgebra::{DMatrix, Matrix3, Matrix4};
 
-use crate::filter::{NoiseModel, POS, POW, State};
+use crate::filter::{NoiseModel, POS, POW, State, VEL};
 use crate::geometry::{Vec3, projector};
 use crate::pcrlb::measurement_information;
 
@@ -158,12 +167,19 @@ impl ObservabilityWindow {
     }
 
     /// The live figure `r̂ · sqrt(λ_min)` of the window's position information at estimate `x`
-    /// (`c` marginalized out when strengths were used). 0 for an empty window.
-    pub fn figure(&self, x: &State, sensor_now: &Vec3, noise: &NoiseModel) -> f64 {
+    /// at `now_ns` (`c` marginalized out when strengths were used), each frame's taken at the
+    /// emitter's position then under `x`'s velocity. 0 for an empty window.
+    pub fn figure(&self, x: &State, now_ns: u64, sensor_now: &Vec3, noise: &NoiseModel) -> f64 {
         let mut j = Matrix4::<f64>::zeros();
         let idx = [POS, POS + 1, POS + 2, POW];
-        for (_, sensor, strength) in &self.frames {
-            let info = measurement_information(x, sensor, noise, *strength);
+        let velocity = x.fixed_rows::<3>(VEL).into_owned();
+        for (stamp_ns, sensor, strength) in &self.frames {
+            // Seconds before now (negative for a frame stamped after it: extrapolated forward).
+            let age_s = (now_ns as f64 - *stamp_ns as f64) * 1e-9;
+            let mut then = *x;
+            then.fixed_rows_mut::<3>(POS)
+                .copy_from(&(x.fixed_rows::<3>(POS) - velocity * age_s));
+            let info = measurement_information(&then, sensor, noise, *strength);
             for (a, ia) in idx.iter().enumerate() {
                 for (b, ib) in idx.iter().enumerate() {
                     j[(a, b)] += info[(*ia, *ib)];
@@ -285,15 +301,60 @@ mod tests {
                 false,
             );
         }
-        let f_bs = bs.figure(&x, &sensor, &noise);
-        let f_bo = bo.figure(&x, &sensor, &noise);
-        let f_circle = circle.figure(&x, &Vec3::new(0.0, 5.0, 0.0), &noise);
+        let now = 99 * 20_000_000;
+        let f_bs = bs.figure(&x, now, &sensor, &noise);
+        let f_bo = bo.figure(&x, now, &sensor, &noise);
+        let f_circle = circle.figure(&x, now, &Vec3::new(0.0, 5.0, 0.0), &noise);
         assert!(f_bo < 1e-6, "bearing-only radial: {f_bo}");
         assert!(
             f_bs > 10.0 * NOT_OBSERVABLE_BELOW,
             "bearing-strength radial: {f_bs}"
         );
         assert!(f_circle > 100.0, "bearing-only circle: {f_circle}");
+    }
+
+    /// A sensor flying with a moving emitter (a pursuit holding its standoff) travels metres,
+    /// yet sees the same bearing and strength: the figure, taken relative to the emitter's
+    /// estimated motion, reads not observable. Against the same emitter estimated static it
+    /// reads the sensor's travel as parallax, which is the error the relative frame avoids;
+    /// and a sensor moving along the line of sight relative to the moving emitter still reads
+    /// observable with strength.
+    #[test]
+    fn a_sensor_moving_with_the_emitter_observes_nothing() {
+        let noise = NoiseModel::paper();
+        let v = Vec3::new(1.0, 0.5, 0.0);
+        let offset = Vec3::new(0.0, -5.0, 3.0);
+        let (mut following, mut closing) = (
+            ObservabilityWindow::new(2_000_000_000),
+            ObservabilityWindow::new(2_000_000_000),
+        );
+        let (mut now, mut emitter) = (0, Vec3::zeros());
+        for i in 0..100u64 {
+            let t = i as f64 * 0.02;
+            now = i * 20_000_000;
+            emitter = Vec3::new(2.0, 10.0, 0.0) + v * t;
+            following.push(now, emitter - offset, true);
+            // Closing in along the line of sight (0.47 m/s relative), as an approach does.
+            closing.push(now, emitter - offset * (1.0 - 0.08 * t), true);
+        }
+        let mut x = State::zeros();
+        x.fixed_rows_mut::<3>(POS).copy_from(&emitter);
+        x.fixed_rows_mut::<3>(VEL).copy_from(&v);
+        x[POW] = 1.0;
+        let sensor = emitter - offset;
+        let f_following = following.figure(&x, now, &sensor, &noise);
+        assert!(f_following < 1e-3, "following: {f_following}");
+        let f_closing = closing.figure(&x, now, &(emitter - offset * 0.92), &noise);
+        assert!(
+            f_closing > 5.0 * NOT_OBSERVABLE_BELOW,
+            "closing: {f_closing}"
+        );
+        x.fixed_rows_mut::<3>(VEL).fill(0.0);
+        let f_static = following.figure(&x, now, &sensor, &noise);
+        assert!(
+            f_static > 10.0 * NOT_OBSERVABLE_BELOW,
+            "the static hypothesis is fooled: {f_static}"
+        );
     }
 
     #[test]

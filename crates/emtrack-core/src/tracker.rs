@@ -480,7 +480,7 @@ impl Tracker {
         let sensor = obs.sensor_position();
         let pos_sigma = (p[(0, 0)] + p[(1, 1)] + p[(2, 2)]).sqrt();
         let range = (x.fixed_rows::<3>(0) - sensor).norm();
-        let observability = self.window.figure(&x, &sensor, &self.config.noise);
+        let observability = self.window.figure(&x, stamp, &sensor, &self.config.noise);
         let lost = stamp.saturating_sub(self.last_fused_ns) > self.config.max_coast_ns
             || pos_sigma.is_nan()
             || pos_sigma > self.config.max_position_sigma_m;

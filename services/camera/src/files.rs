@@ -18,6 +18,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use emtrack_bus::csv::ReplayClock;
 use emtrack_msgs::SensorPose;
 use serde::Deserialize;
 
@@ -61,7 +62,8 @@ pub struct FilesSource {
     width: u32,
     height: u32,
     exposure_us: u32,
-    rate: f64,
+    /// Started by the first pose.
+    clock: ReplayClock,
     /// Recorded stamp and file of every frame, in stamp order.
     frames: Vec<(u64, PathBuf)>,
     next: usize,
@@ -69,8 +71,6 @@ pub struct FilesSource {
     first_pose_ns: Option<u64>,
     /// The newest pose's recorded stamp.
     latest_pose_ns: u64,
-    /// This computer's time the first pose was seen at, and that pose's stamp.
-    start: Option<(u64, u64)>,
     unreadable: u64,
     ahead_of_poses: u64,
     pixels: Vec<u8>,
@@ -79,9 +79,7 @@ pub struct FilesSource {
 impl FilesSource {
     /// Reads the frame list (frames are decoded when replayed).
     pub fn open(config: &FilesConfig, width: u32, height: u32) -> Result<Self> {
-        if !(config.rate.is_finite() && config.rate > 0.0) {
-            bail!("files: rate must be > 0, got {}", config.rate);
-        }
+        let clock = ReplayClock::new(config.rate)?;
         let mut frames = Vec::new();
         let frames_csv = config.dir.join(&config.frames_csv);
         for (line, fields) in emtrack_bus::csv::records(&frames_csv)? {
@@ -104,12 +102,11 @@ impl FilesSource {
             width,
             height,
             exposure_us: config.exposure_us,
-            rate: config.rate,
+            clock,
             frames,
             next: 0,
             first_pose_ns: None,
             latest_pose_ns: 0,
-            start: None,
             unreadable: 0,
             ahead_of_poses: 0,
             pixels: vec![0; width as usize * height as usize],
@@ -202,16 +199,14 @@ impl FrameSource for FilesSource {
     }
 
     fn advance(&mut self, now_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
-        let Some(first_pose) = self.first_pose_ns else {
-            return Ok(());
-        };
-        let (wall0, rec0) = *self.start.get_or_insert((now_ns, first_pose));
+        if let Some(first_pose) = self.first_pose_ns {
+            self.clock.start(now_ns, first_pose);
+        }
         while let Some((stamp_ns, file)) = self.frames.get(self.next) {
             let stamp_ns = *stamp_ns;
-            let due = wall0 + (stamp_ns.saturating_sub(rec0) as f64 / self.rate) as u64;
-            if due > now_ns {
+            let Some(due) = self.clock.due(stamp_ns).filter(|due| *due <= now_ns) else {
                 break;
-            }
+            };
             if self.latest_pose_ns < stamp_ns {
                 if now_ns < due + POSE_WAIT_NS {
                     break;

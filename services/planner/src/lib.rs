@@ -16,7 +16,19 @@
 //! is well known even while its distance is not) at that bounded speed: motion along the line of
 //! sight is exactly what makes bearing-strength observable (the paper's §IV) and what leaves
 //! bearing-only blind. Once the observability figure passes its threshold, intercept guidance
-//! takes over. With `hold_altitude`, commands are horizontal (a ground emitter is pursued at the
+//! takes over.
+//!
+//! **Orbit.** At the standoff, following the emitter would hold the geometry still relative to
+//! it: the same bearing and strength frame after frame, which cannot tell range from power, and
+//! the estimate drifts along the line of sight (in the closed-loop Monte Carlo of
+//! `pursuit.toml` run for 90 s, the median closest approach was 3.0 m for a 5 m standoff and
+//! the track was lost 1.9 times a run; orbiting at 2 m/s, as `pursuit.toml` does: 4.7 m and
+//! 0.09). With `orbit_speed_mps > 0` the vehicle circles the emitter there instead
+//! (counter-clockwise seen from above, faded in as `(1 − s)⁴` of the slow-down blend `s`, so
+//! the approach stays straight until the standoff is near, and given only the speed that closing
+//! and following leave under the cruise speed),
+//! which keeps the bearing turning and observes range for every filter.
+//! With `hold_altitude`, commands are horizontal (a ground emitter is pursued at the
 //! vehicle's altitude, not dived at).
 //!
 //! [`Guidance`] holds the logic, and the same code runs above either transport
@@ -60,6 +72,9 @@ pub struct Guidance {
     pub approach_speed_mps: f64,
     /// Command no vertical velocity.
     pub hold_altitude: bool,
+    /// Speed of the orbit flown around the emitter at the standoff, m/s (counter-clockwise
+    /// seen from above); 0 holds still relative to it.
+    pub orbit_speed_mps: f64,
 }
 
 impl Default for Guidance {
@@ -70,6 +85,7 @@ impl Default for Guidance {
             slow_radius_m: 3.0,
             approach_speed_mps: 0.0,
             hold_altitude: false,
+            orbit_speed_mps: 0.0,
         }
     }
 }
@@ -100,11 +116,16 @@ impl Guidance {
                 self.approach_speed_mps,
                 (0.0..=self.speed_mps).contains(&self.approach_speed_mps),
             ),
+            (
+                "guidance.orbit_speed_mps",
+                self.orbit_speed_mps,
+                (0.0..=self.speed_mps).contains(&self.orbit_speed_mps),
+            ),
         ];
         for (key, value, ok) in checks {
             anyhow::ensure!(
                 ok,
-                "`{key}` out of range (speed (0, 1000] m/s, standoff [0, 10 km], radius (0, 10 km], approach speed [0, speed]): got {value}"
+                "`{key}` out of range (speed (0, 1000] m/s, standoff [0, 10 km], radius (0, 10 km], approach and orbit speeds [0, speed]): got {value}"
             );
         }
         Ok(self)
@@ -195,7 +216,24 @@ impl Guidance {
         let close = flat(aim)
             .try_normalize(1e-9)
             .map_or_else(Vector3::zeros, |dir| dir * self.speed_mps);
-        cmd.velocity = (close * scale + follow * (1.0 - scale)).into();
+        // At the standoff, flying with the emitter would see the same bearing and strength
+        // frame after frame: range and power would trade off freely and the estimate drift
+        // along the line of sight (the figure reads that as not observable). Orbiting it
+        // keeps the bearing turning, which observes range for every filter.
+        // The orbit gets what the cruise speed leaves: were it capped together with the rest,
+        // the closing term would lose its share and the vehicle hold outside the standoff.
+        let base = close * scale + follow * (1.0 - scale);
+        let orbit = Vector3::z()
+            .cross(&Vector3::new(rel.x, rel.y, 0.0))
+            .try_normalize(1e-9)
+            .map_or_else(Vector3::zeros, |dir| {
+                // The largest k with ‖base + k·dir‖ ≤ speed (dir is a unit vector).
+                let along = base.dot(&dir);
+                let room = along * along - base.norm_squared() + self.speed_mps * self.speed_mps;
+                let k_max = (room.max(0.0).sqrt() - along).max(0.0);
+                dir * (self.orbit_speed_mps * (1.0 - scale).powi(4)).min(k_max)
+            });
+        cmd.velocity = (base + orbit).cap_magnitude(self.speed_mps).into();
         cmd.time_to_go_s = t.unwrap_or(f64::INFINITY);
         // Finite inputs can still overflow (positions near f64::MAX): never command NaN.
         if cmd.velocity.iter().all(|v| v.is_finite()) && !cmd.time_to_go_s.is_nan() {
@@ -493,6 +531,55 @@ mod tests {
             (Vector3::from(fast.velocity).norm() - 2.5).abs() < 1e-9,
             "a wild velocity estimate is capped at the cruise speed: {:?}",
             fast.velocity
+        );
+    }
+
+    /// With an orbit, the vehicle at the standoff circles the emitter (tangential, on top of
+    /// the emitter's own velocity); far out the approach is straight, as without one.
+    #[test]
+    fn at_the_standoff_the_vehicle_orbits_the_emitter() {
+        let g = Guidance {
+            speed_mps: 2.5,
+            standoff_m: 5.0,
+            slow_radius_m: 3.0,
+            orbit_speed_mps: 1.5,
+            ..Guidance::default()
+        };
+        let c = g.command(&estimate([0.0, 5.0, 0.0], [0.0; 3]), Some([0.0; 3]));
+        assert!(
+            (Vector3::from(c.velocity) - Vector3::new(-1.5, 0.0, 0.0)).norm() < 1e-9,
+            "counter-clockwise around an emitter to the north: {:?}",
+            c.velocity
+        );
+        let moving = g.command(&estimate([0.0, 5.0, 0.0], [0.0, 1.0, 0.0]), Some([0.0; 3]));
+        assert!(
+            (Vector3::from(moving.velocity) - Vector3::new(-1.5, 1.0, 0.0)).norm() < 1e-9,
+            "{:?}",
+            moving.velocity
+        );
+        let fast = Guidance {
+            orbit_speed_mps: 2.5,
+            ..g
+        };
+        let capped = fast.command(&estimate([0.0, 5.0, 0.0], [0.0, 2.0, 0.0]), Some([0.0; 3]));
+        let v = Vector3::from(capped.velocity);
+        assert!(
+            (v.norm() - 2.5).abs() < 1e-9 && (v.y - 2.0).abs() < 1e-9,
+            "never over the cruise speed, and the orbit gets what following leaves: {v:?}"
+        );
+        let far = g.command(&estimate([0.0, 20.0, 0.0], [0.0; 3]), Some([0.0; 3]));
+        assert!(
+            (Vector3::from(far.velocity) - Vector3::new(0.0, 2.5, 0.0)).norm() < 1e-9,
+            "{:?}",
+            far.velocity
+        );
+        assert!(
+            Guidance {
+                orbit_speed_mps: 3.0,
+                ..g
+            }
+            .validated()
+            .is_err()
         );
     }
 

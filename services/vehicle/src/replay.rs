@@ -19,6 +19,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use emtrack_bus::csv::ReplayClock;
 use emtrack_core::frames::CameraMount;
 use emtrack_core::geometry::{Vec3, quaternion_from_wxyz};
 use emtrack_msgs::SensorPose;
@@ -59,19 +60,16 @@ fn one() -> f64 {
 #[derive(Debug)]
 pub(crate) struct PoseReplay {
     poses: Vec<SensorPose>,
-    rate: f64,
     next: usize,
-    /// This computer's time of the first tick, and the first pose's recorded stamp.
-    start: Option<(u64, u64)>,
+    /// Started by the first tick, from the first pose.
+    clock: ReplayClock,
 }
 
 impl PoseReplay {
     /// Reads and checks the list (`dir` resolves a relative path), composing body poses with
     /// `mount`.
     pub fn open(config: &FilesConfig, dir: &Path, mount: &CameraMount) -> Result<Self> {
-        if !(config.rate.is_finite() && config.rate > 0.0) {
-            bail!("files: rate must be > 0, got {}", config.rate);
-        }
+        let clock = ReplayClock::new(config.rate)?;
         let path = dir.join(&config.poses_csv);
         let mut poses = Vec::new();
         for (line, fields) in emtrack_bus::csv::records(&path)? {
@@ -117,19 +115,16 @@ impl PoseReplay {
         poses.sort_by_key(|p| p.stamp_ns);
         Ok(Self {
             poses,
-            rate: config.rate,
             next: 0,
-            start: None,
+            clock,
         })
     }
 
     /// Every pose due by `now_ns` not yet replayed, in stamp order.
     pub fn due(&mut self, now_ns: u64, mut emit: impl FnMut(SensorPose)) {
-        let first = self.poses[0].stamp_ns;
-        let (wall0, rec0) = *self.start.get_or_insert((now_ns, first));
+        self.clock.start(now_ns, self.poses[0].stamp_ns);
         while let Some(pose) = self.poses.get(self.next) {
-            let due = wall0 + ((pose.stamp_ns - rec0) as f64 / self.rate) as u64;
-            if due > now_ns {
+            if self.clock.due(pose.stamp_ns).is_none_or(|due| due > now_ns) {
                 break;
             }
             self.next += 1;

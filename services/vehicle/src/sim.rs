@@ -150,6 +150,9 @@ impl Flight {
         now: u64,
         emit: &mut dyn FnMut(SensorPose),
     ) -> Result<()> {
+        // Every flight keeps the gate's state and counters current; only a commanded one flies
+        // what it says.
+        let setpoint = gate.setpoint(now);
         match self {
             Flight::Commanded {
                 vehicle,
@@ -160,7 +163,7 @@ impl Flight {
                 if config.yaw == YawMode::TowardEstimate {
                     heading.update(&ports.estimates, &vehicle.position);
                 }
-                let velocity = match gate.setpoint(now) {
+                let velocity = match setpoint {
                     Setpoint::Velocity(v) => {
                         tally.flying += 1;
                         Some(v)
@@ -191,8 +194,6 @@ impl Flight {
                 ));
             }
             Flight::Scripted { script, epoch_ns } => {
-                // Keeps the gate's state and counters current, as a flown vehicle's would be.
-                gate.setpoint(now);
                 tally.scripted += 1;
                 let t = now.saturating_sub(*epoch_ns) as f64 * 1e-9;
                 // The script is the camera's own path (an ideal gimbal aims it): no mounting.
@@ -204,7 +205,6 @@ impl Flight {
                 ));
             }
             Flight::Replayed(replay) => {
-                gate.setpoint(now);
                 replay.due(now, emit);
                 if replay.ended() && tally.recording_ended == 0 {
                     tally.recording_ended = 1;

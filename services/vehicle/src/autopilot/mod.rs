@@ -9,7 +9,7 @@
 //! - **Setpoints out**: while the [`crate::gate::CommandGate`] flies a command,
 //!   `SET_POSITION_TARGET_LOCAL_NED` (`MAV_FRAME_LOCAL_NED`, type mask 0x0DC7: velocity only;
 //!   0x09C7 adds the heading with `yaw = "toward_estimate"`) at `setpoint_rate_hz`; while it
-//!   holds, zero velocity; once it releases, nothing, so the autopilot's own offboard-loss
+//!   holds, zero velocity (still with the heading); once it releases, nothing, so the autopilot's own offboard-loss
 //!   failsafe takes over (PX4: `COM_OF_LOSS_T`, then `COM_OBL_RC_ACT`; ArduPilot Guided: a
 //!   velocity setpoint older than 3 s stops the vehicle).
 //! - **Liveness**: a 1 Hz `HEARTBEAT` as `MAV_TYPE_ONBOARD_CONTROLLER`. When the autopilot's
@@ -414,7 +414,9 @@ pub(crate) fn fly(
                         }
                         Setpoint::Hold => {
                             tally.setpoints_zero += 1;
-                            Some(link.velocity_setpoint(target, time_boot_ms, &Vec3::zeros(), None))
+                            // Still facing the last estimate, as the sim's hover does: the
+                            // camera keeps the emitter in view for the track to come back.
+                            Some(link.velocity_setpoint(target, time_boot_ms, &Vec3::zeros(), yaw))
                         }
                         Setpoint::Release => None,
                     };
