@@ -25,8 +25,9 @@
 //! the track was lost 1.9 times a run; orbiting at 2 m/s, as `pursuit.toml` does: 4.7 m and
 //! 0.09). With `orbit_speed_mps > 0` the vehicle circles the emitter there instead
 //! (counter-clockwise seen from above, faded in as `(1 − s)⁴` of the slow-down blend `s`, so
-//! the approach stays straight until the standoff is near, and given only the speed that closing
-//! and following leave under the cruise speed),
+//! the approach stays straight until the standoff is near, given only the speed that closing
+//! and following leave under the cruise speed, and leaning inward by `orbit_lead_s` of its turn
+//! so a lagging velocity loop does not spiral it outward),
 //! which keeps the bearing turning and observes range for every filter.
 //! With `hold_altitude`, commands are horizontal (a ground emitter is pursued at the
 //! vehicle's altitude, not dived at).
@@ -75,6 +76,13 @@ pub struct Guidance {
     /// Speed of the orbit flown around the emitter at the standoff, m/s (counter-clockwise
     /// seen from above); 0 holds still relative to it.
     pub orbit_speed_mps: f64,
+    /// How far behind its command the vehicle's velocity turns, s (its velocity loop's time
+    /// constant plus the pipeline's latency): the orbit leads its turn by this much, or the
+    /// lagging velocity would spiral the vehicle outward.
+    pub orbit_lead_s: f64,
+    /// Inside the standoff, back away (as fast as the vehicle closes from as far outside)
+    /// rather than only follow: the standoff is held from both sides.
+    pub back_off: bool,
 }
 
 impl Default for Guidance {
@@ -86,6 +94,8 @@ impl Default for Guidance {
             approach_speed_mps: 0.0,
             hold_altitude: false,
             orbit_speed_mps: 0.0,
+            orbit_lead_s: 0.35,
+            back_off: false,
         }
     }
 }
@@ -121,11 +131,16 @@ impl Guidance {
                 self.orbit_speed_mps,
                 (0.0..=self.speed_mps).contains(&self.orbit_speed_mps),
             ),
+            (
+                "guidance.orbit_lead_s",
+                self.orbit_lead_s,
+                (0.0..=10.0).contains(&self.orbit_lead_s),
+            ),
         ];
         for (key, value, ok) in checks {
             anyhow::ensure!(
                 ok,
-                "`{key}` out of range (speed (0, 1000] m/s, standoff [0, 10 km], radius (0, 10 km], approach and orbit speeds [0, speed]): got {value}"
+                "`{key}` out of range (speed (0, 1000] m/s, standoff [0, 10 km], radius (0, 10 km], approach and orbit speeds [0, speed], orbit lead [0, 10 s]): got {value}"
             );
         }
         Ok(self)
@@ -222,17 +237,32 @@ impl Guidance {
         // keeps the bearing turning, which observes range for every filter.
         // The orbit gets what the cruise speed leaves: were it capped together with the rest,
         // the closing term would lose its share and the vehicle hold outside the standoff.
-        let base = close * scale + follow * (1.0 - scale);
-        let orbit = Vector3::z()
-            .cross(&Vector3::new(rel.x, rel.y, 0.0))
+        let inside = if self.back_off {
+            ((distance - self.standoff_m) / self.slow_radius_m).clamp(-1.0, 0.0)
+        } else {
+            0.0
+        };
+        let retreat = flat(rel)
             .try_normalize(1e-9)
-            .map_or_else(Vector3::zeros, |dir| {
-                // The largest k with ‖base + k·dir‖ ≤ speed (dir is a unit vector).
-                let along = base.dot(&dir);
-                let room = along * along - base.norm_squared() + self.speed_mps * self.speed_mps;
-                let k_max = (room.max(0.0).sqrt() - along).max(0.0);
-                dir * (self.orbit_speed_mps * (1.0 - scale).powi(4)).min(k_max)
-            });
+            .map_or_else(Vector3::zeros, |dir| dir * self.speed_mps * inside);
+        let base = close * scale + follow * (1.0 - scale) + retreat;
+        let level = Vector3::new(rel.x, rel.y, 0.0);
+        let orbit =
+            Vector3::z()
+                .cross(&level)
+                .try_normalize(1e-9)
+                .map_or_else(Vector3::zeros, |dir| {
+                    // The largest k with ‖base + k·dir‖ ≤ speed (dir is a unit vector).
+                    let along = base.dot(&dir);
+                    let room =
+                        along * along - base.norm_squared() + self.speed_mps * self.speed_mps;
+                    let k_max = (room.max(0.0).sqrt() - along).max(0.0);
+                    let k = (self.orbit_speed_mps * (1.0 - scale).powi(4)).min(k_max);
+                    // A circle of radius d flown at k turns at k/d; a velocity lagging its command
+                    // by `orbit_lead_s` points that angle outward, so the command leans inward by it.
+                    let inward = level.normalize() * (k * k * self.orbit_lead_s / level.norm());
+                    dir * k + inward
+                });
         cmd.velocity = (base + orbit).cap_magnitude(self.speed_mps).into();
         cmd.time_to_go_s = t.unwrap_or(f64::INFINITY);
         // Finite inputs can still overflow (positions near f64::MAX): never command NaN.
@@ -543,6 +573,7 @@ mod tests {
             standoff_m: 5.0,
             slow_radius_m: 3.0,
             orbit_speed_mps: 1.5,
+            orbit_lead_s: 0.0,
             ..Guidance::default()
         };
         let c = g.command(&estimate([0.0, 5.0, 0.0], [0.0; 3]), Some([0.0; 3]));
@@ -567,6 +598,17 @@ mod tests {
             (v.norm() - 2.5).abs() < 1e-9 && (v.y - 2.0).abs() < 1e-9,
             "never over the cruise speed, and the orbit gets what following leaves: {v:?}"
         );
+        // Leading the turn: inward by k²·lead/d, here 1.5² · 0.5 / 5.
+        let led = Guidance {
+            orbit_lead_s: 0.5,
+            ..g
+        }
+        .command(&estimate([0.0, 5.0, 0.0], [0.0; 3]), Some([0.0; 3]));
+        assert!(
+            (Vector3::from(led.velocity) - Vector3::new(-1.5, 0.225, 0.0)).norm() < 1e-9,
+            "{:?}",
+            led.velocity
+        );
         let far = g.command(&estimate([0.0, 20.0, 0.0], [0.0; 3]), Some([0.0; 3]));
         assert!(
             (Vector3::from(far.velocity) - Vector3::new(0.0, 2.5, 0.0)).norm() < 1e-9,
@@ -581,6 +623,33 @@ mod tests {
             .validated()
             .is_err()
         );
+    }
+
+    /// With `back_off`, a vehicle inside the standoff backs away along the line of sight, as
+    /// fast as it would close from as far outside; without, it only follows.
+    #[test]
+    fn inside_the_standoff_back_off_retreats() {
+        let g = Guidance {
+            speed_mps: 2.5,
+            standoff_m: 5.0,
+            slow_radius_m: 3.0,
+            back_off: true,
+            ..Guidance::default()
+        };
+        let c = g.command(&estimate([0.0, 3.5, 0.0], [0.0; 3]), Some([0.0; 3]));
+        assert!(
+            (Vector3::from(c.velocity) - Vector3::new(0.0, -1.25, 0.0)).norm() < 1e-9,
+            "{:?}",
+            c.velocity
+        );
+        let outside = g.command(&estimate([0.0, 6.5, 0.0], [0.0; 3]), Some([0.0; 3]));
+        assert!((Vector3::from(outside.velocity) - Vector3::new(0.0, 1.25, 0.0)).norm() < 1e-9);
+        let only_follow = Guidance {
+            back_off: false,
+            ..g
+        }
+        .command(&estimate([0.0, 3.5, 0.0], [0.0; 3]), Some([0.0; 3]));
+        assert!(Vector3::from(only_follow.velocity).norm() < 1e-9);
     }
 
     #[test]
