@@ -231,12 +231,7 @@ impl Guidance {
         let close = flat(aim)
             .try_normalize(1e-9)
             .map_or_else(Vector3::zeros, |dir| dir * self.speed_mps);
-        // At the standoff, flying with the emitter would see the same bearing and strength
-        // frame after frame: range and power would trade off freely and the estimate drift
-        // along the line of sight (the figure reads that as not observable). Orbiting it
-        // keeps the bearing turning, which observes range for every filter.
-        // The orbit gets what the cruise speed leaves: were it capped together with the rest,
-        // the closing term would lose its share and the vehicle hold outside the standoff.
+        // Inside the standoff, with `back_off`, away along the line of sight.
         let inside = if self.back_off {
             ((distance - self.standoff_m) / self.slow_radius_m).clamp(-1.0, 0.0)
         } else {
@@ -246,23 +241,7 @@ impl Guidance {
             .try_normalize(1e-9)
             .map_or_else(Vector3::zeros, |dir| dir * self.speed_mps * inside);
         let base = close * scale + follow * (1.0 - scale) + retreat;
-        let level = Vector3::new(rel.x, rel.y, 0.0);
-        let orbit =
-            Vector3::z()
-                .cross(&level)
-                .try_normalize(1e-9)
-                .map_or_else(Vector3::zeros, |dir| {
-                    // The largest k with ‖base + k·dir‖ ≤ speed (dir is a unit vector).
-                    let along = base.dot(&dir);
-                    let room =
-                        along * along - base.norm_squared() + self.speed_mps * self.speed_mps;
-                    let k_max = (room.max(0.0).sqrt() - along).max(0.0);
-                    let k = (self.orbit_speed_mps * (1.0 - scale).powi(4)).min(k_max);
-                    // A circle of radius d flown at k turns at k/d; a velocity lagging its command
-                    // by `orbit_lead_s` points that angle outward, so the command leans inward by it.
-                    let inward = level.normalize() * (k * k * self.orbit_lead_s / level.norm());
-                    dir * k + inward
-                });
+        let orbit = self.orbit(&base, &Vector3::new(rel.x, rel.y, 0.0), scale);
         cmd.velocity = (base + orbit).cap_magnitude(self.speed_mps).into();
         cmd.time_to_go_s = t.unwrap_or(f64::INFINITY);
         // Finite inputs can still overflow (positions near f64::MAX): never command NaN.
@@ -273,6 +252,28 @@ impl Guidance {
             cmd.time_to_go_s = f64::INFINITY;
         }
         cmd
+    }
+
+    /// The orbit's share of a command whose other terms add up to `base`, for the horizontal
+    /// line of sight `level` at slow-down blend `scale`. At the standoff, flying with the
+    /// emitter would see the same bearing and strength frame after frame: range and power would
+    /// trade off freely and the estimate drift along the line of sight. Circling it keeps the
+    /// bearing turning, which observes range for every filter. The orbit gets what the cruise
+    /// speed leaves: capped together with the rest, the closing term would lose its share and
+    /// the vehicle hold outside the standoff.
+    fn orbit(&self, base: &Vector3<f64>, level: &Vector3<f64>, scale: f64) -> Vector3<f64> {
+        let Some(dir) = Vector3::z().cross(level).try_normalize(1e-9) else {
+            return Vector3::zeros();
+        };
+        // The largest k with ‖base + k·dir‖ ≤ speed (dir is a unit vector).
+        let along = base.dot(&dir);
+        let room = along * along - base.norm_squared() + self.speed_mps * self.speed_mps;
+        let k_max = (room.max(0.0).sqrt() - along).max(0.0);
+        let k = (self.orbit_speed_mps * (1.0 - scale).powi(4)).min(k_max);
+        // A circle of radius d flown at k turns at k/d; a velocity lagging its command by
+        // `orbit_lead_s` points that angle outward, so the command leans inward by it.
+        let inward = level.normalize() * (k * k * self.orbit_lead_s / level.norm());
+        dir * k + inward
     }
 }
 
