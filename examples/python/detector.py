@@ -36,6 +36,8 @@ import numpy as np
 
 VERSION = 3  # emtrack_msgs::VERSION
 MONO8 = 1
+# FrameHeader.exposure_us of a camera whose exposure is not fixed: its strengths are not power.
+EXPOSURE_AUTO = 0xFFFFFFFF
 
 # Measurement flags and reject reasons (docs/messages.md).
 DETECTED, STRENGTH_VALID, SATURATED, FRAME_REJECTED = 1, 2, 4, 8
@@ -303,7 +305,13 @@ class Detector:
         # background noise plus the flux's shot noise): the estimator weighs it by that sigma.
         m.strength = flux
         m.strength_sigma = math.sqrt(window.size * sigma**2 + max(flux, 0.0) / self.gain)
-        if m.saturated_pixels == 0 and flux > 0 and flux >= self.min_snr * m.strength_sigma:
+        fixed_exposure = h.exposure_us != EXPOSURE_AUTO
+        if (
+            fixed_exposure
+            and m.saturated_pixels == 0
+            and flux > 0
+            and flux >= self.min_snr * m.strength_sigma
+        ):
             m.flags |= STRENGTH_VALID
         return m
 

@@ -318,3 +318,42 @@ pub fn check_service_command_line(exe: &str) {
         "{exe}: the missing file is not named:\n{text}"
     );
 }
+
+/// Reading a run summary (`emtrack run --summary`) in tests: a missing figure is a panic that
+/// names it, never a default.
+pub mod summary {
+    use serde_json::Value;
+
+    /// `v[key]` as a count.
+    pub fn count(v: &Value, key: &str) -> u64 {
+        v[key]
+            .as_u64()
+            .unwrap_or_else(|| panic!("`{key}` is not a count in {v:#}"))
+    }
+
+    /// `v[key]` as a number.
+    pub fn number(v: &Value, key: &str) -> f64 {
+        v[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("`{key}` is not a number in {v:#}"))
+    }
+
+    /// A counter a process published about its own work.
+    pub fn counter(summary: &Value, process: &str, name: &str) -> u64 {
+        summary["counters"][process][name]
+            .as_u64()
+            .unwrap_or_else(|| panic!("no counter {process}.{name}"))
+    }
+
+    /// The frame accounting reconciled, `sent` is the camera's own count, and every frame sent
+    /// is an estimate or a loss with a cause. Returns the losses.
+    pub fn reconciled(s: &Value) -> serde_json::Map<String, Value> {
+        let a = &s["accounting"];
+        assert_eq!(a["reconciled"], true, "{a:#}");
+        assert_eq!(a["sent"], s["counters"]["camera"]["frames"], "{a:#}");
+        let lost = a["lost"].as_object().expect("lost").clone();
+        let total: u64 = lost.values().map(|v| v.as_u64().expect("a count")).sum();
+        assert_eq!(count(a, "sent"), count(a, "estimated") + total, "{a:#}");
+        lost
+    }
+}

@@ -9,6 +9,7 @@
 
 use std::time::Duration;
 
+use emtrack_tests::summary::{count as u, counter, number as f, reconciled};
 use emtrack_tests::{
     Event, Pipeline, alive, binary, config_dir, demo_config, one_at_a_time, process, signal,
 };
@@ -25,41 +26,11 @@ const DEMO_PROCESSES: [&str; 6] = [
     "vehicle",
 ];
 
-fn u(v: &Value, key: &str) -> u64 {
-    v[key]
-        .as_u64()
-        .unwrap_or_else(|| panic!("`{key}` is not a count in {v:#}"))
-}
-
-fn f(v: &Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("`{key}` is not a number in {v:#}"))
-}
-
 fn process_report<'a>(summary: &'a Value, name: &str) -> &'a Value {
     summary["processes"]
         .as_array()
         .and_then(|ps| ps.iter().find(|p| p["name"] == name))
         .unwrap_or_else(|| panic!("no process `{name}` in {summary:#}"))
-}
-
-fn counter(summary: &Value, process: &str, name: &str) -> u64 {
-    summary["counters"][process][name]
-        .as_u64()
-        .unwrap_or_else(|| panic!("no counter {process}.{name}"))
-}
-
-/// The frame accounting reconciled, `sent` is the camera's own count, and every frame sent is
-/// an estimate or a loss with a cause. Returns the losses.
-fn reconciled(s: &Value) -> serde_json::Map<String, Value> {
-    let a = &s["accounting"];
-    assert_eq!(a["reconciled"], true, "{a:#}");
-    assert_eq!(a["sent"], s["counters"]["camera"]["frames"], "{a:#}");
-    let lost = a["lost"].as_object().expect("lost").clone();
-    let total: u64 = lost.values().map(|v| v.as_u64().expect("a count")).sum();
-    assert_eq!(u(a, "sent"), u(a, "estimated") + total, "{a:#}");
-    lost
 }
 
 fn cause(lost: &serde_json::Map<String, Value>, cause: &str) -> u64 {

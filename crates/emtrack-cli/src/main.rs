@@ -9,6 +9,7 @@
 #![forbid(unsafe_code)]
 
 mod bench;
+mod camera_check;
 mod closed_loop;
 mod measure;
 mod plot;
@@ -39,6 +40,9 @@ enum Command {
     Watch(remote::WatchArgs),
     /// Query a vehicle over Zenoh: latest estimate, health, config, or an operator command.
     Query(remote::QueryArgs),
+    /// The camera linearity test: strength against a stepped exposure (or simulated power);
+    /// fails when strength cannot be trusted.
+    CameraCheck(camera_check::CameraCheckArgs),
     /// Measure speed: detector, estimators, the pipeline's latency and rate, remote latency.
     Bench(bench::BenchArgs),
     /// Soak: a million frames at a sustained rate; every frame accounted for, few lost, no
@@ -65,6 +69,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => sim::run(&args),
         Command::Watch(args) => remote::watch(&args),
         Command::Query(args) => remote::query(&args),
+        Command::CameraCheck(args) => camera_check::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Soak(args) => bench::soak::run(&args),
         Command::Flood(args) => bench::flood::run(&args),

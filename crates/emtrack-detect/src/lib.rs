@@ -1,6 +1,7 @@
-//! Flare detection on a borrowed 8-bit grayscale frame: the brightest spot, its sub-pixel
-//! centroid and its photometry. Pure computation on `&[u8]`: the detector service hands it the
-//! frame in place in shared memory.
+//! Flare detection on a borrowed 8-bit or 16-bit grayscale frame: the brightest spot, its
+//! sub-pixel centroid and its photometry. Pure computation on `&[u8]` or `&[u16]`: the detector
+//! service hands it the frame in place in shared memory. Levels are reported in 8-bit units
+//! for both depths ([`Pixel::TO_8BIT`]).
 //!
 //! 1. **Brightest pixel at memory speed.** One pass over the frame in 4 KiB blocks: each
 //!    block's maximum is a lane-wise `fold` the compiler vectorizes, and the first block that
@@ -10,9 +11,10 @@
 //!    average. The idiomatic `iter().enumerate().max_by_key()` is hundreds of times slower and
 //!    returns the *last* tie.
 //! 2. **Background** is the median of the border of a small window around that pixel, and its
-//!    noise the MAD of the same ring (robust to the spot's own wings).
+//!    noise the MAD of the same ring (robust to the spot's own wings): through a histogram for
+//!    8-bit pixels, by sorting the few dozen values for 16-bit ones.
 //! 3. **Centroid** is intensity-weighted over the window's pixels above background + 3σ; a
-//!    saturated plateau of 255s therefore yields its centre, not its first corner.
+//!    saturated plateau therefore yields its centre, not its first corner.
 //! 4. **Strength** is the background-subtracted window sum (flux: follows 1/r² whatever the
 //!    PSF) or the peak above background (what the paper uses), with its 1σ from read and shot
 //!    noise. It is flagged invalid when a pixel saturated or its SNR is too low, so the
@@ -42,18 +44,123 @@ pub enum Error {
     },
 }
 
-/// A borrowed mono8 frame.
+/// A pixel type the detector reads: 8-bit or 16-bit gray.
+pub trait Pixel: Copy + Ord + Default + Into<u32> + 'static {
+    /// The largest value.
+    const MAX: Self;
+    /// 8-bit gray levels per unit of this type: every level the detector reports (peak,
+    /// background, flux, strength) is in 8-bit units whatever the frame's depth, so thresholds,
+    /// the shot-noise gain and the estimator's priors mean the same for a 16-bit camera.
+    const TO_8BIT: f64;
+    /// This type's level for an 8-bit level (255 → full scale).
+    fn from_8bit(level: u8) -> Self;
+    /// Index of the first `value` in `pixels`.
+    fn find(pixels: &[Self], value: Self) -> Option<usize>;
+    /// Twice the median of the window border's pixels and twice their median absolute
+    /// deviation (each |v − median| rounded half up), in this type's units: integers, because
+    /// the median is a multiple of ½.
+    fn ring_statistics(ring: &Ring<'_, Self>) -> (u32, u32);
+}
+
+impl Pixel for u8 {
+    const MAX: Self = u8::MAX;
+    const TO_8BIT: f64 = 1.0;
+    fn from_8bit(level: u8) -> Self {
+        level
+    }
+    fn find(pixels: &[Self], value: Self) -> Option<usize> {
+        memchr::memchr(value, pixels)
+    }
+    /// Through a 256-bin histogram on the stack: no allocation, no sort, and the deviations in
+    /// integers (a libm `round` per bin would cost more than the whole window).
+    fn ring_statistics(ring: &Ring<'_, Self>) -> (u32, u32) {
+        let mut values = Histogram::default();
+        ring.for_each(|v| values.add_n(v, 1));
+        let twice_median = values.twice_median();
+        let mut deviations = Histogram::default();
+        for (value, count) in values.counts.iter().enumerate().filter(|(_, c)| **c > 0) {
+            let twice = (2 * value as u32).abs_diff(twice_median);
+            deviations.add_n(twice.div_ceil(2).min(255) as u8, *count);
+        }
+        (twice_median, deviations.twice_median())
+    }
+}
+
+impl Pixel for u16 {
+    const MAX: Self = u16::MAX;
+    /// 65535 / 255 = 257: full scale maps to full scale.
+    const TO_8BIT: f64 = 1.0 / 257.0;
+    fn from_8bit(level: u8) -> Self {
+        u16::from(level) * 257
+    }
+    fn find(pixels: &[Self], value: Self) -> Option<usize> {
+        pixels.iter().position(|v| *v == value)
+    }
+    /// By sorting: a 65 536-bin histogram would cost more to clear than the frame's window.
+    fn ring_statistics(ring: &Ring<'_, Self>) -> (u32, u32) {
+        let mut values = Vec::with_capacity(ring.len());
+        ring.for_each(|v| values.push(u32::from(v)));
+        let center = twice_median(&mut values);
+        let mut deviations: Vec<u32> = values
+            .iter()
+            .map(|v| (2 * v).abs_diff(center).div_ceil(2))
+            .collect();
+        (center, twice_median(&mut deviations))
+    }
+}
+
+/// The border of the detection window: where the background is measured.
+pub struct Ring<'a, P: Pixel> {
+    frame: &'a Frame<'a, P>,
+    x: (usize, usize),
+    y: (usize, usize),
+}
+
+impl<P: Pixel> Ring<'_, P> {
+    /// Pixels on the border.
+    pub fn len(&self) -> usize {
+        let (w, h) = (self.x.1 - self.x.0 + 1, self.y.1 - self.y.0 + 1);
+        match (w, h) {
+            (_, 1) => w,
+            (1, _) => h,
+            _ => 2 * w + 2 * (h - 2),
+        }
+    }
+
+    /// Whether the ring is empty (never: a window holds at least its brightest pixel).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Calls `f` on every border pixel once, row by row.
+    pub fn for_each(&self, mut f: impl FnMut(P)) {
+        let (x0, x1) = self.x;
+        for y in self.y.0..=self.y.1 {
+            let row = &self.frame.row(y)[x0..=x1];
+            if y == self.y.0 || y == self.y.1 {
+                row.iter().for_each(|v| f(*v));
+            } else {
+                f(row[0]);
+                if row.len() > 1 {
+                    f(row[row.len() - 1]);
+                }
+            }
+        }
+    }
+}
+
+/// A borrowed mono8 (`Frame<u8>`) or mono16 (`Frame<u16>`) frame.
 #[derive(Debug, Clone, Copy)]
-pub struct Frame<'a> {
-    data: &'a [u8],
+pub struct Frame<'a, P: Pixel = u8> {
+    data: &'a [P],
     width: usize,
     height: usize,
     stride: usize,
 }
 
-impl<'a> Frame<'a> {
-    /// Checks that `data` holds `height` rows of `width` pixels, `stride` bytes apart.
-    pub fn new(data: &'a [u8], width: usize, height: usize, stride: usize) -> Result<Self, Error> {
+impl<'a, P: Pixel> Frame<'a, P> {
+    /// Checks that `data` holds `height` rows of `width` pixels, `stride` pixels apart.
+    pub fn new(data: &'a [P], width: usize, height: usize, stride: usize) -> Result<Self, Error> {
         let needed = if height == 0 {
             0
         } else {
@@ -86,29 +193,29 @@ impl<'a> Frame<'a> {
         self.height
     }
 
-    fn row(&self, y: usize) -> &'a [u8] {
+    fn row(&self, y: usize) -> &'a [P] {
         &self.data[y * self.stride..y * self.stride + self.width]
     }
 
     /// The memory floor: one plain read pass computing the maximum. The detector's cost is
     /// measured against this.
-    pub fn max_value(&self) -> u8 {
+    pub fn max_value(&self) -> P {
         if self.stride == self.width {
             return fold_max(&self.data[..self.width * self.height]);
         }
         (0..self.height)
             .map(|y| fold_max(self.row(y)))
             .max()
-            .unwrap_or(0)
+            .unwrap_or_default()
     }
 
     /// The brightest pixel `(x, y, value)`, first in row-major order among ties.
-    pub fn argmax(&self) -> (usize, usize, u8) {
+    pub fn argmax(&self) -> (usize, usize, P) {
         if self.stride == self.width {
             let (i, max) = first_max(&self.data[..self.width * self.height]);
             return (i % self.width, i / self.width, max);
         }
-        let (mut best, mut at) = (0u8, (0, 0));
+        let (mut best, mut at) = (P::default(), (0, 0));
         for y in 0..self.height {
             let (x, max) = first_max(self.row(y));
             if max > best || y == 0 {
@@ -121,39 +228,44 @@ impl<'a> Frame<'a> {
 
 /// Bytes per block of [`first_max`]: small enough to be re-read from L1, large enough that the
 /// per-block horizontal reduction is noise.
-const BLOCK: usize = 4096;
+const BLOCK_BYTES: usize = 4096;
 
-/// Index and value of the first maximum of `bytes` (index 0 for an empty slice), in one pass.
-fn first_max(bytes: &[u8]) -> (usize, u8) {
-    let (mut best, mut best_block) = (0u8, 0usize);
-    for (k, block) in bytes.chunks(BLOCK).enumerate() {
-        let m = fold_max(block);
+/// Index and value of the first maximum of `pixels` (index 0 for an empty slice), in one pass.
+fn first_max<P: Pixel>(pixels: &[P]) -> (usize, P) {
+    let block = BLOCK_BYTES / std::mem::size_of::<P>();
+    let (mut best, mut best_block) = (P::default(), 0usize);
+    for (k, chunk) in pixels.chunks(block).enumerate() {
+        let m = fold_max(chunk);
         // Strictly greater: the first block reaching the maximum holds its first occurrence.
         if m > best {
             (best, best_block) = (m, k);
-            if m == u8::MAX {
+            if m == P::MAX {
                 break;
             }
         }
     }
-    let start = best_block * BLOCK;
-    let end = (start + BLOCK).min(bytes.len());
-    let offset = memchr::memchr(best, &bytes[start..end]).unwrap_or(0);
+    let start = best_block * block;
+    let end = (start + block).min(pixels.len());
+    let offset = P::find(&pixels[start..end], best).unwrap_or(0);
     (start + offset, best)
 }
 
-/// Maximum of a byte slice: the per-lane maximum over 32-byte chunks, which vectorizes to
-/// `pmaxub`, then the remainder.
-fn fold_max(bytes: &[u8]) -> u8 {
-    let chunks = bytes.chunks_exact(32);
-    let rest = chunks.remainder().iter().copied().fold(0, u8::max);
-    let mut lanes = [0u8; 32];
+/// Maximum of a slice: the per-lane maximum over 32-element chunks, which vectorizes to
+/// `pmaxub`/`pmaxuw`, then the remainder.
+fn fold_max<P: Pixel>(pixels: &[P]) -> P {
+    let chunks = pixels.chunks_exact(32);
+    let rest = chunks
+        .remainder()
+        .iter()
+        .copied()
+        .fold(P::default(), P::max);
+    let mut lanes = [P::default(); 32];
     for chunk in chunks {
         for (l, v) in lanes.iter_mut().zip(chunk) {
             *l = (*l).max(*v);
         }
     }
-    lanes.iter().copied().fold(rest, u8::max)
+    lanes.iter().copied().fold(rest, P::max)
 }
 
 /// Which number is reported as the strength.
@@ -208,8 +320,8 @@ pub struct Detection {
     pub detected: bool,
     /// Brightest pixel (first in row-major order), `(x, y)`.
     pub argmax: (usize, usize),
-    /// Its value.
-    pub peak: u8,
+    /// Its value, 8-bit gray levels (a 16-bit frame's divided by 257).
+    pub peak: f64,
     /// Intensity-weighted centroid `(u, v)`, pixels (integer = pixel centre).
     pub centroid: (f64, f64),
     /// Background level (median of the window border).
@@ -244,34 +356,41 @@ impl Default for Histogram {
 }
 
 impl Histogram {
-    fn add(&mut self, v: u8) {
-        self.add_n(v, 1);
-    }
-
     fn add_n(&mut self, v: u8, n: u32) {
         self.counts[v as usize] += n;
         self.n += n;
     }
 
     /// The `k`-th smallest value (0-based); `k < n`.
-    fn nth(&self, k: u32) -> u8 {
+    fn nth(&self, k: u32) -> u32 {
         let mut seen = 0;
         for (v, c) in self.counts.iter().enumerate() {
             seen += c;
             if seen > k {
-                return v as u8;
+                return v as u32;
             }
         }
-        u8::MAX
+        255
     }
 
-    /// Median (mean of the two middle values for an even count); 0 when empty.
-    fn median(&self) -> f64 {
+    /// Twice the median (the sum of the two middle values for an even count); 0 when empty.
+    fn twice_median(&self) -> u32 {
         match self.n {
-            0 => 0.0,
-            n if n % 2 == 1 => self.nth(n / 2) as f64,
-            n => 0.5 * (self.nth(n / 2 - 1) as f64 + self.nth(n / 2) as f64),
+            0 => 0,
+            n if n % 2 == 1 => 2 * self.nth(n / 2),
+            n => self.nth(n / 2 - 1) + self.nth(n / 2),
         }
+    }
+}
+
+/// Median of `values` (mean of the two middle ones for an even count), sorting them; 0 when
+/// empty. In twice the value, an integer.
+fn twice_median(values: &mut [u32]) -> u32 {
+    values.sort_unstable();
+    match values.len() {
+        0 => 0,
+        n if n % 2 == 1 => 2 * values[n / 2],
+        n => values[n / 2 - 1] + values[n / 2],
     }
 }
 
@@ -294,7 +413,7 @@ impl Histogram {
 /// assert_eq!(d.background, 12.0);
 /// # Ok::<(), emtrack_detect::Error>(())
 /// ```
-pub fn detect(frame: &Frame<'_>, config: &DetectorConfig) -> Detection {
+pub fn detect<P: Pixel>(frame: &Frame<'_, P>, config: &DetectorConfig) -> Detection {
     let (ax, ay, peak) = frame.argmax();
     let r = config.window_radius.max(1);
     let (x0, x1) = (
@@ -306,48 +425,39 @@ pub fn detect(frame: &Frame<'_>, config: &DetectorConfig) -> Detection {
         ay.saturating_add(r).min(frame.height - 1),
     );
 
-    // Background from the window's border ring, as a histogram: medians of bytes in O(n)
-    // without sorting or allocating.
-    let mut ring = Histogram::default();
-    for y in y0..=y1 {
-        let row = &frame.row(y)[x0..=x1];
-        if y == y0 || y == y1 {
-            row.iter().for_each(|v| ring.add(*v));
-        } else {
-            ring.add(row[0]);
-            ring.add(row[row.len() - 1]);
-        }
-    }
-    let background = ring.median();
-    // |v − median| rounded half up, in integers: the median is a multiple of ½ (and a
-    // libm `round` per histogram bin would cost more than the whole window).
-    let twice_background = (2.0 * background) as i32;
-    let mut deviations = Histogram::default();
-    for (value, count) in ring.counts.iter().enumerate().filter(|(_, c)| **c > 0) {
-        let twice = (2 * value as i32 - twice_background).unsigned_abs();
-        deviations.add_n(twice.div_ceil(2).min(255) as u8, *count);
-    }
-    let background_sigma = (1.4826 * deviations.median()).max(0.5);
+    // Background from the window's border ring: median and MAD in raw units, then 8-bit units.
+    let ring = Ring {
+        frame,
+        x: (x0, x1),
+        y: (y0, y1),
+    };
+    let (twice_background, twice_mad) = P::ring_statistics(&ring);
+    let to_8bit = P::TO_8BIT;
+    let background = 0.5 * f64::from(twice_background) * to_8bit;
+    let background_sigma = (1.4826 * 0.5 * f64::from(twice_mad)).max(0.5) * to_8bit;
 
+    let saturation = P::from_8bit(config.saturation_level);
     let cut = background + 3.0 * background_sigma;
     let (mut sw, mut su, mut sv, mut flux, mut saturated) = (0.0, 0.0, 0.0, 0.0, 0u32);
     let mut pixels = 0usize;
     for y in y0..=y1 {
         for (x, v) in (x0..=x1).zip(frame.row(y)[x0..=x1].iter().copied()) {
-            let above = v as f64 - background;
+            let level = f64::from(v.into()) * to_8bit;
+            let above = level - background;
             flux += above;
             pixels += 1;
-            if v >= config.saturation_level {
+            if v >= saturation {
                 saturated += 1;
             }
-            if v as f64 > cut {
+            if level > cut {
                 sw += above;
                 su += above * x as f64;
                 sv += above * y as f64;
             }
         }
     }
-    let peak_above = peak as f64 - background;
+    let peak = f64::from(peak.into()) * to_8bit;
+    let peak_above = peak - background;
     let detected = peak_above >= config.min_peak_above_background
         && peak_above >= config.min_peak_sigmas * background_sigma;
     let centroid = if sw > 0.0 {

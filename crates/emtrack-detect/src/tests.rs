@@ -187,29 +187,111 @@ fn strided_frames_are_read_row_by_row() {
 }
 
 #[test]
-fn histogram_medians_equal_sorted_medians() {
-    let mut state = 0x9e37_79b9_7f4a_7c15u64;
-    for n in 1..=60usize {
-        let values: Vec<u8> = (0..n)
-            .map(|_| {
-                state ^= state << 13;
-                state ^= state >> 7;
-                state ^= state << 17;
-                (state % 40 + 100) as u8
-            })
-            .collect();
-        let mut sorted = values.clone();
-        sorted.sort_unstable();
-        let expected = if n % 2 == 1 {
-            sorted[n / 2] as f64
-        } else {
-            0.5 * (sorted[n / 2 - 1] as f64 + sorted[n / 2] as f64)
-        };
-        let mut h = Histogram::default();
-        values.iter().for_each(|v| h.add(*v));
-        assert_eq!(h.median(), expected, "{values:?}");
+fn the_ring_visits_each_border_pixel_once() {
+    let data: Vec<u8> = (0..30).collect();
+    let f = Frame::new(&data, 6, 5, 6).expect("valid");
+    for (x, y, want) in [
+        ((1, 4), (1, 3), 10),
+        ((2, 2), (0, 4), 5),
+        ((0, 5), (2, 2), 6),
+    ] {
+        let ring = Ring { frame: &f, x, y };
+        let mut seen = Vec::new();
+        ring.for_each(|v| seen.push(v));
+        assert_eq!(
+            (seen.len(), ring.len()),
+            (want, want),
+            "{x:?} {y:?}: {seen:?}"
+        );
     }
-    assert_eq!(Histogram::default().median(), 0.0);
+}
+
+#[test]
+fn twice_the_median_is_exact_for_odd_and_even_counts() {
+    assert_eq!(twice_median(&mut [5, 1, 3]), 6);
+    assert_eq!(twice_median(&mut [4, 1, 3, 2]), 5, "(2 + 3) / 2 = 2.5");
+    assert_eq!(twice_median(&mut []), 0);
+}
+
+proptest! {
+    /// The 8-bit histogram path and the 16-bit sorting path agree on the same ring (the 16-bit
+    /// ring holding the same values): two implementations checked against each other.
+    #[test]
+    fn histogram_and_sorted_ring_statistics_agree(
+        values in proptest::collection::vec(any::<u8>(), 1..64),
+    ) {
+        let w = values.len();
+        let wide: Vec<u16> = values.iter().map(|v| u16::from(*v)).collect();
+        let f8 = Frame::new(&values, w, 1, w).expect("valid");
+        let f16 = Frame::new(&wide, w, 1, w).expect("valid");
+        let r8 = Ring { frame: &f8, x: (0, w - 1), y: (0, 0) };
+        let r16 = Ring { frame: &f16, x: (0, w - 1), y: (0, 0) };
+        prop_assert_eq!(r8.len(), w);
+        let mut n = 0;
+        r8.for_each(|_| n += 1);
+        prop_assert_eq!(n, w);
+        prop_assert_eq!(u8::ring_statistics(&r8), u16::ring_statistics(&r16));
+        let mut sorted: Vec<u32> = values.iter().map(|v| u32::from(*v)).collect();
+        prop_assert_eq!(u8::ring_statistics(&r8).0, twice_median(&mut sorted));
+    }
+}
+
+/// A 16-bit frame of a 8-bit image scaled by 257 (full scale to full scale).
+fn widened(img: &[u8]) -> Vec<u16> {
+    img.iter().map(|v| u16::from(*v) * 257).collect()
+}
+
+#[test]
+fn a_16_bit_frame_of_the_same_scene_gives_the_same_detection_in_8_bit_units() {
+    let img = frame(321.37, 101.82, 140.0, 1.5, 3);
+    let wide = widened(&img);
+    let d8 = detect_in(&img);
+    let d16 = detect(
+        &Frame::new(&wide, W, H, W).expect("valid"),
+        &DetectorConfig::default(),
+    );
+    assert!(d8.detected && d16.detected && d16.strength_valid);
+    assert_eq!(d16.argmax, d8.argmax);
+    for (a, b, what) in [
+        (d16.centroid.0, d8.centroid.0, "u"),
+        (d16.centroid.1, d8.centroid.1, "v"),
+        (d16.peak, d8.peak, "peak"),
+        (d16.background, d8.background, "background"),
+        (d16.flux, d8.flux, "flux"),
+        (d16.strength, d8.strength, "strength"),
+        (d16.strength_sigma, d8.strength_sigma, "strength σ"),
+    ] {
+        assert!(
+            (a - b).abs() <= 1e-9 * b.abs().max(1.0),
+            "{what}: {a} vs {b}"
+        );
+    }
+}
+
+#[test]
+fn a_16_bit_frame_saturates_at_full_scale_and_resolves_below_one_gray_level() {
+    // A spot whose 8-bit image would be a flat plateau of 255s is resolved in 16 bits: the
+    // plateau is 65535 only where it really saturates.
+    let mut wide = vec![2570u16; W * H]; // background 10 gray levels
+    wide[200 * W + 300] = u16::MAX;
+    for (dx, dy) in [(-1, 0), (1, 0), (0, -1), (0, 1)] {
+        wide[(200 + dy) as usize * W + (300 + dx) as usize] = 40_000;
+    }
+    let d = detect(
+        &Frame::new(&wide, W, H, W).expect("valid"),
+        &DetectorConfig::default(),
+    );
+    assert_eq!(d.saturated_pixels, 1);
+    assert!(!d.strength_valid);
+    assert_eq!(d.peak, 255.0);
+    wide[200 * W + 300] = 65_000;
+    let d = detect(
+        &Frame::new(&wide, W, H, W).expect("valid"),
+        &DetectorConfig::default(),
+    );
+    assert_eq!(d.saturated_pixels, 0);
+    assert!(d.strength_valid);
+    assert!((d.peak - 65_000.0 / 257.0).abs() < 1e-9);
 }
 
 #[test]

@@ -27,7 +27,25 @@ pub const VERSION: u32 = 3;
 pub mod pixel_format {
     /// 8-bit grayscale, one byte per pixel, rows `stride` bytes apart.
     pub const MONO8: u32 = 1;
+    /// 16-bit grayscale, little-endian, full scale: a sensor of fewer bits (V4L2 `Y10`, `Y12`)
+    /// is scaled to 0..=65535 by the camera, so 65535 is saturation whatever the sensor. Rows
+    /// `stride` bytes apart (≥ 2 × width, even).
+    pub const MONO16: u32 = 2;
+
+    /// Bytes per pixel of `format`, `None` for a format this version does not define.
+    pub fn bytes_per_pixel(format: u32) -> Option<usize> {
+        match format {
+            MONO8 => Some(1),
+            MONO16 => Some(2),
+            _ => None,
+        }
+    }
 }
+
+/// [`FrameHeader::exposure_us`] of a camera whose exposure is not fixed (automatic exposure or
+/// gain left on, `allow_auto_exposure`): its gray values are not proportional to the received
+/// power, so the detector flags every strength invalid and the estimator runs bearing-only.
+pub const EXPOSURE_AUTO: u32 = u32::MAX;
 
 /// User header of a frame on `<ns>/<sensor>/frame`; the payload is the raw `[u8]` image.
 #[repr(C)]
@@ -46,9 +64,10 @@ pub struct FrameHeader {
     pub width: u32,
     /// Image height, pixels.
     pub height: u32,
-    /// Bytes from one row to the next (≥ width for MONO8).
+    /// Bytes from one row to the next (≥ width × bytes per pixel).
     pub stride: u32,
-    /// Exposure time, µs (fixed: the strength is only linear in power at fixed exposure).
+    /// Exposure time, µs (fixed: the strength is only linear in power at fixed exposure);
+    /// [`EXPOSURE_AUTO`] when the camera does not hold it fixed.
     pub exposure_us: u32,
     /// When the frame was sent (CLOCK_MONOTONIC), ns: stamped by the bus after the pixels
     /// are written, so latencies downstream start at the frame's publish, not its exposure.

@@ -6,7 +6,10 @@
 //!   background is `n_e / r²` (the paper's gray value, `n_e` the value at 1 m), times an optional
 //!   anisotropy gain `1 − a + a·cos²θ` of the viewing angle θ off the emitter's axis;
 //! - photon shot noise on the spot, σ = sqrt(signal / gain) with gain in electrons per gray level;
-//! - saturation at 255.
+//! - saturation at 255;
+//! - optionally a gamma encoding `255 (v/255)^(1/γ)` of the whole image, what the ISP of an RGB
+//!   or "video" camera applies: γ = 1 is a linear sensor, 2.2 the sRGB-like curve that makes
+//!   gray values useless as power (`emtrack camera-check` tells the two apart).
 //!
 //! Generating 307 200 normal samples per frame would cost more CPU than the whole pipeline is
 //! allowed, so the background is drawn from a bank of pre-generated noise frames, each frame a
@@ -37,6 +40,8 @@ pub struct ImageModel {
     pub peak_gray_at_1m: f64,
     /// Anisotropy `a` ∈ [0, 1): 0 is an isotropic emitter.
     pub anisotropy: f64,
+    /// Gamma of the camera's encoding (1: linear, as a machine-vision mono camera must be).
+    pub gamma: f64,
 }
 
 impl Default for ImageModel {
@@ -50,6 +55,7 @@ impl Default for ImageModel {
             psf_sigma_px: 1.2,
             peak_gray_at_1m: 2000.0,
             anisotropy: 0.0,
+            gamma: 1.0,
         }
     }
 }
@@ -88,6 +94,8 @@ pub struct Renderer {
     height: usize,
     bank: Vec<Vec<u8>>,
     rng: ChaCha8Rng,
+    /// The gamma encoding of every gray level, when γ ≠ 1.
+    encoding: Option<[u8; 256]>,
 }
 
 fn gray(v: f64) -> u8 {
@@ -108,12 +116,17 @@ impl Renderer {
                     .collect()
             })
             .collect();
+        let encoding =
+            (model.gamma != 1.0 && model.gamma.is_finite() && model.gamma > 0.0).then(|| {
+                std::array::from_fn(|v| gray(255.0 * (v as f64 / 255.0).powf(1.0 / model.gamma)))
+            });
         Self {
             model,
             width,
             height,
             bank,
             rng,
+            encoding,
         }
     }
 
@@ -135,6 +148,9 @@ impl Renderer {
         out[n - offset..].copy_from_slice(&noise[..offset]);
         if let Some(s) = spot {
             self.draw_spot(out, s);
+        }
+        if let Some(encoding) = &self.encoding {
+            out.iter_mut().for_each(|v| *v = encoding[*v as usize]);
         }
     }
 
@@ -270,6 +286,30 @@ mod tests {
             }),
         );
         assert!(img[31 * 32] > 40);
+    }
+
+    #[test]
+    fn a_gamma_encoding_bends_the_gray_values_and_gamma_one_leaves_them() {
+        let spot = Some(Spot {
+            u: 10.0,
+            v: 10.0,
+            amplitude: 100.0,
+        });
+        let quiet = ImageModel {
+            read_noise: 0.0,
+            gain_e_per_gray: f64::INFINITY,
+            ..ImageModel::default()
+        };
+        let mut img = vec![0u8; 32 * 32];
+        Renderer::new(quiet, 32, 32, 5).render(&mut img, spot);
+        assert_eq!((img[0], img[10 * 32 + 10]), (12, 112));
+        let encoded = ImageModel {
+            gamma: 2.2,
+            ..quiet
+        };
+        Renderer::new(encoded, 32, 32, 5).render(&mut img, spot);
+        // 255 · (12/255)^(1/2.2) = 63.56, 255 · (112/255)^(1/2.2) = 175.44.
+        assert_eq!((img[0], img[10 * 32 + 10]), (64, 175));
     }
 
     #[test]

@@ -22,7 +22,7 @@ use emtrack_bus::csv::ReplayClock;
 use emtrack_msgs::SensorPose;
 use serde::Deserialize;
 
-use crate::{FrameSource, SourceOutput, mono8_header};
+use crate::{FrameSource, PoseRole, SourceOutput, mono8_header};
 
 /// How long (ns of this computer's clock) a due frame waits for a pose at or after its stamp.
 pub const POSE_WAIT_NS: u64 = 200_000_000;
@@ -238,8 +238,8 @@ impl FrameSource for FilesSource {
         ]
     }
 
-    fn reads_poses(&self) -> bool {
-        true
+    fn poses(&self) -> PoseRole {
+        PoseRole::Reads
     }
 
     fn offer_pose(&mut self, pose: &SensorPose) {
@@ -302,7 +302,7 @@ mod tests {
             exposure_us: 0,
         };
         let mut s = FilesSource::open(&config, 3, 2).expect("valid");
-        assert!(s.reads_poses());
+        assert_eq!(s.poses(), PoseRole::Reads);
         let mut out = Sent::default();
         // No pose yet: the clock has not started.
         s.advance(1_000, &mut out).expect("ok");

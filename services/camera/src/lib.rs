@@ -3,13 +3,14 @@
 //! simulation the truth on `<ns>/<sensor>/truth` (for scoring only).
 //!
 //! Frame sources sit behind [`FrameSource`]: [`sim::SimSource`] renders a scenario,
-//! [`files::FilesSource`] replays an EuRoC-style recording. Both are clock-driven and advanced
-//! by the WaitSet tick at the pose rate; a live V4L2 source would instead attach its device's
-//! file descriptor to the same WaitSet (the iceoryx2 WaitSet multiplexes any
-//! `FileDescriptorBased`) and implement the same trait.
+//! [`files::FilesSource`] replays an EuRoC-style recording; both are clock-driven, advanced by
+//! the WaitSet tick. The live sources ([`capture`]: a V4L2 camera, a command's raw output) are
+//! read by a capture thread that rings the loop's doorbell for each frame, so a frame is
+//! published the moment it is read.
 
 #![forbid(unsafe_code)]
 
+pub mod capture;
 pub mod files;
 pub mod sim;
 
@@ -17,12 +18,12 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Result, bail};
-use emtrack_bus::event_loop::{EventLoop, Exit, Flow, Wake};
+use emtrack_bus::event_loop::{Doorbell, EventLoop, Exit, Flow, Wake};
 use emtrack_bus::{
     BusConfig, FrameSender, Names, Qos, Receiver, Sender, StatusReporter, create_node,
     load_camera_info, load_config, monotonic_ns,
 };
-use emtrack_msgs::{FrameHeader, SensorPose, Truth, VERSION, pixel_format};
+use emtrack_msgs::{EXPOSURE_AUTO, FrameHeader, SensorPose, Truth, VERSION, pixel_format};
 use serde::Deserialize;
 
 /// Where frames come from.
@@ -33,6 +34,10 @@ pub enum SourceKind {
     Sim,
     /// Replay a recording.
     Files,
+    /// A V4L2 camera ([`capture::v4l2`]).
+    V4l2,
+    /// Raw frames from a command's standard output ([`capture::pipe`]).
+    Pipe,
 }
 
 /// The camera process's configuration.
@@ -54,6 +59,22 @@ pub struct CameraConfig {
     pub sim: sim::SimConfig,
     /// Settings of the file source.
     pub files: Option<files::FilesConfig>,
+    /// Settings of the V4L2 source.
+    pub v4l2: Option<capture::v4l2::V4l2Config>,
+    /// Settings of the pipe source.
+    pub pipe: Option<capture::pipe::PipeConfig>,
+}
+
+/// Who owns `<ns>/<sensor>/pose` from the camera's point of view.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoseRole {
+    /// The source makes the poses and the camera publishes them (a scripted rig).
+    Publishes,
+    /// The vehicle publishes them and the source reads them (rendering from the vehicle's
+    /// pose, or starting a replay's clock).
+    Reads,
+    /// The vehicle publishes them and the source has no use for them (a live camera).
+    Neither,
 }
 
 /// What a source hands the camera process.
@@ -74,6 +95,11 @@ pub trait SourceOutput {
 pub trait FrameSource {
     /// Image width and height the source produces.
     fn size(&self) -> (u32, u32);
+    /// Bytes of one frame (MONO8 unless the source says otherwise).
+    fn frame_bytes(&self) -> usize {
+        let (w, h) = self.size();
+        w as usize * h as usize
+    }
     /// Emits, in time order, every pose and frame due by `now_ns` (CLOCK_MONOTONIC).
     fn advance(&mut self, now_ns: u64, out: &mut dyn SourceOutput) -> Result<()>;
     /// Whether the source has nothing more to emit (a recording that ended).
@@ -84,13 +110,17 @@ pub trait FrameSource {
     fn counters(&self) -> Vec<(&'static str, u64)> {
         Vec::new()
     }
-    /// Whether the source renders from the vehicle's pose (then the camera reads
-    /// `<ns>/<sensor>/pose` and publishes none).
-    fn reads_poses(&self) -> bool {
-        false
+    /// Whether the camera publishes `<ns>/<sensor>/pose`, reads it, or neither.
+    fn poses(&self) -> PoseRole {
+        PoseRole::Publishes
     }
-    /// A pose of the vehicle's, for a source that [`FrameSource::reads_poses`].
+    /// A pose of the vehicle's, for a source that reads them ([`PoseRole::Reads`]).
     fn offer_pose(&mut self, _pose: &SensorPose) {}
+    /// For a source read by a thread: what it rings when a frame is ready (the loop then
+    /// calls [`FrameSource::advance`]); clock-driven sources have none.
+    fn doorbell(&self) -> Option<Doorbell> {
+        None
+    }
 }
 
 /// Publishes what a source emits, and counts it (`docs/accounting.md`).
@@ -189,35 +219,120 @@ impl SourceOutput for Publish {
 enum Key {
     Clock,
     Poses,
+    Captured,
     Status,
 }
 
 /// The configured source, its relative paths resolved against `dir` (the working directory).
+/// A live source starts capturing here (the device opens, the command runs).
 fn open_source(config: &CameraConfig, dir: &Path) -> Result<Box<dyn FrameSource>> {
     let camera = load_camera_info(&dir.join(&config.camera_info))?;
     Ok(match config.source {
         SourceKind::Sim => Box::new(sim::SimSource::new(&config.sim, camera)?),
         SourceKind::Files => {
-            let Some(files) = &config.files else {
-                bail!("`source = \"files\"` needs a [files] table");
-            };
-            let files = files::FilesConfig {
-                dir: dir.join(&files.dir),
-                ..files.clone()
-            };
+            let files = files_config(config, dir)?;
             Box::new(files::FilesSource::open(
                 &files,
                 camera.width,
                 camera.height,
             )?)
         }
+        SourceKind::V4l2 => {
+            let v4l2 = v4l2_config(config)?;
+            let opened = capture::v4l2::open(v4l2, camera.width, camera.height)?;
+            let exposure_us = match opened.mode {
+                capture::v4l2::ExposureMode::Fixed(us) => us,
+                capture::v4l2::ExposureMode::Automatic => EXPOSURE_AUTO,
+            };
+            let format = live_format(v4l2.format, camera.width, camera.height, exposure_us);
+            Box::new(capture::live::LiveSource::start(format, opened.capture)?)
+        }
+        SourceKind::Pipe => {
+            let pipe = pipe_config(config)?;
+            let capture = capture::pipe::PipeCapture::new(
+                pipe.clone(),
+                camera.width as usize,
+                camera.height as usize,
+            )?;
+            if pipe.exposure_us.is_none() {
+                tracing::warn!(
+                    "pipe: no `exposure_us`: the command's exposure is taken as automatic,                      every strength is flagged invalid and the estimator runs bearing-only"
+                );
+            }
+            let exposure_us = pipe.exposure_us.unwrap_or(EXPOSURE_AUTO);
+            let format = live_format(pipe.format, camera.width, camera.height, exposure_us);
+            Box::new(capture::live::LiveSource::start(format, capture)?)
+        }
     })
 }
 
+fn files_config(config: &CameraConfig, dir: &Path) -> Result<files::FilesConfig> {
+    let Some(files) = &config.files else {
+        bail!("`source = \"files\"` needs a [files] table");
+    };
+    Ok(files::FilesConfig {
+        dir: dir.join(&files.dir),
+        ..files.clone()
+    })
+}
+
+fn v4l2_config(config: &CameraConfig) -> Result<&capture::v4l2::V4l2Config> {
+    config
+        .v4l2
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("`source = \"v4l2\"` needs a [v4l2] table"))
+}
+
+fn pipe_config(config: &CameraConfig) -> Result<&capture::pipe::PipeConfig> {
+    config
+        .pipe
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("`source = \"pipe\"` needs a [pipe] table"))
+}
+
+fn live_format(
+    format: capture::format::CaptureFormat,
+    width: u32,
+    height: u32,
+    exposure_us: u32,
+) -> capture::live::LiveFormat {
+    capture::live::LiveFormat {
+        width,
+        height,
+        pixel_format: format.pixel_format(),
+        bytes_per_pixel: format.output_bytes_per_pixel() as u32,
+        exposure_us,
+    }
+}
+
 /// Checks a configuration as [`run`] would use it, with relative paths resolved against `dir`:
-/// the camera model loads and the source can be opened (for `emtrack run --check`).
+/// the camera model loads and the source can be opened (for `emtrack run --check`). A live
+/// source is checked without starting it: its settings and geometry, and that the device
+/// exists.
 pub fn check(config: &CameraConfig, dir: &Path) -> Result<()> {
-    open_source(config, dir).map(|_| ())
+    match config.source {
+        SourceKind::Sim | SourceKind::Files => open_source(config, dir).map(|_| ()),
+        SourceKind::V4l2 => {
+            let camera = load_camera_info(&dir.join(&config.camera_info))?;
+            let v4l2 = v4l2_config(config)?;
+            let (w, h) = (camera.width as usize, camera.height as usize);
+            v4l2.format
+                .check(w, h, v4l2.format.min_bytes_per_line(w), usize::MAX)?;
+            if !v4l2.device.exists() {
+                bail!("v4l2: no device {}", v4l2.device.display());
+            }
+            Ok(())
+        }
+        SourceKind::Pipe => {
+            let camera = load_camera_info(&dir.join(&config.camera_info))?;
+            capture::pipe::PipeCapture::new(
+                pipe_config(config)?.clone(),
+                camera.width as usize,
+                camera.height as usize,
+            )
+            .map(|_| ())
+        }
+    }
 }
 
 /// Runs the camera process until SIGINT/SIGTERM (or the end of a recording).
@@ -226,23 +341,20 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let mut source = open_source(&config, Path::new("."))
         .map_err(|e| anyhow::anyhow!("{}: {e:#}", config_path.display()))?;
     let (width, height) = source.size();
+    let frame_bytes = source.frame_bytes();
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;
     let mut out = Publish {
         status: StatusReporter::open(&node, &names, name)?,
-        frames: FrameSender::open(
-            &node,
-            &names.frame(&config.sensor)?,
-            width as usize * height as usize,
-        )?,
-        poses: if source.reads_poses() {
-            None
-        } else {
+        frames: FrameSender::open(&node, &names.frame(&config.sensor)?, frame_bytes)?,
+        poses: if source.poses() == PoseRole::Publishes {
             Some(Sender::open(
                 &node,
                 &names.pose(&config.sensor)?,
                 Qos::POSE,
             )?)
+        } else {
+            None
         },
         truth: Sender::open(&node, &names.truth(&config.sensor)?, Qos::STREAM)?,
         frame_seq: 0,
@@ -251,16 +363,16 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         loan_failures: 0,
         source_counters: source.counters(),
     };
-    let tick = sim_tick(&config);
+    let tick = clock_tick(&config);
     tracing::info!(
         sensor = %config.sensor,
         source = ?config.source,
         width,
         height,
-        tick_ms = tick.as_secs_f64() * 1e3,
+        tick_ms = tick.map(|t| t.as_secs_f64() * 1e3),
         "camera up"
     );
-    let vehicle_poses: Option<Receiver<SensorPose>> = if source.reads_poses() {
+    let vehicle_poses: Option<Receiver<SensorPose>> = if source.poses() == PoseRole::Reads {
         Some(Receiver::open(
             &node,
             &names.pose(&config.sensor)?,
@@ -271,15 +383,20 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     };
     out.status.ready(&out.counters())?;
     let mut failure = None;
+    let doorbell = source.doorbell();
     let mut events = EventLoop::new();
-    events
-        .tick(Key::Clock, tick)?
-        .tick(Key::Status, Duration::from_secs(1))?;
+    events.tick(Key::Status, Duration::from_secs(1))?;
+    if let Some(tick) = tick {
+        events.tick(Key::Clock, tick)?;
+    }
     if let Some(poses) = &vehicle_poses {
         events.input(Key::Poses, poses.listener());
     }
+    if let Some(doorbell) = &doorbell {
+        events.doorbell(Key::Captured, doorbell);
+    }
     let exit = events.run(|wake| match wake {
-        Wake::Tick(Key::Clock) | Wake::Input(Key::Poses) => {
+        Wake::Tick(Key::Clock) | Wake::Input(Key::Poses | Key::Captured) => {
             if let Some(poses) = &vehicle_poses
                 && let Err(e) = poses.drain(|p| source.offer_pose(p))
             {
@@ -316,11 +433,14 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
 
 /// The clock tick: the frame period of the simulated source (each tick emits the poses due,
 /// stamped on their own 200 Hz schedule, then the frame: one wake-up per frame instead of one per
-/// pose), 5 ms for a recording.
-fn sim_tick(config: &CameraConfig) -> Duration {
+/// pose), 5 ms for a recording, none for a live source (its doorbell wakes the loop).
+fn clock_tick(config: &CameraConfig) -> Option<Duration> {
     match config.source {
-        SourceKind::Sim => Duration::from_secs_f64(1.0 / config.sim.frame_rate_hz.max(1.0)),
-        SourceKind::Files => Duration::from_millis(5),
+        SourceKind::Sim => Some(Duration::from_secs_f64(
+            1.0 / config.sim.frame_rate_hz.max(1.0),
+        )),
+        SourceKind::Files => Some(Duration::from_millis(5)),
+        SourceKind::V4l2 | SourceKind::Pipe => None,
     }
 }
 

@@ -31,7 +31,7 @@ use emtrack_sim::{EmitterPath, ScriptConfig, ScriptedSensor};
 use nalgebra::UnitQuaternion;
 use serde::Deserialize;
 
-use crate::{FrameSource, SourceOutput, mono8_header};
+use crate::{FrameSource, PoseRole, SourceOutput, mono8_header};
 
 /// Injected faults, to prove the consumers count and reject bad input. Bad poses are the pose
 /// owner's to inject: the vehicle's `[faults]`.
@@ -402,8 +402,12 @@ impl FrameSource for SimSource {
         c
     }
 
-    fn reads_poses(&self) -> bool {
-        self.vehicle.is_some()
+    fn poses(&self) -> PoseRole {
+        if self.vehicle.is_some() {
+            PoseRole::Reads
+        } else {
+            PoseRole::Publishes
+        }
     }
 
     fn offer_pose(&mut self, pose: &SensorPose) {
@@ -553,7 +557,7 @@ mod tests {
             ..SimConfig::default()
         };
         let mut s = source(&config);
-        assert!(s.reads_poses());
+        assert_eq!(s.poses(), PoseRole::Reads);
         let mut out = Recorded::default();
         // Due at 1 s (stamped 2.5 ms before), no pose yet: it waits.
         s.advance(1_000_000_000, &mut out).expect("ok");

@@ -19,10 +19,10 @@ use emtrack_bus::{
     load_camera_info, load_config,
 };
 use emtrack_core::camera::CameraModel;
-use emtrack_detect::{DetectorConfig, Frame, detect};
+use emtrack_detect::{Detection, DetectorConfig, Frame, detect};
 use emtrack_msgs::{
-    FrameHeader, Measurement, VERSION, measurement_flags as mf, pixel_format, process_state,
-    reject_reason,
+    EXPOSURE_AUTO, FrameHeader, Measurement, VERSION, measurement_flags as mf, pixel_format,
+    process_state, reject_reason,
 };
 use serde::Deserialize;
 
@@ -98,11 +98,16 @@ pub struct Counters {
     /// Frames found waiting on the frame deadline, with no notification: a wake-up that was
     /// lost (0 in a healthy run).
     pub received_on_deadline: u64,
+    /// MONO16 frames whose payload was not 2-byte aligned in memory, read through a copy.
+    pub frames_realigned: u64,
+    /// Detections whose strength was flagged invalid because the camera's exposure is not
+    /// fixed ([`emtrack_msgs::EXPOSURE_AUTO`]).
+    pub strength_auto_exposure: u64,
 }
 
 impl Counters {
     /// The counters by name, as published.
-    pub fn list(&self) -> [(&'static str, u64); 14] {
+    pub fn list(&self) -> [(&'static str, u64); 16] {
         [
             ("frames", self.frames),
             ("measurements", self.measurements),
@@ -118,6 +123,8 @@ impl Counters {
             ("zero_copy_frames", self.zero_copy_frames),
             ("bearing_failures", self.bearing_failures),
             ("received_on_deadline", self.received_on_deadline),
+            ("frames_realigned", self.frames_realigned),
+            ("strength_auto_exposure", self.strength_auto_exposure),
         ]
     }
 
@@ -141,6 +148,8 @@ pub struct FrameDetector {
     /// The frames the camera sent that never arrived.
     gaps: SequenceGaps,
     shm_range: Option<(usize, usize)>,
+    /// A MONO16 frame's pixels, when its payload cannot be read in place as `u16`.
+    realigned: Vec<u16>,
     /// Counters so far.
     pub counters: Counters,
 }
@@ -164,6 +173,7 @@ impl FrameDetector {
             last: None,
             gaps: SequenceGaps::new(false),
             shm_range: None,
+            realigned: Vec::new(),
             counters: Counters::default(),
         }
     }
@@ -202,18 +212,10 @@ impl FrameDetector {
         self.counters.dropped = self.gaps.missed();
         self.counters.next_frame_seq = self.gaps.next();
         let reason = self.check(header, pixels.len());
-        let frame = (reason == reject_reason::NONE)
-            .then(|| {
-                Frame::new(
-                    pixels,
-                    header.width as usize,
-                    header.height as usize,
-                    header.stride as usize,
-                )
-                .ok()
-            })
+        let detection = (reason == reject_reason::NONE)
+            .then(|| self.detect_pixels(header, pixels))
             .flatten();
-        let Some(frame) = frame else {
+        let Some(mut d) = detection else {
             let reason = if reason == reject_reason::NONE {
                 reject_reason::WRONG_SIZE
             } else {
@@ -226,7 +228,10 @@ impl FrameDetector {
             return rejected(header, reason, missed);
         };
         self.last = Some((header.seq, header.stamp_ns));
-        let d = detect(&frame, &self.config);
+        if header.exposure_us == EXPOSURE_AUTO && d.strength_valid {
+            d.strength_valid = false;
+            self.counters.strength_auto_exposure += 1;
+        }
         let mut flags = 0;
         let mut bearing = [0.0; 3];
         if d.detected {
@@ -258,7 +263,7 @@ impl FrameDetector {
             pixel: [d.centroid.0, d.centroid.1],
             strength: d.strength,
             strength_sigma: d.strength_sigma,
-            peak: d.peak as f64,
+            peak: d.peak,
             flux: d.flux,
             background: d.background,
             saturated_pixels: d.saturated_pixels,
@@ -268,19 +273,46 @@ impl FrameDetector {
         }
     }
 
+    /// Detects on a checked frame of either depth; `None` if its geometry does not hold.
+    fn detect_pixels(&mut self, h: &FrameHeader, pixels: &[u8]) -> Option<Detection> {
+        let (w, ht, stride) = (h.width as usize, h.height as usize, h.stride as usize);
+        if h.pixel_format != pixel_format::MONO16 {
+            let frame = Frame::new(pixels, w, ht, stride).ok()?;
+            return Some(detect(&frame, &self.config));
+        }
+        // An even number of bytes: the geometry check asked for whole 16-bit pixels.
+        let bytes = &pixels[..pixels.len() & !1];
+        let words: &[u16] = match in_place_u16(bytes) {
+            Some(words) => words,
+            None => {
+                self.counters.frames_realigned += 1;
+                self.realigned.clear();
+                self.realigned.extend(
+                    bytes
+                        .chunks_exact(2)
+                        .map(|b| u16::from_le_bytes([b[0], b[1]])),
+                );
+                &self.realigned
+            }
+        };
+        let frame = Frame::new(words, w, ht, stride / 2).ok()?;
+        Some(detect(&frame, &self.config))
+    }
+
     fn check(&self, h: &FrameHeader, len: usize) -> u32 {
         if h.version != VERSION {
             return reject_reason::WRONG_VERSION;
         }
-        if h.pixel_format != pixel_format::MONO8 {
+        let Some(bpp) = pixel_format::bytes_per_pixel(h.pixel_format) else {
             return reject_reason::UNKNOWN_FORMAT;
-        }
+        };
         let (w, ht, s) = (h.width as usize, h.height as usize, h.stride as usize);
         if h.width != self.camera.width
             || h.height != self.camera.height
-            || s < w
+            || s < w * bpp
+            || !s.is_multiple_of(bpp)
             || ht == 0
-            || s * (ht - 1) + w > len
+            || s * (ht - 1) + w * bpp > len
         {
             return reject_reason::WRONG_SIZE;
         }
@@ -308,6 +340,16 @@ impl FrameDetector {
         }
         self.shm_range = shm_mapping_containing(start, end);
         self.shm_range.is_some()
+    }
+}
+
+/// A little-endian MONO16 payload read in place as `u16`: `None` when it is not 2-byte aligned
+/// in memory, or on a big-endian host (where the bytes must be swapped).
+fn in_place_u16(bytes: &[u8]) -> Option<&[u16]> {
+    if cfg!(target_endian = "little") {
+        bytemuck::try_cast_slice(bytes).ok()
+    } else {
+        None
     }
 }
 

@@ -69,7 +69,7 @@ struct Offered {
 fn offered() -> impl Strategy<Value = Offered> {
     (
         prop_oneof![8 => Just(VERSION), 1 => any::<u32>()],
-        prop_oneof![8 => Just(pixel_format::MONO8), 1 => any::<u32>()],
+        prop_oneof![6 => Just(pixel_format::MONO8), 2 => Just(pixel_format::MONO16), 1 => any::<u32>()],
         prop_oneof![8 => Just((64u32, 48u32)), 1 => (any::<u32>(), any::<u32>()), 1 => (0u32..70, 0u32..52)],
         prop_oneof![6 => Just(0u32), 2 => 1u32..20, 1 => any::<u32>()],
         (edge_u64(), edge_u64()),
@@ -85,7 +85,7 @@ fn offered() -> impl Strategy<Value = Offered> {
                 width,
                 height,
                 stride: width.saturating_add(pad),
-                exposure_us: 1000,
+                exposure_us: if seq % 4 == 0 { emtrack_msgs::EXPOSURE_AUTO } else { 1000 },
                 publish_ns: stamp,
             },
             length_delta: delta,
