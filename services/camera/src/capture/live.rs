@@ -81,6 +81,22 @@ pub struct LiveSource {
     interrupt: Option<Box<dyn Fn() + Send>>,
 }
 
+/// Reports a panicking capture thread as the capture's end, so the camera process fails (and
+/// is restarted by the launcher) instead of living on without frames.
+struct PanicReport {
+    slot: Arc<Mutex<Slot>>,
+    doorbell: Doorbell,
+}
+
+impl Drop for PanicReport {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            lock(&self.slot).failure = Some("the capture thread panicked".into());
+            self.doorbell.ring();
+        }
+    }
+}
+
 fn lock(slot: &Mutex<Slot>) -> MutexGuard<'_, Slot> {
     // A panic in the capture thread leaves the slot consistent (each field is written whole).
     slot.lock().unwrap_or_else(|e| e.into_inner())
@@ -102,6 +118,10 @@ impl LiveSource {
             std::thread::Builder::new()
                 .name("capture".into())
                 .spawn(move || {
+                    let _report = PanicReport {
+                        slot: slot.clone(),
+                        doorbell: doorbell.clone(),
+                    };
                     let mut pixels = vec![0; format.frame_bytes()];
                     loop {
                         let next = capture.next(&mut pixels, &stop);
