@@ -79,7 +79,13 @@ pub struct LiveSource {
     doorbell: Doorbell,
     stop: Arc<AtomicBool>,
     interrupt: Option<Box<dyn Fn() + Send>>,
+    /// Disconnected when the capture thread has ended (its sender is dropped with it).
+    ended: std::sync::mpsc::Receiver<()>,
 }
+
+/// How long dropping a live source waits for its capture thread to release the device (or to
+/// stop and reap a pipe's command).
+const CAPTURE_STOP_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// Reports a panicking capture thread as the capture's end, so the camera process fails (and
 /// is restarted by the launcher) instead of living on without frames.
@@ -104,7 +110,7 @@ fn lock(slot: &Mutex<Slot>) -> MutexGuard<'_, Slot> {
 
 impl LiveSource {
     /// Starts the thread that runs `capture`.
-    pub fn start(format: LiveFormat, mut capture: impl Capture) -> Result<Self> {
+    pub fn start(format: LiveFormat, capture: impl Capture) -> Result<Self> {
         let slot = Arc::new(Mutex::new(Slot {
             pixels: vec![0; format.frame_bytes()],
             counters: capture.counters(),
@@ -113,11 +119,16 @@ impl LiveSource {
         let doorbell = Doorbell::new()?;
         let stop = Arc::new(AtomicBool::new(false));
         let interrupt = capture.interrupter();
+        let (ended_tx, ended) = std::sync::mpsc::channel::<()>();
         {
             let (slot, doorbell, stop) = (slot.clone(), doorbell.clone(), stop.clone());
             std::thread::Builder::new()
                 .name("capture".into())
                 .spawn(move || {
+                    // Dropped last (locals drop in reverse order): after the capture, whose
+                    // drop releases the device or reaps the command.
+                    let _ended = ended_tx;
+                    let mut capture = capture;
                     let _report = PanicReport {
                         slot: slot.clone(),
                         doorbell: doorbell.clone(),
@@ -154,6 +165,7 @@ impl LiveSource {
             doorbell,
             stop,
             interrupt,
+            ended,
         })
     }
 }
@@ -164,7 +176,17 @@ impl Drop for LiveSource {
         if let Some(interrupt) = &self.interrupt {
             interrupt();
         }
-        // Not joined: the thread returns once it sees `stop`, or ends with the process.
+        // A bounded wait for the thread's end (its sender dropping), so the device is released
+        // and a pipe's command reaped before the camera process exits; a capture stuck in the
+        // kernel past the bound ends with the process.
+        if let Err(std::sync::mpsc::RecvTimeoutError::Timeout) =
+            self.ended.recv_timeout(CAPTURE_STOP_WAIT)
+        {
+            tracing::warn!(
+                "the capture thread did not end within {CAPTURE_STOP_WAIT:?}; leaving it to the \
+                 process exit"
+            );
+        }
     }
 }
 
