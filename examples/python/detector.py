@@ -143,7 +143,7 @@ class CounterBoardHeader(ctypes.Structure):
 
 
 # Checklist items 3 and 4: the QoS every emtrack process uses (docs/messages.md, "Services").
-FRAME_QOS = {"publishers": 1, "subscribers": 1, "buffer": 5, "history": 0}
+FRAME_QOS = {"publishers": 1, "subscribers": 2, "buffer": 5, "history": 0}
 STREAM_QOS = {"publishers": 2, "subscribers": 6, "buffer": 512, "history": 0}
 LATEST_QOS = {"publishers": 2, "subscribers": 4, "buffer": 8, "history": 1}
 EVENT_PORTS = 8  # notifiers and listeners of every paired event service

@@ -155,14 +155,25 @@ impl std::ops::DerefMut for Pipeline {
 impl Pipeline {
     /// Starts `emtrack run` on `config` for `duration_s`.
     pub fn start(config: &toml::Table, isolation: &Isolation, duration_s: f64) -> Self {
+        Self::start_with_args(config, isolation, duration_s, &[])
+    }
+
+    /// [`Pipeline::start`] with more arguments of `emtrack run` (e.g. `--record FILE`).
+    pub fn start_with_args(
+        config: &toml::Table,
+        isolation: &Isolation,
+        duration_s: f64,
+        args: &[std::ffi::OsString],
+    ) -> Self {
         let dir = TempDir::new("pipeline");
-        let run = harness::Run::start(
+        let run = harness::Run::start_with_args(
             &binary("emtrack"),
             config,
             &isolation.bus,
             Some(duration_s),
             dir.path(),
             Stdio::inherit(),
+            args,
         )
         .expect("emtrack run starts");
         Self { run, _dir: dir }
@@ -194,13 +205,17 @@ impl Pipeline {
 
 /// The Python packages the tests use as independent peers, pinned: the iceoryx2 bindings of the
 /// same version as ours (`examples/python/detector.py`), Zenoh's own Python client (the
-/// attacker of the public endpoint, the ground-station example), numpy, and pymavlink (the fake
-/// autopilot `tests/python/fake_autopilot.py`).
+/// attacker of the public endpoint, the ground-station example), numpy, pymavlink (the fake
+/// autopilot `tests/python/fake_autopilot.py`), and Foxglove's MCAP reader with its protobuf
+/// decoder and the Foxglove schemas (the reader of recordings, `tests/python/read_mcap.py`).
 pub const PYTHON_PACKAGES: &[&str] = &[
     "iceoryx2==0.10.0",
     "eclipse-zenoh==1.10.2",
     "numpy==2.4.6",
     "pymavlink==2.4.50",
+    "mcap==1.6.0",
+    "mcap-protobuf-support==0.6.0",
+    "foxglove-schemas-protobuf==0.4.0",
 ];
 
 /// The Python interpreter of a virtual environment with [`PYTHON_PACKAGES`], made once under

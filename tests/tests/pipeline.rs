@@ -99,11 +99,12 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
         counter(&s, "detector", "zero_copy_frames"),
         counter(&s, "detector", "frames")
     );
-    // Shared memory of the whole run: 7 frames of the frame service plus the other services
-    // (mostly the 512-deep measurement, estimate and truth streams; docs/messages.md).
+    // Shared memory of the whole run: 13 frames of the frame service (2 subscribers × 6 + 1
+    // loaned) plus the other services (mostly the 512-deep measurement, estimate and truth
+    // streams; docs/messages.md).
     let frame = 640 * 480;
     assert!(
-        u(&s, "shm_bytes") <= 7 * frame + (7 << 19),
+        u(&s, "shm_bytes") <= 13 * frame + (7 << 19),
         "{} bytes of /dev/shm",
         u(&s, "shm_bytes")
     );

@@ -58,17 +58,18 @@ impl Qos {
     };
 }
 
-/// Sizing of the frame service: one subscriber (the detector; another detector replaces it
-/// rather than running beside it) holding up to 5 buffered and 1 borrowed frame, and 1 frame
-/// loaned by the camera: `1 × (5 + 1) + 1 = 7` frames of shared memory per camera (2.15 MB at
-/// 640×480 mono8). Five frames are 2.5 ms of slack at 2 kHz, 100 ms at 50 Hz: on a busy 2-core
-/// computer a detector is sometimes not scheduled for a millisecond, and with 2 buffered frames
-/// that lost 0.1–0.2 % of the frames at 2 kHz. A slow detector loses the oldest frame (counted
-/// as a sequence gap) and never blocks the camera.
+/// Sizing of the frame service: two subscribers (the detector, and the flight recorder when
+/// the run records; another detector replaces the detector rather than running beside it),
+/// each holding up to 5 buffered and 1 borrowed frame, and 1 frame loaned by the camera:
+/// `2 × (5 + 1) + 1 = 13` frames of shared memory per camera (4 MB at 640×480 mono8). Five
+/// frames are 2.5 ms of slack at 2 kHz, 100 ms at 50 Hz: on a busy 2-core computer a detector
+/// is sometimes not scheduled for a millisecond, and with 2 buffered frames that lost 0.1–0.2 %
+/// of the frames at 2 kHz. A slow subscriber loses its oldest frame (counted as a sequence gap
+/// by that subscriber) and never blocks the camera or the other subscriber.
 pub fn frame_qos() -> Qos {
     Qos {
         max_publishers: 1,
-        max_subscribers: 1,
+        max_subscribers: 2,
         buffer: 5,
         history: 0,
     }

@@ -4,6 +4,7 @@
 //! - `emtrack sim` runs the estimators on Monte Carlo runs of a scenario and scores them against
 //!   the truth and the posterior Cramér–Rao bound;
 //! - `emtrack watch` and `emtrack query` are remote clients of a vehicle's gateway over Zenoh;
+//! - `emtrack report` turns a recording into plots and figures;
 //! - `emtrack bench` measures the detector, the estimators, the pipeline and the remote link.
 
 #![forbid(unsafe_code)]
@@ -14,6 +15,7 @@ mod closed_loop;
 mod measure;
 mod plot;
 mod remote;
+mod report;
 mod run;
 mod sim;
 
@@ -43,6 +45,9 @@ enum Command {
     /// The camera linearity test: strength against a stepped exposure (or simulated power);
     /// fails when strength cannot be trusted.
     CameraCheck(camera_check::CameraCheckArgs),
+    /// A recorded flight as plots and a JSON summary: path, error, NIS, observability,
+    /// strength against range (`emtrack run --record FILE.mcap` makes the recording).
+    Report(report::ReportArgs),
     /// Measure speed: detector, estimators, the pipeline's latency and rate, remote latency.
     Bench(bench::BenchArgs),
     /// Soak: a million frames at a sustained rate; every frame accounted for, few lost, no
@@ -70,6 +75,7 @@ fn main() -> ExitCode {
         Command::Watch(args) => remote::watch(&args),
         Command::Query(args) => remote::query(&args),
         Command::CameraCheck(args) => camera_check::run(&args),
+        Command::Report(args) => report::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Soak(args) => bench::soak::run(&args),
         Command::Flood(args) => bench::flood::run(&args),

@@ -16,6 +16,7 @@
 
 #![forbid(unsafe_code)]
 
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
 pub mod remote;
@@ -49,7 +50,7 @@ pub const EXPOSURE_AUTO: u32 = u32::MAX;
 
 /// User header of a frame on `<ns>/<sensor>/frame`; the payload is the raw `[u8]` image.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("emtrack::FrameHeader")]
 pub struct FrameHeader {
     /// [`VERSION`].
@@ -76,7 +77,7 @@ pub struct FrameHeader {
 
 /// Pose of the sensor (camera optical frame) in the world, on `<ns>/<sensor>/pose`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("emtrack::SensorPose")]
 pub struct SensorPose {
     /// [`VERSION`].
@@ -136,7 +137,7 @@ pub mod reject_reason {
 /// One detection result per frame, on `<ns>/<sensor>/measurement`. A radio or acoustic front
 /// end publishes the same message: that is how a different detector is swapped in.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("emtrack::Measurement")]
 pub struct Measurement {
     /// [`VERSION`].
@@ -215,7 +216,7 @@ pub mod estimate_flags {
 
 /// The emitter estimate, one per measurement, on `<ns>/<target>/estimate`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("emtrack::Estimate")]
 pub struct Estimate {
     /// [`VERSION`].
@@ -257,7 +258,7 @@ pub struct Estimate {
 
 /// Truth of a simulated run, on `<ns>/<sensor>/truth`: for scoring only, never for estimation.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("emtrack::Truth")]
 pub struct Truth {
     /// [`VERSION`].
@@ -280,7 +281,7 @@ pub struct Truth {
 
 /// A pursuit command from the planner, on `<ns>/<vehicle>/cmd_vel`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 #[type_name("emtrack::VelocityCommand")]
 pub struct VelocityCommand {
     /// [`VERSION`].

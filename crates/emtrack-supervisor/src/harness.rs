@@ -159,11 +159,28 @@ impl Run {
         dir: &Path,
         stderr: Stdio,
     ) -> Result<Self> {
+        Self::start_with_args(emtrack, config, bus, duration_s, dir, stderr, &[])
+    }
+
+    /// [`Run::start`] with more arguments of `emtrack run` (e.g. `--record FILE`).
+    pub fn start_with_args(
+        emtrack: &Path,
+        config: &toml::Table,
+        bus: &BusConfig,
+        duration_s: Option<f64>,
+        dir: &Path,
+        stderr: Stdio,
+        args: &[std::ffi::OsString],
+    ) -> Result<Self> {
         let config_path = dir.join("run.toml");
         std::fs::write(&config_path, toml::to_string(config)?)
             .with_context(|| format!("writing {}", config_path.display()))?;
         let mut command = Command::new(emtrack);
-        command.arg("run").arg(&config_path).arg("--events");
+        command
+            .arg("run")
+            .arg(&config_path)
+            .arg("--events")
+            .args(args);
         match duration_s {
             Some(d) => command.arg("--duration").arg(d.to_string()),
             None => command.arg("--forever"),

@@ -53,6 +53,7 @@ enum Service {
     Planner,
     Gateway,
     Vehicle,
+    Recorder,
 }
 
 impl Service {
@@ -66,6 +67,7 @@ impl Service {
             "emtrack-planner" => Self::Planner,
             "emtrack-gateway" => Self::Gateway,
             "emtrack-vehicle" => Self::Vehicle,
+            "emtrack-recorder" => Self::Recorder,
             _ => return None,
         })
     }
@@ -93,6 +95,7 @@ impl Service {
             Self::Planner => with(table, emtrack_planner::check),
             Self::Gateway => with(table, |c: &emtrack_gateway::GatewayConfig| c.check(dir)),
             Self::Vehicle => with(table, |c| emtrack_vehicle::check(c, dir)),
+            Self::Recorder => with(table, |c| emtrack_recorder::check(c, dir)),
         }
     }
 }

@@ -64,6 +64,10 @@ pub struct RunArgs {
     /// exited, hung, progress, ..., and the summary last), instead of the human lines.
     #[arg(long)]
     events: bool,
+    /// Record the run into this MCAP file (a new file: an existing one is refused): the
+    /// launcher adds a flight recorder process (`emtrack-recorder`, docs/recording.md).
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
 }
 
 /// The summary `emtrack run` prints and writes.
@@ -322,6 +326,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
             problems.len()
         );
     }
+    if let Some(file) = &args.record {
+        add_recorder(&mut config, file)?;
+    }
     if args.check {
         println!(
             "{}: every process's table checks ({} processes)",
@@ -398,6 +405,64 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if !summary.healthy {
         bail!("the run was not healthy: {}", summary.unhealthy.join("; "));
     }
+    Ok(())
+}
+
+/// Name of the recorder process `--record` adds.
+const RECORDER: &str = "recorder";
+
+/// Adds the flight recorder `--record FILE` asks for, first in the start order (so it listens
+/// before any producer starts, and is stopped last), at nice 10 like the gateway: under
+/// contention the hot path gets the cores. The file and its directory are checked now, before
+/// anything starts.
+fn add_recorder(config: &mut RunConfig, file: &Path) -> Result<()> {
+    if config.processes.iter().any(|p| p.name == RECORDER) {
+        bail!(
+            "--record: the config already has a process `{RECORDER}`; record with that one \
+             (its `path`), or rename it"
+        );
+    }
+    let path = std::env::current_dir()
+        .context("--record: the working directory")?
+        .join(file);
+    let run = &config.run;
+    let from = |process: &str, key: &str| {
+        config
+            .processes
+            .iter()
+            .find(|p| p.name == process)
+            .and_then(|p| p.config.get(key).cloned())
+    };
+    let vehicle = service(config, "emtrack-vehicle")
+        .or_else(|| service(config, "emtrack-planner"))
+        .and_then(|p| p.config.get("vehicle").cloned());
+    let mut table = toml::Table::new();
+    table.insert("path".into(), path.to_string_lossy().into_owned().into());
+    table.insert("sensor".into(), run.sensor.clone().into());
+    table.insert("target".into(), run.target.clone().into());
+    if let Some(v) = vehicle {
+        table.insert("vehicle".into(), v);
+    }
+    if let Some(c) = from(&run.camera, "camera_info") {
+        table.insert("camera_info".into(), c);
+    }
+    let recorder: emtrack_recorder::RecorderConfig = table
+        .clone()
+        .try_into()
+        .context("--record: the recorder's table")?;
+    emtrack_recorder::check(&recorder, &config.dir).context("--record")?;
+    config.processes.insert(
+        0,
+        ProcessSpec {
+            name: RECORDER.into(),
+            executable: "emtrack-recorder".into(),
+            args: Vec::new(),
+            ready: emtrack_supervisor::Readiness::Status,
+            restart: true,
+            nice: 10,
+            config: table,
+        },
+    );
     Ok(())
 }
 

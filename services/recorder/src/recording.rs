@@ -1,0 +1,319 @@
+//! The MCAP file of a recording: its channels, its messages in zstd chunks, a durable point at
+//! least every `flush_ms`, and a write failure that ends the recording but not the process.
+//!
+//! A chunk reaches the file when it is full or at a flush; what a SIGKILL loses is the chunk
+//! being filled (at most `flush_ms` of data), and the file up to its last complete chunk opens
+//! in any MCAP reader (without the summary and footer a clean stop adds, readers stream it).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use bytemuck::Pod;
+use foxglove::Encode;
+
+/// Schema and message encoding of emtrack's own messages: the `#[repr(C)]` bytes of
+/// `docs/messages.md`, little-endian, exactly as they were in shared memory.
+pub const NATIVE_ENCODING: &str = "emtrack.repr_c";
+
+/// An MCAP error with its cause (the I/O error under it: "No space left on device").
+fn chain(e: mcap::McapError) -> String {
+    format!("{:#}", anyhow::Error::from(e))
+}
+
+/// How the file is written.
+#[derive(Debug, Clone)]
+pub struct FileOptions {
+    /// Target uncompressed chunk size, bytes.
+    pub chunk_bytes: u64,
+    /// zstd level (0: the library's default, 3).
+    pub zstd_level: u32,
+    /// Replace an existing file instead of refusing to.
+    pub overwrite: bool,
+}
+
+/// What the file has taken: counted by the recorder as it writes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FileCounts {
+    /// Messages the MCAP writer took (into its open chunk).
+    pub messages: u64,
+    /// Of which in the file as of the last successful flush (they survive a SIGKILL).
+    pub messages_durable: u64,
+    /// Write errors (the first one ends the recording).
+    pub write_failures: u64,
+    /// Messages not taken: the write failed, or the recording had ended on an error before.
+    /// (`messages − messages_durable` are those taken but lost with the open chunk.)
+    pub unrecorded: u64,
+    /// View messages not made: a Foxglove encoding failed.
+    pub encode_failures: u64,
+}
+
+/// An open recording.
+pub struct Recording {
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    path: PathBuf,
+    failure: Option<String>,
+    /// The next MCAP `sequence` of each channel, by channel id.
+    sequence: BTreeMap<u16, u32>,
+    counts: FileCounts,
+    /// Scratch for encoding view messages.
+    buf: Vec<u8>,
+}
+
+impl std::fmt::Debug for Recording {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recording")
+            .field("path", &self.path)
+            .field("failure", &self.failure)
+            .field("counts", &self.counts)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Recording {
+    /// Creates the file (refusing an existing one unless `overwrite`) and writes the MCAP
+    /// header. zstd compresses on the calling thread: the recorder's loop is not the hot path,
+    /// and one thread keeps its cost in one place (its CPU in the run summary).
+    pub fn create(path: &Path, options: &FileOptions) -> Result<Self> {
+        let mut open = std::fs::OpenOptions::new();
+        open.write(true);
+        if options.overwrite {
+            open.create(true).truncate(true);
+        } else {
+            open.create_new(true);
+        }
+        let file = open.open(path).with_context(|| {
+            if path.exists() && !options.overwrite {
+                format!(
+                    "{} exists: a recording is never overwritten (set `overwrite = true` to \
+                     replace it)",
+                    path.display()
+                )
+            } else {
+                format!("creating the recording {}", path.display())
+            }
+        })?;
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(options.zstd_level)
+            .compression_threads(0)
+            .chunk_size(Some(options.chunk_bytes))
+            // Each chunk is compressed in memory and written whole, header and length
+            // included: a seeking writer writes a placeholder length first and fills it in
+            // when the chunk ends, so a killed recorder would leave a chunk no reader can skip.
+            .disable_seeking(true)
+            .profile("")
+            .library(concat!("emtrack-recorder ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::with_capacity(1 << 16, file))
+            .with_context(|| format!("writing the MCAP header of {}", path.display()))?;
+        Ok(Self {
+            writer: Some(writer),
+            path: path.to_owned(),
+            failure: None,
+            sequence: BTreeMap::new(),
+            counts: FileCounts::default(),
+            buf: Vec::new(),
+        })
+    }
+
+    /// Where it is written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// What it has taken.
+    pub fn counts(&self) -> FileCounts {
+        self.counts
+    }
+
+    /// Why the recording ended early, if it did.
+    pub fn failure(&self) -> Option<&str> {
+        self.failure.as_deref()
+    }
+
+    /// Adds a channel; a failure ends the recording (and the channel is 0, whose messages
+    /// are counted unrecorded).
+    fn add_channel(
+        &mut self,
+        topic: &str,
+        schema: (&str, &str, &[u8]),
+        message_encoding: &str,
+    ) -> u16 {
+        let Some(writer) = self.writer.as_mut() else {
+            return 0;
+        };
+        let added = writer
+            .add_schema(schema.0, schema.1, schema.2)
+            .and_then(|id| writer.add_channel(id, topic, message_encoding, &BTreeMap::new()));
+        match added {
+            Ok(id) => {
+                self.sequence.insert(id, 0);
+                id
+            }
+            Err(e) => {
+                self.fail(format!("adding the channel {topic}: {}", chain(e)));
+                0
+            }
+        }
+    }
+
+    /// A channel of emtrack's own `T` (or, with `trailing`, `T` followed by a variable-length
+    /// payload: a frame's pixels), schema `emtrack.<name>.v<VERSION>`, whose schema data says
+    /// where its layout is defined.
+    pub fn native_channel<T: Pod>(
+        &mut self,
+        topic: &str,
+        name: &str,
+        trailing: Option<&str>,
+    ) -> u16 {
+        let schema_name = format!("emtrack.{name}.v{}", emtrack_msgs::VERSION);
+        let mut layout = serde_json::json!({
+            "type": format!("emtrack::{name}"),
+            "layout_version": emtrack_msgs::VERSION,
+            "size": std::mem::size_of::<T>(),
+            "align": std::mem::align_of::<T>(),
+            "byte_order": "little-endian",
+            "defined_in": "docs/messages.md",
+        });
+        if let Some(t) = trailing {
+            layout["followed_by"] = t.into();
+        }
+        let data = layout.to_string();
+        self.add_channel(
+            topic,
+            (&schema_name, NATIVE_ENCODING, data.as_bytes()),
+            NATIVE_ENCODING,
+        )
+    }
+
+    /// A channel of a Foxglove well-known schema `T` (protobuf, with its descriptor set).
+    pub fn view_channel<T: Encode>(&mut self, topic: &str) -> u16 {
+        match T::get_schema() {
+            Some(schema) => self.add_channel(
+                topic,
+                (&schema.name, &schema.encoding, &schema.data),
+                &T::get_message_encoding(),
+            ),
+            None => {
+                self.fail(format!("{topic}: the Foxglove type has no schema"));
+                0
+            }
+        }
+    }
+
+    /// Metadata record `name` (written at once; a failure ends the recording).
+    pub fn metadata(&mut self, name: &str, values: BTreeMap<String, String>) {
+        let Some(writer) = self.writer.as_mut() else {
+            return;
+        };
+        let metadata = mcap::records::Metadata {
+            name: name.into(),
+            metadata: values,
+        };
+        if let Err(e) = writer.write_metadata(&metadata) {
+            self.fail(format!("writing the metadata {name}: {}", chain(e)));
+        }
+    }
+
+    /// Writes one message: `log_time` is when the recorder received it, `publish_time` the
+    /// message's own stamp (both CLOCK_MONOTONIC ns). After a failure it only counts.
+    pub fn write(&mut self, channel: u16, log_time: u64, publish_time: u64, parts: &[&[u8]]) {
+        let Some(writer) = self.writer.as_mut() else {
+            self.counts.unrecorded += 1;
+            return;
+        };
+        let sequence = self.sequence.entry(channel).or_insert(0);
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: *sequence,
+            log_time,
+            publish_time,
+        };
+        *sequence = sequence.wrapping_add(1);
+        let result = if let [one] = parts {
+            writer.write_to_known_channel(&header, one)
+        } else {
+            self.buf.clear();
+            for p in parts {
+                self.buf.extend_from_slice(p);
+            }
+            writer.write_to_known_channel(&header, &self.buf)
+        };
+        match result {
+            Ok(()) => self.counts.messages += 1,
+            Err(e) => {
+                self.counts.unrecorded += 1;
+                self.fail(format!("writing a message: {}", chain(e)));
+            }
+        }
+    }
+
+    /// Encodes `message` (a Foxglove schema) and writes it.
+    pub fn write_view<T: Encode>(
+        &mut self,
+        channel: u16,
+        log_time: u64,
+        publish_time: u64,
+        message: &T,
+    ) {
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        if let Some(n) = message.encoded_len() {
+            buf.reserve(n);
+        }
+        match message.encode(&mut buf) {
+            Ok(()) => self.write(channel, log_time, publish_time, &[&buf]),
+            Err(_) => self.counts.encode_failures += 1,
+        }
+        self.buf = buf;
+    }
+
+    /// Makes everything written so far durable against a kill of this process: finishes the
+    /// open chunk and hands the file's buffer to the kernel.
+    pub fn flush(&mut self) {
+        let Some(writer) = self.writer.as_mut() else {
+            return;
+        };
+        match writer.flush() {
+            Ok(()) => self.counts.messages_durable = self.counts.messages,
+            Err(e) => self.fail(format!("flushing: {}", chain(e))),
+        }
+    }
+
+    /// Writes the summary and footer (a clean stop): readers then seek by index.
+    pub fn finish(&mut self) -> Result<()> {
+        let Some(mut writer) = self.writer.take() else {
+            return match &self.failure {
+                Some(f) => Err(anyhow::anyhow!("the recording ended early: {f}")),
+                None => Ok(()),
+            };
+        };
+        writer
+            .finish()
+            .map_err(|e| anyhow::anyhow!("finishing {}: {}", self.path.display(), chain(e)))?;
+        // `finish` flushed the chunk and the summary into the BufWriter; the file gets them
+        // when the writer is dropped, which must not hide an error.
+        writer
+            .into_inner()
+            .into_inner()
+            .map_err(|e| anyhow::anyhow!("finishing {}: {}", self.path.display(), e.error()))?;
+        self.counts.messages_durable = self.counts.messages;
+        Ok(())
+    }
+
+    fn fail(&mut self, why: String) {
+        self.counts.write_failures += 1;
+        tracing::error!(
+            path = %self.path.display(),
+            "the recording ended: {why}; the pipeline goes on, and what is not recorded is counted"
+        );
+        self.failure = Some(why);
+        // Closed without its summary (`Writer`'s drop would try to finish a file whose last
+        // write failed): the file keeps every complete chunk before the failure.
+        if let Some(writer) = self.writer.take() {
+            drop(writer.into_inner());
+        }
+    }
+}
