@@ -216,6 +216,9 @@ pub const PYTHON_PACKAGES: &[&str] = &[
     "mcap==1.6.0",
     "mcap-protobuf-support==0.6.0",
     "foxglove-schemas-protobuf==0.4.0",
+    // mcap's chunk decompressors (its dependencies, pinned).
+    "lz4==4.4.5",
+    "zstandard==0.26.0",
 ];
 
 /// The Python interpreter of a virtual environment with [`PYTHON_PACKAGES`], made once under

@@ -110,6 +110,36 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
         "{flood}"
     );
     assert!(number(flood, "estimates_per_s_with") > 45.0, "{flood}");
+    // The recorder beside the 50 Hz pipeline: each configuration wrote a file, recorded what
+    // it was asked to (the counts are the recorder's own), and the pipeline kept its frames.
+    let recorder = &report["recorder"];
+    for variant in [
+        "default",
+        "uncompressed",
+        "view_only",
+        "view_only_uncompressed",
+    ] {
+        let r = &recorder[variant];
+        let cpu = number(r, "cpu_percent");
+        assert!(cpu > 0.0 && cpu < 100.0, "{variant}: {r}");
+        assert!(number(r, "file_bytes") > 0.0, "{variant}: {r}");
+        assert!(number(r, "counters.estimates") > 100.0, "{variant}: {r}");
+        assert_eq!(r["counters"]["write_failures"], 0, "{variant}: {r}");
+        assert_eq!(r["accounted"], true, "{variant}: {r}");
+        let frames = number(r, "counters.frames");
+        assert_eq!(
+            frames > 0.0,
+            r["variant"]["frames"] == true,
+            "{variant}: frames recorded natively: {r}"
+        );
+    }
+    // zstd shrinks the demo's frames (the same stream, compressed and not).
+    assert!(
+        number(recorder, "default.file_mb_per_s")
+            < 0.8 * number(recorder, "uncompressed.file_mb_per_s"),
+        "{recorder}"
+    );
+    assert!(number(&report, "targets.recorder_cpu_percent.measured") > 0.0);
     let prefix = format!("emtrack_bench_{pid}_");
     let left: Vec<_> = std::fs::read_dir(Path::new("/dev/shm"))
         .expect("/dev/shm")

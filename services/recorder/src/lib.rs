@@ -92,6 +92,11 @@ pub struct RecorderConfig {
     /// recorder can lose.
     #[serde(default = "default_flush_ms")]
     pub flush_ms: u64,
+    /// Chunk compression: `"zstd"` (default, at `zstd_level`) or `"none"`: at 50 Hz with every
+    /// frame, zstd costs about 5× the CPU for a third of the file (the bench measures both
+    /// beside the pipeline: BENCHMARKS.md).
+    #[serde(default = "default_compression")]
+    pub compression: recording::Compression,
     /// zstd level, 1 (fast) to 19; 0 is zstd's default (3).
     #[serde(default = "default_zstd_level")]
     pub zstd_level: u32,
@@ -111,6 +116,9 @@ fn default_chunk_kib() -> u64 {
 }
 fn default_flush_ms() -> u64 {
     1000
+}
+fn default_compression() -> recording::Compression {
+    recording::Compression::Zstd
 }
 fn default_zstd_level() -> u32 {
     1
@@ -277,6 +285,7 @@ impl Recorder {
             path,
             &FileOptions {
                 chunk_bytes: config.chunk_kib * 1024,
+                compression: config.compression,
                 zstd_level: config.zstd_level,
                 overwrite: config.overwrite,
             },

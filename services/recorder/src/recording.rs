@@ -1,5 +1,6 @@
-//! The MCAP file of a recording: its channels, its messages in zstd chunks, a durable point at
-//! least every `flush_ms`, and a write failure that ends the recording but not the process.
+//! The MCAP file of a recording: its channels, its messages in chunks (zstd or plain), a
+//! durable point at least every `flush_ms`, and a write failure that ends the recording but not
+//! the process.
 //!
 //! A chunk reaches the file when it is full or at a flush; what a SIGKILL loses is the chunk
 //! being filled (at most `flush_ms` of data), and the file up to its last complete chunk opens
@@ -23,11 +24,34 @@ fn chain(e: mcap::McapError) -> String {
     format!("{:#}", anyhow::Error::from(e))
 }
 
+/// How a recording's chunks are compressed. (MCAP's third, LZ4, is not offered: on the demo's
+/// noise-dominated frames it took as much CPU as zstd for twice the file: docs/recording.md.)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    /// zstd at `zstd_level`.
+    Zstd,
+    /// None: the least CPU, a file the size of the data.
+    None,
+}
+
+impl Compression {
+    /// Its name in a config (`compression = "lz4"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Zstd => "zstd",
+            Self::None => "none",
+        }
+    }
+}
+
 /// How the file is written.
 #[derive(Debug, Clone)]
 pub struct FileOptions {
     /// Target uncompressed chunk size, bytes.
     pub chunk_bytes: u64,
+    /// How the chunks are compressed.
+    pub compression: Compression,
     /// zstd level (0: the library's default, 3).
     pub zstd_level: u32,
     /// Replace an existing file instead of refusing to.
@@ -96,12 +120,15 @@ impl Recording {
             }
         })?;
         let writer = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
+            .compression(match options.compression {
+                Compression::Zstd => Some(mcap::Compression::Zstd),
+                Compression::None => None,
+            })
             .compression_level(options.zstd_level)
             .compression_threads(0)
             .chunk_size(Some(options.chunk_bytes))
-            // Each chunk is compressed in memory and written whole, header and length
-            // included: a seeking writer writes a placeholder length first and fills it in
+            // Each chunk is built (and compressed) in memory and written whole, header and
+            // length included: a seeking writer writes a placeholder length first and fills it in
             // when the chunk ends, so a killed recorder would leave a chunk no reader can skip.
             .disable_seeking(true)
             .profile("")

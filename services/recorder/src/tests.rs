@@ -11,6 +11,7 @@ fn config(path: &Path) -> RecorderConfig {
         camera_info: None,
         image_decimation: 2,
         frames: true,
+        compression: recording::Compression::Zstd,
         chunk_kib: 64,
         flush_ms: 1000,
         zstd_level: 1,
@@ -333,4 +334,38 @@ fn a_recording_reads_back_and_a_truncated_one_reads_to_its_last_chunk() {
         "{err:#}"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn each_compression_writes_its_chunks_with_the_same_messages() {
+    use recording::Compression;
+    let dir = temp("compress");
+    let record = |name: &str, compression: Compression| {
+        let path = dir.join(name);
+        let mut c = config(&path);
+        c.compression = compression;
+        c.chunk_kib = 4;
+        let mut rec = Recorder::create(&path, &c, None, true).expect("created");
+        for seq in 0..50 {
+            rec.frame(&header(seq), &[9u8; 32]);
+            rec.estimate(&estimate(seq));
+        }
+        rec.finish().expect("finished");
+        let bytes = std::fs::read(&path).expect("bytes");
+        let summary = mcap::Summary::read(&bytes)
+            .expect("a summary")
+            .expect("a complete file");
+        let compressions: std::collections::BTreeSet<String> = summary
+            .chunk_indexes
+            .iter()
+            .map(|c| c.compression.clone())
+            .collect();
+        (compressions, read(&path).messages, bytes.len())
+    };
+    let (plain, plain_messages, plain_bytes) = record("plain.mcap", Compression::None);
+    assert_eq!(plain, ["".to_owned()].into());
+    let (zstd, zstd_messages, zstd_bytes) = record("zstd.mcap", Compression::Zstd);
+    assert_eq!(zstd, ["zstd".to_owned()].into());
+    assert_eq!(zstd_messages, plain_messages);
+    assert!(zstd_bytes < plain_bytes, "{zstd_bytes} vs {plain_bytes}");
 }

@@ -12,7 +12,10 @@
 //! 6. restarts: the detector and the estimator SIGKILLed in turn, each timed from its restart
 //!    to the first estimate answering a new measurement;
 //! 7. the highest camera rate the pipeline sustains with every frame accounted for (the run's
-//!    accounting reconciled, at most 1 frame in 200 lost).
+//!    accounting reconciled, at most 1 frame in 200 lost);
+//! 8. the recorder: the 50 Hz pipeline with `emtrack-recorder` beside it in each of its
+//!    configurations (all frames in zstd chunks, uncompressed, the view alone): its CPU, the
+//!    file's rate, its counted losses and the pipeline's latency beside it.
 //!
 //! Medians and percentiles only: this machine is shared and has 2 cores.
 
@@ -20,6 +23,7 @@ pub mod flood;
 mod hop;
 mod micro;
 mod pipeline;
+mod record;
 pub mod soak;
 
 use std::path::PathBuf;
@@ -35,7 +39,7 @@ use pipeline::{Derived, Plan, RunFigures};
 /// Arguments of `emtrack bench`.
 #[derive(Debug, Args)]
 pub struct BenchArgs {
-    /// Short windows (about 40 s in all) instead of the full run (about 3 minutes, with a 60 s
+    /// Short windows (about 60 s in all) instead of the full run (about 4 minutes, with a 60 s
     /// pipeline window for the memory-growth figure).
     #[arg(long)]
     quick: bool,
@@ -59,6 +63,9 @@ mod target {
     pub const RESUME_S: f64 = 1.0;
     /// The whole 50 Hz pipeline, % of one core (the processes, not the bench).
     pub const PIPELINE_CPU_PERCENT: f64 = 10.0;
+    /// The recorder beside the 50 Hz pipeline in its default configuration (every frame
+    /// natively, every 5th as an image, zstd), % of one core.
+    pub const RECORDER_CPU_PERCENT: f64 = 1.0;
 }
 
 struct Durations {
@@ -141,6 +148,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         frame_rate_hz: rate,
         warmup,
         window,
+        edit: None,
     };
     let (local, _) = pipeline::measure(
         &plan(PIPELINE, 50.0, d.warmup, d.pipeline),
@@ -153,6 +161,47 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         local.latency_us.p99,
         target::PIPELINE_P99_US,
         verdict(local.latency_us.p99 <= target::PIPELINE_P99_US)
+    );
+
+    let mut recorder = serde_json::Map::new();
+    for (k, variant) in record::VARIANTS.into_iter().enumerate() {
+        let r = record::measure(
+            &plan(PIPELINE, 50.0, d.warmup, d.remote),
+            &format!("{id}_w{k}"),
+            variant,
+        )?;
+        let lost: u64 = [
+            "frames_lost",
+            "poses_lost",
+            "measurements_lost",
+            "estimates_lost",
+        ]
+        .iter()
+        .map(|c| r.counters[c].as_u64().unwrap_or(0))
+        .sum();
+        println!(
+            "recorder @50 Hz {:<22} (frames {}, {})   cpu {:>5.2} %   file {:>5.2} MB/s   lost {lost}   write failures {}   pipeline p50 {:.0} µs p99 {:.0} µs (without: {:.0}, {:.0})   accounted {}",
+            r.variant.label,
+            r.variant.frames,
+            r.variant.compression.name(),
+            r.cpu_percent,
+            r.file_mb_per_s,
+            r.counters["write_failures"],
+            r.pipeline_latency_us.p50,
+            r.pipeline_latency_us.p99,
+            local.latency_us.p50,
+            local.latency_us.p99,
+            r.accounted,
+        );
+        recorder.insert(variant.label.to_owned(), serde_json::to_value(&r)?);
+    }
+    let recorder_cpu = recorder["default"]["cpu_percent"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    println!(
+        "recorder cpu (default) {recorder_cpu:.2} % (target ≤ {}: {})",
+        target::RECORDER_CPU_PERCENT,
+        verdict(recorder_cpu <= target::RECORDER_CPU_PERCENT)
     );
 
     let hop_bus = emtrack_bus::BusConfig {
@@ -303,6 +352,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "filter": filters,
         "pipeline": pipeline_report,
         "hop_floor_us": floor,
+        "recorder": recorder,
         "restart_resume_s": resumed,
         "remote": {
             "latency_us": remote["latency_us"],
@@ -331,6 +381,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "remote_p99_us": {"target": target::REMOTE_P99_US, "measured": remote_p99, "met": remote_p99 <= target::REMOTE_P99_US},
             "restart_resume_s": {"target": target::RESUME_S, "measured": slowest, "met": slowest <= target::RESUME_S},
             "pipeline_cpu_percent": {"target": target::PIPELINE_CPU_PERCENT, "measured": pipeline_cpu, "met": pipeline_cpu <= target::PIPELINE_CPU_PERCENT},
+            "recorder_cpu_percent": {"target": target::RECORDER_CPU_PERCENT, "measured": recorder_cpu, "met": recorder_cpu <= target::RECORDER_CPU_PERCENT},
         },
     });
     if let Some(path) = &args.json {

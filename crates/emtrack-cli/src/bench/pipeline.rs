@@ -31,6 +31,8 @@ pub struct Plan<'a> {
     pub warmup: Duration,
     /// Measured.
     pub window: Duration,
+    /// Applied to the derived run config last (the recorder's run adds its process).
+    pub edit: Option<&'a dyn Fn(&mut toml::Table)>,
 }
 
 /// Per-process figures over the measurement window.
@@ -219,6 +221,9 @@ pub fn derive(plan: &Plan<'_>, id: &str) -> Result<Derived> {
             .map(|p| (*p).into())
             .collect();
         process_config(&mut config, "gateway")?.insert("processes".into(), others.into());
+    }
+    if let Some(edit) = plan.edit {
+        edit(&mut config);
     }
     Ok(Derived {
         config,

@@ -64,6 +64,7 @@ pub fn run(args: &SoakArgs) -> Result<()> {
         frame_rate_hz: args.rate,
         warmup,
         window,
+        edit: None,
     };
     println!(
         "soak: {} frames at {} Hz ({:.0} s), memory baseline after {} s{}",

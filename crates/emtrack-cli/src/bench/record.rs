@@ -1,0 +1,145 @@
+//! The recorder's cost: the 50 Hz pipeline run again with a recorder process beside it, as
+//! `emtrack run --record` adds one (started first, `nice 10`), in each of the configurations a
+//! deployment chooses between. The recorder's CPU is its own process's, over the window; the
+//! pipeline's latency beside it shows whether recording slowed the frame path (it must not:
+//! the recorder is only a subscriber).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, anyhow};
+use serde::Serialize;
+
+use emtrack_recorder::recording::Compression;
+
+use super::pipeline::{self, Plan, RunFigures};
+use crate::measure::Spread;
+
+/// One recorder configuration the bench measures.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Variant {
+    /// Name in the output and the JSON.
+    pub label: &'static str,
+    /// `frames`: every frame's pixels natively (what a replay needs).
+    pub frames: bool,
+    /// `compression`.
+    pub compression: Compression,
+}
+
+/// The default first (`emtrack run --record`): the target applies to it.
+pub const VARIANTS: [Variant; 4] = [
+    Variant {
+        label: "default",
+        frames: true,
+        compression: Compression::Zstd,
+    },
+    Variant {
+        label: "uncompressed",
+        frames: true,
+        compression: Compression::None,
+    },
+    Variant {
+        label: "view_only",
+        frames: false,
+        compression: Compression::Zstd,
+    },
+    Variant {
+        label: "view_only_uncompressed",
+        frames: false,
+        compression: Compression::None,
+    },
+];
+
+/// What a recorded run measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct RecordFigures {
+    /// The configuration.
+    pub variant: Variant,
+    /// The recorder's CPU over the window, % of one core.
+    pub cpu_percent: f64,
+    /// The file's size over the whole run's length, MB/s.
+    pub file_mb_per_s: f64,
+    /// The file's size, bytes.
+    pub file_bytes: u64,
+    /// The recorder's own counts (`messages`, each `*_lost`, `write_failures`, ...).
+    pub counters: serde_json::Value,
+    /// Frame publish → estimate received by the bench, with the recorder running, µs.
+    pub pipeline_latency_us: Spread,
+    /// The whole run's frame accounting reconciled with at most 1 in 200 frames lost.
+    pub accounted: bool,
+}
+
+/// Removes the bench's recording directory on drop.
+struct RecordingDir(PathBuf);
+
+impl Drop for RecordingDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs `plan` with a recorder in `variant`'s configuration and measures it.
+pub fn measure(plan: &Plan<'_>, id: &str, variant: Variant) -> Result<RecordFigures> {
+    let dir = RecordingDir(std::env::temp_dir().join(format!("emtrack_bench_{id}_recording")));
+    std::fs::create_dir_all(&dir.0).with_context(|| format!("creating {}", dir.0.display()))?;
+    let file = dir.0.join("bench.mcap");
+    let add_recorder = |config: &mut toml::Table| add(config, &file, variant);
+    let plan = Plan {
+        edit: Some(&add_recorder),
+        ..*plan
+    };
+    let (run, _) = pipeline::measure(&plan, id, None)?;
+    figures(&run, &file, variant)
+}
+
+fn figures(run: &RunFigures, file: &std::path::Path, variant: Variant) -> Result<RecordFigures> {
+    let cpu_percent = run
+        .processes
+        .get("recorder")
+        .map(|p| p.cpu_percent)
+        .ok_or_else(|| anyhow!("the recorded run has no recorder process"))?;
+    let file_bytes = std::fs::metadata(file)
+        .with_context(|| format!("the recording {}", file.display()))?
+        .len();
+    let duration_s = run.summary["duration_s"].as_f64().unwrap_or(f64::NAN);
+    Ok(RecordFigures {
+        variant,
+        cpu_percent,
+        file_mb_per_s: file_bytes as f64 / 1e6 / duration_s,
+        file_bytes,
+        counters: run.summary["counters"]["recorder"].clone(),
+        pipeline_latency_us: run.latency_us,
+        accounted: run.accounted(),
+    })
+}
+
+/// Adds the recorder `[[process]]` to a bench run config, first in the start order.
+fn add(config: &mut toml::Table, file: &std::path::Path, variant: Variant) {
+    let run = config.get("run").and_then(|r| r.as_table());
+    let name = |key: &str, default: &str| {
+        run.and_then(|r| r.get(key))
+            .and_then(|v| v.as_str())
+            .unwrap_or(default)
+            .to_owned()
+    };
+    let mut recorder = toml::Table::new();
+    recorder.insert("path".into(), file.display().to_string().into());
+    recorder.insert("sensor".into(), name("sensor", "cam0").into());
+    recorder.insert("target".into(), name("target", "target0").into());
+    recorder.insert("frames".into(), variant.frames.into());
+    recorder.insert("compression".into(), variant.compression.name().into());
+    let camera_info = emtrack_supervisor::harness::process_table(config, "camera")
+        .and_then(|c| c.get("config"))
+        .and_then(|c| c.get("camera_info"))
+        .cloned();
+    if let Some(c) = camera_info {
+        recorder.insert("camera_info".into(), c);
+    }
+    let mut process = toml::Table::new();
+    process.insert("name".into(), "recorder".into());
+    process.insert("executable".into(), "emtrack-recorder".into());
+    process.insert("nice".into(), 10.into());
+    process.insert("config".into(), recorder.into());
+    if let Some(list) = config.get_mut("process").and_then(|p| p.as_array_mut()) {
+        list.insert(0, process.into());
+    }
+}
