@@ -396,6 +396,7 @@ pub fn flight(
     dir: &Path,
     flight: &emtrack_recorder::read::Flight,
     report: &crate::report::Report,
+    series: &crate::report::Series,
 ) -> Result<Vec<(&'static str, Skip)>> {
     register_font()?;
     let t0 = flight
@@ -413,7 +414,10 @@ pub fn flight(
     type Plot<'a> = (&'static str, Box<dyn Fn(&Path) -> Result<Skip> + 'a>);
     let plots: [Plot<'_>; 5] = [
         ("path.png", Box::new(|p| path_plot(p, flight))),
-        ("error.png", Box::new(|p| error_plot(p, flight, &t, t_end))),
+        (
+            "error.png",
+            Box::new(|p| error_plot(p, &series.scored, &t, t_end)),
+        ),
         (
             "nis.png",
             Box::new(|p| nis_plot(p, flight, report, &t, t_end)),
@@ -424,7 +428,7 @@ pub fn flight(
         ),
         (
             "strength.png",
-            Box::new(|p| strength_plot(p, flight, report)),
+            Box::new(|p| strength_plot(p, &series.strength, report)),
         ),
     ];
     plots
@@ -538,11 +542,10 @@ fn path_plot(path: &Path, flight: &emtrack_recorder::read::Flight) -> Result<Ski
 
 fn error_plot(
     path: &Path,
-    flight: &emtrack_recorder::read::Flight,
+    scored: &[crate::report::Scored],
     t: &dyn Fn(u64) -> f64,
     t_end: f64,
 ) -> Result<Skip> {
-    let scored = crate::report::scored(&flight.estimates, &flight.truths);
     if scored.is_empty() {
         return Ok(Err(
             "no truth in the recording (a simulation records it)".into()
@@ -687,18 +690,12 @@ fn observability_plot(
 
 fn strength_plot(
     path: &Path,
-    flight: &emtrack_recorder::read::Flight,
+    points: &[(f64, f64)],
     report: &crate::report::Report,
 ) -> Result<Skip> {
     let Some(fit) = &report.strength else {
         return Ok(Err("fewer than 3 valid strengths with a range".into()));
     };
-    let (points, _) = crate::report::strength_points(
-        &flight.measurements,
-        &flight.estimates,
-        &flight.truths,
-        &flight.poses,
-    );
     let (r0, r1, s0, s1) = points
         .iter()
         .fold((f64::MAX, f64::MIN, f64::MAX, f64::MIN), |b, (r, s)| {

@@ -272,8 +272,16 @@ pub fn strength_fit(points: &[(f64, f64)]) -> Option<(f64, f64, f64)> {
     Some((slope, r2, num / den))
 }
 
-/// The report of a flight (no plots: [`run`] adds them).
-pub fn report(file: &Path, flight: &Flight) -> Report {
+/// The per-point series the report's figures are computed from, kept for the plots.
+pub struct Series {
+    /// The estimates with a state, against their truth.
+    pub scored: Vec<Scored>,
+    /// `(range, strength)` of the valid strengths.
+    pub strength: Vec<(f64, f64)>,
+}
+
+/// The report of a flight (no plots: [`run`] adds them), and the series it came from.
+pub fn report(file: &Path, flight: &Flight) -> (Report, Series) {
     let with_state: Vec<&Estimate> = flight
         .estimates
         .iter()
@@ -305,7 +313,7 @@ pub fn report(file: &Path, flight: &Flight) -> Report {
         (Some(a), Some(b)) => b.stamp_ns.saturating_sub(a.stamp_ns) as f64 / 1e9,
         _ => 0.0,
     };
-    Report {
+    let report = Report {
         file: file.to_owned(),
         messages: flight.messages,
         truncated: flight.truncated.clone(),
@@ -328,7 +336,14 @@ pub fn report(file: &Path, flight: &Flight) -> Report {
         strength,
         plots: Vec::new(),
         not_plotted: Vec::new(),
-    }
+    };
+    (
+        report,
+        Series {
+            scored,
+            strength: points,
+        },
+    )
 }
 
 /// Runs `emtrack report`.
@@ -342,8 +357,8 @@ pub fn run(args: &ReportArgs) -> Result<()> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let mut report = report(&args.file, &flight);
-    for (name, drawn) in crate::plot::flight(&args.out, &flight, &report)? {
+    let (mut report, series) = report(&args.file, &flight);
+    for (name, drawn) in crate::plot::flight(&args.out, &flight, &report, &series)? {
         match drawn {
             Ok(()) => report.plots.push(name.to_owned()),
             Err(why) => report.not_plotted.push(format!("{name}: {why}")),

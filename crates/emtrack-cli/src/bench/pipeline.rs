@@ -135,7 +135,7 @@ impl RunFigures {
 }
 
 /// A temp directory removed on drop.
-struct Scratch(PathBuf);
+pub struct Scratch(pub PathBuf);
 
 impl Drop for Scratch {
     fn drop(&mut self) {

@@ -4,14 +4,12 @@
 //! pipeline's latency beside it shows whether recording slowed the frame path (it must not:
 //! the recorder is only a subscriber).
 
-use std::path::PathBuf;
-
 use anyhow::{Context, Result, anyhow};
 use serde::Serialize;
 
 use emtrack_recorder::recording::Compression;
 
-use super::pipeline::{self, Plan, RunFigures};
+use super::pipeline::{self, Plan, RunFigures, Scratch};
 use crate::measure::Spread;
 
 /// One recorder configuration the bench measures.
@@ -68,18 +66,9 @@ pub struct RecordFigures {
     pub accounted: bool,
 }
 
-/// Removes the bench's recording directory on drop.
-struct RecordingDir(PathBuf);
-
-impl Drop for RecordingDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// Runs `plan` with a recorder in `variant`'s configuration and measures it.
 pub fn measure(plan: &Plan<'_>, id: &str, variant: Variant) -> Result<RecordFigures> {
-    let dir = RecordingDir(std::env::temp_dir().join(format!("emtrack_bench_{id}_recording")));
+    let dir = Scratch(std::env::temp_dir().join(format!("emtrack_bench_{id}_recording")));
     std::fs::create_dir_all(&dir.0).with_context(|| format!("creating {}", dir.0.display()))?;
     let file = dir.0.join("bench.mcap");
     let add_recorder = |config: &mut toml::Table| add(config, &file, variant);
