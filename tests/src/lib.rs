@@ -337,6 +337,31 @@ pub fn check_service_command_line(exe: &str) {
     );
 }
 
+/// What `tests/python/read_mcap.py` (PyPI's `mcap`, independent of our writer) read of the
+/// recording `file` (`stream`: record by record, for a file without footer).
+pub fn read_mcap(file: &Path, stream: bool) -> serde_json::Value {
+    let mut cmd = std::process::Command::new(python());
+    cmd.arg(repo_dir().join("tests/python/read_mcap.py"))
+        .arg(file);
+    if stream {
+        cmd.arg("--stream");
+    }
+    let out = cmd.output().expect("python runs");
+    assert!(
+        out.status.success(),
+        "read_mcap.py {}: {}\n{}",
+        file.display(),
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
+/// Messages [`read_mcap`] read on `topic`.
+pub fn read_count(r: &serde_json::Value, topic: &str) -> u64 {
+    r["channels"][topic]["count"].as_u64().unwrap_or(0)
+}
+
 /// Reading a run summary (`emtrack run --summary`) in tests: a missing figure is a panic that
 /// names it, never a default.
 pub mod summary {

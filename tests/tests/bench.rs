@@ -140,6 +140,22 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
         "{recorder}"
     );
     assert!(number(&report, "targets.recorder_cpu_percent.measured") > 0.0);
+    // The default recording replayed at speed max (3 times): the recorded estimates again, bit
+    // for bit, each replay faster than the flight (how much faster is the bench's figure,
+    // judged against its target in BENCHMARKS.md, not here).
+    let replay = &report["replay"];
+    assert_eq!(replay["identical"], true, "{replay}");
+    assert!(number(replay, "estimates") > 100.0, "{replay}");
+    let speedups = replay["speedups"].as_array().expect("speedups");
+    assert_eq!(speedups.len(), 3, "{replay}");
+    assert!(
+        speedups.iter().all(|x| x.as_f64().is_some_and(|x| x > 1.0)),
+        "{replay}"
+    );
+    assert_eq!(
+        number(&report, "targets.replay_speedup.measured"),
+        number(replay, "speedup")
+    );
     let prefix = format!("emtrack_bench_{pid}_");
     let left: Vec<_> = std::fs::read_dir(Path::new("/dev/shm"))
         .expect("/dev/shm")

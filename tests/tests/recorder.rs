@@ -10,32 +10,10 @@ use std::process::Command;
 use std::time::Duration;
 
 use emtrack_tests::summary::{counter, reconciled};
-use emtrack_tests::{Pipeline, TempDir, binary, demo_config, one_at_a_time, python, repo_dir};
+use emtrack_tests::{
+    Pipeline, TempDir, binary, demo_config, one_at_a_time, read_count, read_mcap as read, repo_dir,
+};
 use serde_json::Value;
-
-/// What `read_mcap.py` read of `file` (`stream`: record by record, for a file without footer).
-fn read(file: &Path, stream: bool) -> Value {
-    let mut cmd = Command::new(python());
-    cmd.arg(repo_dir().join("tests/python/read_mcap.py"))
-        .arg(file);
-    if stream {
-        cmd.arg("--stream");
-    }
-    let out = cmd.output().expect("python runs");
-    assert!(
-        out.status.success(),
-        "read_mcap.py {}: {}\n{}",
-        file.display(),
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("one JSON object")
-}
-
-/// Messages the reader read on `topic`.
-fn read_count(r: &Value, topic: &str) -> u64 {
-    r["channels"][topic]["count"].as_u64().unwrap_or(0)
-}
 
 /// Messages the reader read on every channel.
 fn read_total(r: &Value) -> u64 {

@@ -50,6 +50,10 @@ impl Names {
     pub fn estimate(&self, target: &str) -> Result<ServiceName> {
         self.name(&[target, "estimate"])
     }
+    /// What the estimator of a target consumed for each estimate (`EstimatorInput`).
+    pub fn estimator_input(&self, target: &str) -> Result<ServiceName> {
+        self.name(&[target, "estimator_input"])
+    }
     /// Commands to the estimator of a target.
     pub fn command(&self, target: &str) -> Result<ServiceName> {
         self.name(&[target, "command"])

@@ -4,6 +4,7 @@
 //! - `emtrack sim` runs the estimators on Monte Carlo runs of a scenario and scores them against
 //!   the truth and the posterior Cramér–Rao bound;
 //! - `emtrack watch` and `emtrack query` are remote clients of a vehicle's gateway over Zenoh;
+//! - `emtrack replay` runs a recording through the detector and estimator again, exactly;
 //! - `emtrack report` turns a recording into plots and figures;
 //! - `emtrack bench` measures the detector, the estimators, the pipeline and the remote link.
 
@@ -15,6 +16,7 @@ mod closed_loop;
 mod measure;
 mod plot;
 mod remote;
+mod replay;
 mod report;
 mod run;
 mod sim;
@@ -48,6 +50,9 @@ enum Command {
     /// A recorded flight as plots and a JSON summary: path, error, NIS, observability,
     /// strength against range (`emtrack run --record FILE.mcap` makes the recording).
     Report(report::ReportArgs),
+    /// A recorded flight through the real detector and estimator again: lossless, exact with
+    /// the recording's config, or with another one (`--config`); compares the estimates.
+    Replay(replay::ReplayArgs),
     /// Measure speed: detector, estimators, the pipeline's latency and rate, remote latency.
     Bench(bench::BenchArgs),
     /// Soak: a million frames at a sustained rate; every frame accounted for, few lost, no
@@ -76,6 +81,7 @@ fn main() -> ExitCode {
         Command::Query(args) => remote::query(&args),
         Command::CameraCheck(args) => camera_check::run(&args),
         Command::Report(args) => report::run(&args),
+        Command::Replay(args) => replay::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Soak(args) => bench::soak::run(&args),
         Command::Flood(args) => bench::flood::run(&args),

@@ -394,7 +394,7 @@ type Skip = std::result::Result<(), String>;
 /// Writes `emtrack report`'s PNGs into `dir`: each plot's name with `Ok` or `Err(why not)`.
 pub fn flight(
     dir: &Path,
-    flight: &emtrack_recorder::read::Flight,
+    flight: &emtrack_flight::Flight,
     report: &crate::report::Report,
     series: &crate::report::Series,
 ) -> Result<Vec<(&'static str, Skip)>> {
@@ -456,7 +456,7 @@ pub(crate) fn ellipse(c: (f64, f64), a: f64, b: f64, d: f64) -> Vec<(f64, f64)> 
         .collect()
 }
 
-fn path_plot(path: &Path, flight: &emtrack_recorder::read::Flight) -> Result<Skip> {
+fn path_plot(path: &Path, flight: &emtrack_flight::Flight) -> Result<Skip> {
     use emtrack_msgs::estimate_flags as ef;
     let estimates: Vec<_> = flight
         .estimates
@@ -594,7 +594,7 @@ fn error_plot(
 
 fn nis_plot(
     path: &Path,
-    flight: &emtrack_recorder::read::Flight,
+    flight: &emtrack_flight::Flight,
     report: &crate::report::Report,
     t: &dyn Fn(u64) -> f64,
     t_end: f64,
@@ -651,7 +651,7 @@ fn nis_plot(
 
 fn observability_plot(
     path: &Path,
-    flight: &emtrack_recorder::read::Flight,
+    flight: &emtrack_flight::Flight,
     t: &dyn Fn(u64) -> f64,
     t_end: f64,
 ) -> Result<Skip> {

@@ -16,10 +16,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 use emtrack_core::stats::chi2_quantile;
+use emtrack_flight::Flight;
 use emtrack_msgs::{
     Estimate, Measurement, SensorPose, Truth, estimate_flags as ef, measurement_flags as mf,
 };
-use emtrack_recorder::read::Flight;
 use serde::Serialize;
 
 /// Arguments of `emtrack report`.
@@ -348,7 +348,7 @@ pub fn report(file: &Path, flight: &Flight) -> (Report, Series) {
 
 /// Runs `emtrack report`.
 pub fn run(args: &ReportArgs) -> Result<()> {
-    let flight = emtrack_recorder::read::read(&args.file)?;
+    let flight = emtrack_flight::read(&args.file)?;
     if let Some(why) = &flight.truncated {
         eprintln!(
             "emtrack: {} ends early ({why}): reporting what it holds",

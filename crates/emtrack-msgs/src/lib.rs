@@ -256,6 +256,44 @@ pub struct Estimate {
     pub frame_publish_ns: u64,
 }
 
+/// Kinds of [`EstimatorInput::kind`].
+pub mod input_kind {
+    /// The estimate answered a measurement.
+    pub const MEASUREMENT: u32 = 1;
+    /// A coasting estimate: no measurement for a coasting period.
+    pub const COAST: u32 = 2;
+}
+
+/// What the estimator had consumed when it made one estimate, on
+/// `<ns>/<target>/estimator_input`, published right after that estimate: the measurement it
+/// answered and the newest pose it had drained. The estimator interpolates each measurement's
+/// pose from the poses that had arrived by then, so this is what makes a recorded flight
+/// replay exactly (`emtrack replay` publishes the same poses before the same frame), and what
+/// paces a lossless replay (the next frame waits for it).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
+#[type_name("emtrack::EstimatorInput")]
+pub struct EstimatorInput {
+    /// [`VERSION`].
+    pub version: u32,
+    /// [`input_kind`].
+    pub kind: u32,
+    /// `seq` of the estimate it produced.
+    pub estimate_seq: u64,
+    /// The measurement's own `seq` (`u64::MAX` for a coast).
+    pub measurement_seq: u64,
+    /// The measurement's `frame_seq` (`u64::MAX` for a coast).
+    pub frame_seq: u64,
+    /// The measurement's stamp (or the coast's), ns.
+    pub stamp_ns: u64,
+    /// `seq` of the newest pose drained before it, accepted or refused (`u64::MAX`: none yet).
+    pub pose_seq: u64,
+    /// That pose's stamp, ns (0: none yet).
+    pub pose_stamp_ns: u64,
+    /// Poses drained so far by this incarnation, accepted or refused.
+    pub poses_drained: u64,
+}
+
 /// Truth of a simulated run, on `<ns>/<sensor>/truth`: for scoring only, never for estimation.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]

@@ -44,6 +44,13 @@ fn estimate() {
 }
 
 #[test]
+fn estimator_input() {
+    assert_layout!(EstimatorInput, size 64,
+        version @ 0, kind @ 4, estimate_seq @ 8, measurement_seq @ 16, frame_seq @ 24,
+        stamp_ns @ 32, pose_seq @ 40, pose_stamp_ns @ 48, poses_drained @ 56);
+}
+
+#[test]
 fn truth() {
     assert_layout!(Truth, size 104,
         version @ 0, reserved @ 4, frame_seq @ 8, stamp_ns @ 16, emitter_position @ 24,
@@ -82,6 +89,7 @@ fn type_names_are_explicit_and_stable() {
             SensorPose::type_name(),
             Measurement::type_name(),
             Estimate::type_name(),
+            EstimatorInput::type_name(),
             Truth::type_name(),
             VelocityCommand::type_name(),
             Status::type_name(),
@@ -97,6 +105,7 @@ fn type_names_are_explicit_and_stable() {
             "emtrack::SensorPose",
             "emtrack::Measurement",
             "emtrack::Estimate",
+            "emtrack::EstimatorInput",
             "emtrack::Truth",
             "emtrack::VelocityCommand",
             "emtrack::Status",

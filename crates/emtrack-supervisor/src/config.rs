@@ -106,6 +106,12 @@ pub struct ProcessSpec {
     /// Restart the process when it exits unexpectedly.
     #[serde(default = "yes")]
     pub restart: bool,
+    /// A clean exit (status 0) of this process while the run is running ends the run, as the
+    /// end of `run.duration_s` would: the ordered stop begins. For a process whose work has an
+    /// end, such as a replay's camera at the end of its recording. Any other exit is handled
+    /// as `restart` says.
+    #[serde(default)]
+    pub ends_run: bool,
     /// Scheduling niceness, 0 (default) to 19: a process that serves the outside (the gateway)
     /// runs nicer than the hot path, so a flood of remote queries it has to refuse takes CPU
     /// from nothing but itself when the cores are contended. Applied with `nice(1)`.
@@ -149,6 +155,13 @@ impl RunConfig {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading run config {}", path.display()))?;
+        Self::parse(text, path)
+    }
+
+    /// Checks the run configuration `text` as if read from `path`: relative paths resolve
+    /// against `path`'s directory, which must exist; the file itself need not (a recording's
+    /// copy of the config it was flown with).
+    pub fn parse(text: String, path: &Path) -> Result<Self> {
         let mut config: RunConfig = toml::from_str(&text)
             .map_err(|e| anyhow::anyhow!("{}: {}", path.display(), e.to_string().trim_end()))?;
         let dir = path.parent().unwrap_or(Path::new("."));
@@ -168,8 +181,9 @@ impl RunConfig {
                 )
             })?;
         }
-        config.path =
-            std::fs::canonicalize(path).with_context(|| format!("resolving {}", path.display()))?;
+        config.path = std::fs::canonicalize(path)
+            .or_else(|_| std::path::absolute(path))
+            .with_context(|| format!("resolving {}", path.display()))?;
         config.text = text;
         if config.processes.is_empty() {
             bail!("{}: no [[process]] to run", path.display());

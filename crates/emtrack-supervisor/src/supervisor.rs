@@ -348,6 +348,7 @@ impl Supervisor {
         if let Err(e) = remove_dead_nodes(&self.bus) {
             tracing::warn!("removing the resources of dead processes: {e}");
         }
+        let mut finished = None;
         for (i, status) in exited {
             let (counters, exact) = self.current_counters(i);
             let totals = &mut self.totals[i];
@@ -358,9 +359,13 @@ impl Supervisor {
             self.latest[i] = None;
             let child = &mut self.children[i];
             let name = child.spec.name.clone();
-            let expected = child.stopping || matches!(self.phase, Phase::Stopping { .. });
+            let mut expected = child.stopping || matches!(self.phase, Phase::Stopping { .. });
             let mut restart_in_ms = None;
             match self.phase {
+                Phase::Running if !expected && child.spec.ends_run && status.success() => {
+                    expected = true;
+                    finished = Some(name.clone());
+                }
                 Phase::Starting { .. } if !expected => {
                     self.failure = Some(format!(
                         "{name} exited while starting ({})",
@@ -392,6 +397,9 @@ impl Supervisor {
         }
         if self.failure.is_some() {
             self.begin_stop("a process exited while starting");
+        }
+        if let Some(name) = finished {
+            self.begin_stop(&format!("{name} finished"));
         }
     }
 

@@ -3,7 +3,8 @@
 //! simulation the truth on `<ns>/<sensor>/truth` (for scoring only).
 //!
 //! Frame sources sit behind [`FrameSource`]: [`sim::SimSource`] renders a scenario,
-//! [`files::FilesSource`] replays an EuRoC-style recording; both are clock-driven, advanced by
+//! [`files::FilesSource`] replays an EuRoC-style recording, [`recording::RecordingSource`] a
+//! flight recording (MCAP) in lock-step with the estimator; all are clock-driven, advanced by
 //! the WaitSet tick. The live sources ([`capture`]: a V4L2 camera, a command's raw output) are
 //! read by a capture thread that rings the loop's doorbell for each frame, so a frame is
 //! published the moment it is read.
@@ -12,6 +13,7 @@
 
 pub mod capture;
 pub mod files;
+pub mod recording;
 pub mod sim;
 
 use std::path::{Path, PathBuf};
@@ -23,7 +25,9 @@ use emtrack_bus::{
     BusConfig, FrameSender, Names, Qos, Receiver, Sender, StatusReporter, create_node,
     load_camera_info, load_config, monotonic_ns,
 };
-use emtrack_msgs::{EXPOSURE_AUTO, FrameHeader, SensorPose, Truth, VERSION, pixel_format};
+use emtrack_msgs::{
+    EXPOSURE_AUTO, EstimatorInput, FrameHeader, SensorPose, Truth, VERSION, pixel_format,
+};
 use serde::Deserialize;
 
 /// Where frames come from.
@@ -32,8 +36,10 @@ use serde::Deserialize;
 pub enum SourceKind {
     /// Render a simulated scenario.
     Sim,
-    /// Replay a recording.
+    /// Replay an EuRoC-style recording ([`files`]).
     Files,
+    /// Replay a flight recording (MCAP), frames and poses, lossless ([`recording`]).
+    Recording,
     /// A V4L2 camera ([`capture::v4l2`]).
     V4l2,
     /// Raw frames from a command's standard output ([`capture::pipe`]).
@@ -59,6 +65,8 @@ pub struct CameraConfig {
     pub sim: sim::SimConfig,
     /// Settings of the file source.
     pub files: Option<files::FilesConfig>,
+    /// Settings of the flight-recording source.
+    pub recording: Option<recording::RecordingConfig>,
     /// Settings of the V4L2 source.
     pub v4l2: Option<capture::v4l2::V4l2Config>,
     /// Settings of the pipe source.
@@ -116,6 +124,13 @@ pub trait FrameSource {
     }
     /// A pose of the vehicle's, for a source that reads them ([`PoseRole::Reads`]).
     fn offer_pose(&mut self, _pose: &SensorPose) {}
+    /// For a source paced by an estimator (a lossless replay): the target whose
+    /// `estimator_input` wakes it ([`FrameSource::offer_consumed`]).
+    fn paced_by(&self) -> Option<&str> {
+        None
+    }
+    /// What that estimator consumed, as it reports it.
+    fn offer_consumed(&mut self, _input: &EstimatorInput) {}
     /// For a source read by a thread: what it rings when a frame is ready (the loop then
     /// calls [`FrameSource::advance`]); clock-driven sources have none.
     fn doorbell(&self) -> Option<Doorbell> {
@@ -219,6 +234,7 @@ impl SourceOutput for Publish {
 enum Key {
     Clock,
     Poses,
+    Consumed,
     Captured,
     Status,
 }
@@ -235,6 +251,17 @@ fn open_source(config: &CameraConfig, dir: &Path) -> Result<Box<dyn FrameSource>
                 &files,
                 camera.width,
                 camera.height,
+            )?)
+        }
+        SourceKind::Recording => {
+            let Some(r) = &config.recording else {
+                bail!("`source = \"recording\"` needs a [recording] table");
+            };
+            Box::new(recording::RecordingSource::open(
+                &recording::RecordingConfig {
+                    path: dir.join(&r.path),
+                    ..r.clone()
+                },
             )?)
         }
         SourceKind::V4l2 => {
@@ -311,7 +338,9 @@ fn live_format(
 /// exists.
 pub fn check(config: &CameraConfig, dir: &Path) -> Result<()> {
     match config.source {
-        SourceKind::Sim | SourceKind::Files => open_source(config, dir).map(|_| ()),
+        SourceKind::Sim | SourceKind::Files | SourceKind::Recording => {
+            open_source(config, dir).map(|_| ())
+        }
         SourceKind::V4l2 => {
             let camera = load_camera_info(&dir.join(&config.camera_info))?;
             let v4l2 = v4l2_config(config)?;
@@ -381,6 +410,14 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     } else {
         None
     };
+    let consumed: Option<Receiver<EstimatorInput>> = match source.paced_by() {
+        Some(target) => Some(Receiver::open(
+            &node,
+            &names.estimator_input(target)?,
+            Qos::STREAM,
+        )?),
+        None => None,
+    };
     out.status.ready(&out.counters())?;
     let mut failure = None;
     let doorbell = source.doorbell();
@@ -392,13 +429,22 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     if let Some(poses) = &vehicle_poses {
         events.input(Key::Poses, poses.listener());
     }
+    if let Some(consumed) = &consumed {
+        events.input(Key::Consumed, consumed.listener());
+    }
     if let Some(doorbell) = &doorbell {
         events.doorbell(Key::Captured, doorbell);
     }
     let exit = events.run(|wake| match wake {
-        Wake::Tick(Key::Clock) | Wake::Input(Key::Poses | Key::Captured) => {
+        Wake::Tick(Key::Clock) | Wake::Input(Key::Poses | Key::Consumed | Key::Captured) => {
             if let Some(poses) = &vehicle_poses
                 && let Err(e) = poses.drain(|p| source.offer_pose(p))
+            {
+                failure = Some(e.into());
+                return Flow::Stop;
+            }
+            if let Some(consumed) = &consumed
+                && let Err(e) = consumed.drain(|i| source.offer_consumed(i))
             {
                 failure = Some(e.into());
                 return Flow::Stop;
@@ -433,13 +479,23 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
 
 /// The clock tick: the frame period of the simulated source (each tick emits the poses due,
 /// stamped on their own 200 Hz schedule, then the frame: one wake-up per frame instead of one per
-/// pose), 5 ms for a recording, none for a live source (its doorbell wakes the loop).
+/// pose), 5 ms for an EuRoC recording, 2 ms for a flight recording replayed in time (10 ms at
+/// speed max, where the estimator's consumption wakes it: the tick starts it and bounds its
+/// waits), none for a live source (its doorbell wakes the loop).
 fn clock_tick(config: &CameraConfig) -> Option<Duration> {
     match config.source {
         SourceKind::Sim => Some(Duration::from_secs_f64(
             1.0 / config.sim.frame_rate_hz.max(1.0),
         )),
         SourceKind::Files => Some(Duration::from_millis(5)),
+        // A lossless replay is woken by the estimator's consumption; the tick paces a replay
+        // in real time and bounds the wait for a consumption that never comes.
+        SourceKind::Recording => Some(Duration::from_millis(
+            match config.recording.as_ref().map(|r| r.speed) {
+                Some(recording::Speed::Factor(_)) => 2,
+                _ => 10,
+            },
+        )),
         SourceKind::V4l2 | SourceKind::Pipe => None,
     }
 }

@@ -25,9 +25,9 @@ use emtrack_core::geometry::{
 };
 use emtrack_core::tracker::{Observation, TrackOutput, TrackStatus, Tracker, TrackerConfig};
 use emtrack_msgs::{
-    CommandAck, Estimate, Measurement, SensorPose, TrackerCommand, VERSION, command_kind,
-    estimate_flags as ef, fixed_str, measurement_flags as mf, process_state, track_status,
-    update_kind,
+    CommandAck, Estimate, EstimatorInput, Measurement, SensorPose, TrackerCommand, VERSION,
+    command_kind, estimate_flags as ef, fixed_str, input_kind, measurement_flags as mf,
+    process_state, track_status, update_kind,
 };
 use serde::Deserialize;
 
@@ -149,6 +149,10 @@ pub struct Fusion {
     last_measurement: Option<(u64, u64)>,
     estimate_seq: u64,
     last_output: Option<TrackOutput>,
+    /// `(seq, stamp)` of the newest pose drained, accepted or not: what an estimate was made
+    /// with, for [`Fusion::input`].
+    newest_pose: Option<(u64, u64)>,
+    poses_drained: u64,
     /// Counters so far.
     pub counters: Counters,
 }
@@ -180,6 +184,8 @@ impl Fusion {
             last_measurement: None,
             estimate_seq: 0,
             last_output: None,
+            newest_pose: None,
+            poses_drained: 0,
             counters: Counters::default(),
         })
     }
@@ -193,6 +199,8 @@ impl Fusion {
 
     /// Adds a sensor pose; a bad one is counted and dropped.
     pub fn pose(&mut self, p: &SensorPose) {
+        self.newest_pose = Some((p.seq, p.stamp_ns));
+        self.poses_drained += 1;
         let accepted = (p.version == VERSION)
             .then(|| quaternion_from_wxyz(p.orientation_wxyz))
             .ok_or(emtrack_core::Error::InvalidParameter {
@@ -354,6 +362,27 @@ impl Fusion {
         e
     }
 
+    /// What `estimate` was made from: the measurement it answers (none for a coast) and the
+    /// newest pose drained by then.
+    pub fn input(&self, estimate: &Estimate, measurement: Option<&Measurement>) -> EstimatorInput {
+        let (pose_seq, pose_stamp_ns) = self.newest_pose.unwrap_or((u64::MAX, 0));
+        EstimatorInput {
+            version: VERSION,
+            kind: if measurement.is_some() {
+                input_kind::MEASUREMENT
+            } else {
+                input_kind::COAST
+            },
+            estimate_seq: estimate.seq,
+            measurement_seq: measurement.map_or(u64::MAX, |m| m.seq),
+            frame_seq: measurement.map_or(u64::MAX, |m| m.frame_seq),
+            stamp_ns: measurement.map_or(estimate.stamp_ns, |m| m.stamp_ns),
+            pose_seq,
+            pose_stamp_ns,
+            poses_drained: self.poses_drained,
+        }
+    }
+
     /// Applies an operator's command (already authenticated and authorized by the gateway).
     pub fn command(&mut self, c: &TrackerCommand) -> CommandAck {
         let outcome = if c.version != VERSION {
@@ -445,6 +474,8 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let measurements: Receiver<Measurement> =
         Receiver::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
     let out: Sender<Estimate> = Sender::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?;
+    let inputs: Sender<EstimatorInput> =
+        Sender::open(&node, &names.estimator_input(&config.target)?, Qos::STREAM)?;
     let commands: Receiver<TrackerCommand> =
         Receiver::open(&node, &names.command(&config.target)?, Qos::LATEST)?;
     let acks: Sender<CommandAck> =
@@ -464,28 +495,39 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .input(Key::Commands, commands.listener())
         .tick(Key::Status, Duration::from_secs(1))?;
     // Counted before it is sent: a kill in between is a loss the launcher attributes to the
-    // kill.
-    let send = |fusion: &mut Fusion, mut e: Estimate| -> emtrack_bus::Result<()> {
+    // kill. What it was made from follows it.
+    let send = |fusion: &mut Fusion,
+                mut e: Estimate,
+                m: Option<&Measurement>|
+     -> emtrack_bus::Result<()> {
         status.record(&fusion.counter_list());
         e.publish_ns = monotonic_ns();
         if out.send(e)? == 0 {
             fusion.counters.estimates_unread += 1;
         }
+        inputs.send(fusion.input(&e, m))?;
         Ok(())
     };
     // Every measurement waiting, answered: on each wake, and once more on the way out (the
     // detector stops first, so what it sent last is still in the queue).
-    let answer = |fusion: &mut Fusion| -> emtrack_bus::Result<usize> {
-        // Poses first, so the newest bracket the measurements.
+    let drain_poses = |fusion: &mut Fusion| {
         if let Err(e) = poses.drain(|p| fusion.pose(p)) {
             tracing::warn!("reading poses: {e}");
         }
+    };
+    let answer = |fusion: &mut Fusion| -> emtrack_bus::Result<usize> {
+        drain_poses(fusion);
         let now = monotonic_ns();
         let mut unsent = None;
         let drained = measurements.drain(|m| {
+            // Poses first, before every measurement: the newest then bracket it, and what it
+            // was fused with is exactly what had arrived just before it, as its
+            // `EstimatorInput` says (a replay that publishes those poses and then the frame
+            // reproduces it, even when the next frame's measurement arrives during this drain).
+            drain_poses(fusion);
             let mut e = fusion.measurement(m, now);
             e.frame_publish_ns = m.frame_publish_ns;
-            if let Err(err) = send(fusion, e) {
+            if let Err(err) = send(fusion, e, Some(m)) {
                 unsent = Some(err);
             }
         });
@@ -531,7 +573,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                 }
                 silent = true;
                 if let Some(e) = fusion.coast(monotonic_ns())
-                    && let Err(err) = send(&mut fusion, e)
+                    && let Err(err) = send(&mut fusion, e, None)
                 {
                     failure = Some(err);
                 }
@@ -612,6 +654,44 @@ mod tests {
             e.position
         );
         assert_eq!(e.measurement_seq, 0);
+    }
+
+    #[test]
+    fn each_estimate_says_what_it_was_made_from() {
+        let mut f = Fusion::new(&config()).expect("valid");
+        let m = measurement(0, 1_000);
+        let e = f.measurement(&m, 0);
+        let none = f.input(&e, Some(&m));
+        assert_eq!((none.pose_seq, none.poses_drained), (u64::MAX, 0));
+        f.pose(&pose(7, 0));
+        f.pose(&pose(8, 5_000_000));
+        let mut refused = pose(9, 1);
+        refused.position[0] = f64::NAN;
+        f.pose(&refused);
+        let m = Measurement {
+            frame_seq: 4,
+            ..measurement(1, 2_500_000)
+        };
+        let e = f.measurement(&m, 0);
+        let input = f.input(&e, Some(&m));
+        assert_eq!(input.kind, input_kind::MEASUREMENT);
+        assert_eq!(
+            (input.estimate_seq, input.measurement_seq, input.frame_seq),
+            (e.seq, 1, 4)
+        );
+        assert_eq!(input.stamp_ns, 2_500_000);
+        // The refused pose was drained too: it is part of what the estimator saw.
+        assert_eq!(
+            (input.pose_seq, input.pose_stamp_ns, input.poses_drained),
+            (9, 1, 3)
+        );
+        let coast = f.coast(200_000_000).expect("a track coasts");
+        let input = f.input(&coast, None);
+        assert_eq!(input.kind, input_kind::COAST);
+        assert_eq!(
+            (input.frame_seq, input.stamp_ns),
+            (u64::MAX, coast.stamp_ns)
+        );
     }
 
     #[test]

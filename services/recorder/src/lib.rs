@@ -4,7 +4,7 @@
 //! truth and velocity commands, and writes each twice over:
 //!
 //! - **native** channels (`/<ns>/<sensor>/frame`, `…/pose`, `…/measurement`,
-//!   `/<ns>/<target>/estimate`, `…/truth`, `/<ns>/<vehicle>/cmd_vel`): each message's
+//!   `/<ns>/<target>/estimate`, `…/estimator_input`, `…/truth`, `/<ns>/<vehicle>/cmd_vel`): each message's
 //!   `#[repr(C)]` bytes as they were in shared memory, schema `emtrack.<Type>.v<VERSION>`,
 //!   encoding [`recording::NATIVE_ENCODING`]; a frame is its `FrameHeader` followed by its
 //!   pixels. This is what a replay reads.
@@ -25,7 +25,6 @@
 
 #![forbid(unsafe_code)]
 
-pub mod read;
 pub mod recording;
 pub mod view;
 
@@ -41,7 +40,8 @@ use emtrack_bus::{
 };
 use emtrack_core::camera::CameraModel;
 use emtrack_msgs::{
-    Estimate, FrameHeader, Measurement, SensorPose, Truth, VelocityCommand, process_state,
+    Estimate, EstimatorInput, FrameHeader, Measurement, SensorPose, Truth, VelocityCommand,
+    process_state,
 };
 use foxglove::messages::{
     CameraCalibration, FrameTransform, ImageAnnotations, PoseInFrame, RawImage, SceneUpdate,
@@ -103,6 +103,11 @@ pub struct RecorderConfig {
     /// Replace an existing file (default: refuse, a flight log is never overwritten).
     #[serde(default)]
     pub overwrite: bool,
+    /// The run's config file, kept in the recording (metadata `emtrack.run_config`: its path
+    /// and text) so that `emtrack replay` can rerun the flight with it; `emtrack run --record`
+    /// sets it.
+    #[serde(default)]
+    pub run_config: Option<PathBuf>,
 }
 
 fn default_decimation() -> u64 {
@@ -187,6 +192,9 @@ pub fn check(config: &RecorderConfig, dir: &Path) -> Result<()> {
     if let Some(c) = &config.camera_info {
         load_camera_info(&dir.join(c))?;
     }
+    if let Some(c) = &config.run_config {
+        recorded_run_config(&dir.join(c))?;
+    }
     let path = dir.join(&config.path);
     if path.file_name().is_none() {
         bail!("`path` {} names no file", path.display());
@@ -218,6 +226,17 @@ pub fn check(config: &RecorderConfig, dir: &Path) -> Result<()> {
     })?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
+}
+
+/// The metadata `emtrack.run_config` of the run config at `path`: its absolute path and text.
+fn recorded_run_config(path: &Path) -> Result<BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("`run_config`: reading {}", path.display()))?;
+    let absolute = std::path::absolute(path).unwrap_or_else(|_| path.to_owned());
+    Ok(BTreeMap::from([
+        ("path".to_owned(), absolute.to_string_lossy().into_owned()),
+        ("toml".to_owned(), text),
+    ]))
 }
 
 /// One recorded stream: its native channel, how many were recorded and lost.
@@ -260,6 +279,7 @@ pub struct Recorder {
     poses: Stream,
     measurements: Stream,
     estimates: Stream,
+    inputs: Stream,
     truths: Stream,
     commands: Stream,
     view: ViewChannels,
@@ -317,6 +337,11 @@ impl Recorder {
             "Estimate",
             None,
         );
+        let inputs = file.native_channel::<EstimatorInput>(
+            &topic(names.estimator_input(&config.target))?,
+            "EstimatorInput",
+            None,
+        );
         let truths =
             file.native_channel::<Truth>(&topic(names.truth(&config.sensor))?, "Truth", None);
         let commands = file.native_channel::<VelocityCommand>(
@@ -347,7 +372,10 @@ impl Recorder {
         clock.insert("namespace".into(), config.bus.namespace.clone());
         clock.insert("sensor".into(), config.sensor.clone());
         clock.insert("target".into(), config.target.clone());
-        file.metadata("emtrack", clock);
+        file.metadata(emtrack_flight::RUN_METADATA, clock);
+        if let Some(c) = &config.run_config {
+            file.metadata(emtrack_flight::RUN_CONFIG_METADATA, recorded_run_config(c)?);
+        }
         file.flush();
         Ok(Self {
             file,
@@ -358,6 +386,8 @@ impl Recorder {
             poses: Stream::new(Some(poses), from_zero),
             measurements: Stream::new(Some(measurements), from_zero),
             estimates: Stream::new(Some(estimates), from_zero),
+            // Numbered by the estimate it follows: gaps are the estimates' numbering's.
+            inputs: Stream::new(Some(inputs), from_zero),
             truths: Stream::new(Some(truths), from_zero),
             commands: Stream::new(Some(commands), false),
             view,
@@ -432,6 +462,13 @@ impl Recorder {
             .write_view(self.view.scene, now, e.stamp_ns, &scene);
     }
 
+    /// What the estimator consumed for an estimate: native only (it is for replay).
+    pub fn input(&mut self, i: &EstimatorInput) {
+        let now = monotonic_ns();
+        self.inputs.gaps.see(i.estimate_seq);
+        self.native(Which::Inputs, now, i.stamp_ns, bytemuck::bytes_of(i));
+    }
+
     /// The simulation's truth (one per frame): native; the scene shows the latest.
     pub fn truth(&mut self, t: &Truth) {
         let now = monotonic_ns();
@@ -451,6 +488,7 @@ impl Recorder {
             Which::Poses => &mut self.poses,
             Which::Measurements => &mut self.measurements,
             Which::Estimates => &mut self.estimates,
+            Which::Inputs => &mut self.inputs,
             Which::Truths => &mut self.truths,
             Which::Commands => &mut self.commands,
         };
@@ -487,6 +525,8 @@ impl Recorder {
             ("measurements_lost", self.measurements.gaps.missed()),
             ("estimates", self.estimates.recorded),
             ("estimates_lost", self.estimates.gaps.missed()),
+            ("estimator_inputs", self.inputs.recorded),
+            ("estimator_inputs_lost", self.inputs.gaps.missed()),
             ("truths", self.truths.recorded),
             ("truths_lost", self.truths.gaps.missed()),
             ("commands", self.commands.recorded),
@@ -505,6 +545,7 @@ enum Which {
     Poses,
     Measurements,
     Estimates,
+    Inputs,
     Truths,
     Commands,
 }
@@ -523,6 +564,7 @@ struct Inputs {
     estimates: Receiver<Estimate>,
     poses: Sampler<SensorPose>,
     measurements: Sampler<Measurement>,
+    inputs: Sampler<EstimatorInput>,
     truth: Sampler<Truth>,
     commands: Sampler<VelocityCommand>,
 }
@@ -544,6 +586,7 @@ impl Inputs {
             .drain(|m| one(rec, &|r| r.measurement(m)))?;
         self.truth.drain(|t| one(rec, &|r| r.truth(t)))?;
         self.estimates.drain(|e| one(rec, &|r| r.estimate(e)))?;
+        self.inputs.drain(|i| one(rec, &|r| r.input(i)))?;
         self.commands.drain(|c| one(rec, &|r| r.command(c)))?;
         Ok(())
     }
@@ -586,6 +629,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         estimates: Receiver::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?,
         poses: Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?,
         measurements: Sampler::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?,
+        inputs: Sampler::open(&node, &names.estimator_input(&config.target)?, Qos::STREAM)?,
         truth: Sampler::open(&node, &names.truth(&config.sensor)?, Qos::STREAM)?,
         commands: Sampler::open(&node, &names.cmd_vel(&config.vehicle)?, Qos::LATEST)?,
     };

@@ -16,6 +16,7 @@ fn config(path: &Path) -> RecorderConfig {
         flush_ms: 1000,
         zstd_level: 1,
         overwrite: false,
+        run_config: None,
     }
 }
 
@@ -303,7 +304,7 @@ fn a_recording_reads_back_and_a_truncated_one_reads_to_its_last_chunk() {
         rec.pose(&pose);
     }
     rec.finish().expect("finished");
-    let flight = read::read(&path).expect("read");
+    let flight = emtrack_flight::read(&path).expect("read");
     assert!(flight.truncated.is_none(), "{:?}", flight.truncated);
     assert!(flight.rejected.is_empty(), "{:?}", flight.rejected);
     assert_eq!(
@@ -316,7 +317,7 @@ fn a_recording_reads_back_and_a_truncated_one_reads_to_its_last_chunk() {
     let bytes = std::fs::read(&path).expect("bytes");
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).expect("cut");
-    let flight = read::read(&cut).expect("read");
+    let flight = emtrack_flight::read(&cut).expect("read");
     assert!(flight.truncated.is_some());
     let n = flight.estimates.len();
     assert!(n > 20 && n < 200, "{n} estimates before the cut");
@@ -328,7 +329,7 @@ fn a_recording_reads_back_and_a_truncated_one_reads_to_its_last_chunk() {
             .all(|(i, e)| *e == estimate(i as u64))
     );
     std::fs::write(&cut, b"not an MCAP file at all").expect("junk");
-    let err = read::read(&cut).expect_err("junk");
+    let err = emtrack_flight::read(&cut).expect_err("junk");
     assert!(
         format!("{err:#}").contains("not a readable MCAP file"),
         "{err:#}"

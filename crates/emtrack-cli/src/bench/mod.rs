@@ -66,6 +66,8 @@ mod target {
     /// The recorder beside the 50 Hz pipeline in its default configuration (every frame
     /// natively, every 5th as an image, zstd), % of one core.
     pub const RECORDER_CPU_PERCENT: f64 = 1.0;
+    /// A recorded 50 Hz flight replayed at speed max, times real time.
+    pub const REPLAY_SPEEDUP: f64 = 20.0;
 }
 
 struct Durations {
@@ -77,6 +79,7 @@ struct Durations {
     hops: u64,
     fps_window: Duration,
     rates: &'static [f64],
+    replays: usize,
 }
 
 impl Durations {
@@ -91,6 +94,7 @@ impl Durations {
                 hops: 150,
                 fps_window: Duration::from_millis(1500),
                 rates: &[2000.0, 3000.0, 4000.0],
+                replays: 3,
             }
         } else {
             Self {
@@ -102,6 +106,7 @@ impl Durations {
                 hops: 1000,
                 fps_window: Duration::from_secs(5),
                 rates: &[1000.0, 2000.0, 3000.0, 4000.0, 5000.0, 6000.0, 8000.0],
+                replays: 5,
             }
         }
     }
@@ -169,6 +174,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             &plan(PIPELINE, 50.0, d.warmup, d.remote),
             &format!("{id}_w{k}"),
             variant,
+            if k == 0 { d.replays } else { 0 },
         )?;
         let lost: u64 = [
             "frames_lost",
@@ -202,6 +208,28 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "recorder cpu (default) {recorder_cpu:.2} % (target ≤ {}: {})",
         target::RECORDER_CPU_PERCENT,
         verdict(recorder_cpu <= target::RECORDER_CPU_PERCENT)
+    );
+    let replay: record::ReplayFigures =
+        serde_json::from_value(recorder["default"]["replay"].clone())
+            .context("the default recording's replays")?;
+    println!(
+        "replay --speed max of the default recording ({:.1} s, {} estimates)   speedup median {:.1}× (runs {:?}; wall {:?} s)   identical {} (target ≥ {}×: {})",
+        replay.recorded_span_s,
+        replay.estimates,
+        replay.speedup,
+        replay
+            .speedups
+            .iter()
+            .map(|x| (x * 10.0).round() / 10.0)
+            .collect::<Vec<_>>(),
+        replay
+            .wall_s
+            .iter()
+            .map(|x| (x * 100.0).round() / 100.0)
+            .collect::<Vec<_>>(),
+        replay.identical,
+        target::REPLAY_SPEEDUP,
+        verdict(replay.speedup >= target::REPLAY_SPEEDUP)
     );
 
     let hop_bus = emtrack_bus::BusConfig {
@@ -353,6 +381,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "pipeline": pipeline_report,
         "hop_floor_us": floor,
         "recorder": recorder,
+        "replay": replay,
         "restart_resume_s": resumed,
         "remote": {
             "latency_us": remote["latency_us"],
@@ -382,6 +411,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "restart_resume_s": {"target": target::RESUME_S, "measured": slowest, "met": slowest <= target::RESUME_S},
             "pipeline_cpu_percent": {"target": target::PIPELINE_CPU_PERCENT, "measured": pipeline_cpu, "met": pipeline_cpu <= target::PIPELINE_CPU_PERCENT},
             "recorder_cpu_percent": {"target": target::RECORDER_CPU_PERCENT, "measured": recorder_cpu, "met": recorder_cpu <= target::RECORDER_CPU_PERCENT},
+            "replay_speedup": {"target": target::REPLAY_SPEEDUP, "measured": replay.speedup, "met": replay.speedup >= target::REPLAY_SPEEDUP},
         },
     });
     if let Some(path) = &args.json {

@@ -315,19 +315,14 @@ fn shm_usage(prefix: &str) -> u64 {
 /// Runs `emtrack run`.
 pub fn run(args: &RunArgs) -> Result<()> {
     let mut config = RunConfig::load(&args.config)?;
-    let problems = check::check(&config);
-    if !problems.is_empty() {
-        for p in &problems {
-            eprintln!("{}", p.render(&args.config));
-        }
-        bail!(
-            "{}: {} problem(s) in the process tables; nothing was started",
-            args.config.display(),
-            problems.len()
-        );
-    }
+    check_tables(&config, &args.config)?;
     if let Some(file) = &args.record {
-        add_recorder(&mut config, file)?;
+        let mut keep = toml::Table::new();
+        keep.insert(
+            "run_config".into(),
+            config.path.to_string_lossy().into_owned().into(),
+        );
+        add_recorder(&mut config, file, keep)?;
     }
     if args.check {
         println!(
@@ -337,18 +332,64 @@ pub fn run(args: &RunArgs) -> Result<()> {
         );
         return Ok(());
     }
-    if let Some(p) = &args.iceoryx2_prefix {
-        config.run.iceoryx2_prefix = p.clone();
-    }
-    if let Some(n) = &args.namespace {
-        config.run.namespace = n.clone();
-    }
     let duration = if args.forever {
         None
     } else {
         args.duration.or(config.run.duration_s)
     };
-    if let Some(d) = duration
+    let launch = Launch {
+        duration,
+        iceoryx2_prefix: args.iceoryx2_prefix.clone(),
+        namespace: args.namespace.clone(),
+        events: args.events,
+    };
+    let summary = execute(config, &launch)?;
+    finish(
+        serde_json::to_value(&summary)?,
+        args.summary.as_deref(),
+        args.events,
+    )
+}
+
+/// Checks every process's table (`check`), printing each problem against the line of `file`.
+pub fn check_tables(config: &RunConfig, file: &Path) -> Result<()> {
+    let problems = check::check(config);
+    if !problems.is_empty() {
+        for p in &problems {
+            eprintln!("{}", p.render(file));
+        }
+        bail!(
+            "{}: {} problem(s) in the process tables; nothing was started",
+            file.display(),
+            problems.len()
+        );
+    }
+    Ok(())
+}
+
+/// How a checked run config is launched (what `emtrack run` and `emtrack replay` share).
+pub struct Launch {
+    /// Stop after this many seconds (`None`: at a signal, or when a process with `ends_run`
+    /// finishes).
+    pub duration: Option<f64>,
+    /// Overrides `run.iceoryx2_prefix`.
+    pub iceoryx2_prefix: Option<String>,
+    /// Overrides `run.namespace`.
+    pub namespace: Option<String>,
+    /// JSON events on stdout instead of human lines.
+    pub events: bool,
+}
+
+/// Runs `config` to its end under supervision and summarizes it; the run's iceoryx2 files
+/// and process configs are removed whatever happened.
+pub fn execute(mut config: RunConfig, launch: &Launch) -> Result<Summary> {
+    if let Some(p) = &launch.iceoryx2_prefix {
+        config.run.iceoryx2_prefix = p.clone();
+    }
+    if let Some(n) = &launch.namespace {
+        config.run.namespace = n.clone();
+    }
+    if let Some(d) = launch.duration
         && !(d.is_finite() && d > 0.0)
     {
         bail!("--duration must be > 0, got {d}");
@@ -365,13 +406,15 @@ pub fn run(args: &RunArgs) -> Result<()> {
     bus.iceoryx2_config()?;
     let run_dir = std::env::temp_dir().join(format!("emtrack-run-{}", std::process::id()));
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    let out = Output { json: args.events };
+    let out = Output {
+        json: launch.events,
+    };
     let result = write_process_configs(&config, &bus, &run_dir).and_then(|files| {
         supervise(
             config,
             &bus,
             files,
-            duration.map(Duration::from_secs_f64),
+            launch.duration.map(Duration::from_secs_f64),
             out,
         )
     });
@@ -381,13 +424,16 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let _ = std::fs::remove_dir_all(&run_dir);
     let mut summary = result?;
     summary.iceoryx2_files_removed = removed;
-    let value = serde_json::to_value(&summary)?;
+    Ok(summary)
+}
+
+/// Prints the summary (`value`, a [`Summary`] with whatever a command adds), writes it to
+/// `path`, and fails when the run was not healthy.
+pub fn finish(value: serde_json::Value, path: Option<&Path>, events: bool) -> Result<()> {
     // The pursuit's paths (hundreds of rows) go to the summary file and the JSON events, not
     // onto a terminal.
     let mut shown = value.clone();
-    if !args.events
-        && let Some(p) = shown.get_mut("pursuit").and_then(|p| p.as_object_mut())
-    {
+    if !events && let Some(p) = shown.get_mut("pursuit").and_then(|p| p.as_object_mut()) {
         for key in ["emitter_path", "sensor_path"] {
             if let Some(rows) = p.get(key).and_then(|r| r.as_array()).map(Vec::len) {
                 p.insert(
@@ -397,13 +443,17 @@ pub fn run(args: &RunArgs) -> Result<()> {
             }
         }
     }
-    Output { json: args.events }.emit(&Event::Summary { summary: shown });
-    if let Some(path) = &args.summary {
+    Output { json: events }.emit(&Event::Summary { summary: shown });
+    if let Some(path) = path {
         std::fs::write(path, serde_json::to_string_pretty(&value)?)
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    if !summary.healthy {
-        bail!("the run was not healthy: {}", summary.unhealthy.join("; "));
+    if value["healthy"] != true {
+        let why: Vec<&str> = value["unhealthy"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|v| v.as_str()).collect())
+            .unwrap_or_default();
+        bail!("the run was not healthy: {}", why.join("; "));
     }
     Ok(())
 }
@@ -413,9 +463,9 @@ const RECORDER: &str = "recorder";
 
 /// Adds the flight recorder `--record FILE` asks for, first in the start order (so it listens
 /// before any producer starts, and is stopped last), at nice 10 like the gateway: under
-/// contention the hot path gets the cores. The file and its directory are checked now, before
-/// anything starts.
-fn add_recorder(config: &mut RunConfig, file: &Path) -> Result<()> {
+/// contention the hot path gets the cores. `settings` are added to its table (`run_config`,
+/// `frames`, ...). The file and its directory are checked now, before anything starts.
+pub fn add_recorder(config: &mut RunConfig, file: &Path, settings: toml::Table) -> Result<()> {
     if config.processes.iter().any(|p| p.name == RECORDER) {
         bail!(
             "--record: the config already has a process `{RECORDER}`; record with that one \
@@ -446,6 +496,7 @@ fn add_recorder(config: &mut RunConfig, file: &Path) -> Result<()> {
     if let Some(c) = from(&run.camera, "camera_info") {
         table.insert("camera_info".into(), c);
     }
+    table.extend(settings);
     let recorder: emtrack_recorder::RecorderConfig = table
         .clone()
         .try_into()
@@ -459,6 +510,7 @@ fn add_recorder(config: &mut RunConfig, file: &Path) -> Result<()> {
             args: Vec::new(),
             ready: emtrack_supervisor::Readiness::Status,
             restart: true,
+            ends_run: false,
             nice: 10,
             config: table,
         },
