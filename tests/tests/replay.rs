@@ -148,6 +148,53 @@ fn a_replayed_flight_reproduces_its_estimates_bit_for_bit_and_another_config_dep
     drop(run);
 }
 
+/// A recording of the demo, made once for the tests that only need one.
+fn a_recording(dir: &Path) -> std::path::PathBuf {
+    let file = dir.join("r.mcap");
+    let (config, iso) = demo_config();
+    let args = [OsString::from("--record"), file.clone().into()];
+    let mut run = Pipeline::start_with_args(&config, &iso, 2.0, &args);
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    file
+}
+
+#[test]
+fn a_replay_whose_frames_nobody_consumes_ends_with_the_reason() {
+    let _one = one_at_a_time();
+    let dir = TempDir::new("replay_unconsumed");
+    let file = a_recording(dir.path());
+    // The demo without its estimator: the replayed frames are measured and never estimated.
+    let (mut config, _) = demo_config();
+    config
+        .get_mut("process")
+        .and_then(|p| p.as_array_mut())
+        .expect("[[process]]")
+        .retain(|p| p.get("name").and_then(|n| n.as_str()) != Some("estimator"));
+    let path = dir.path().join("no_estimator.toml");
+    std::fs::write(&path, toml::to_string(&config).expect("toml")).expect("written");
+    let (ok, stderr, s) = replay(
+        &file,
+        dir.path(),
+        "unconsumed",
+        &[
+            &"--config".into(),
+            &path.into_os_string(),
+            &"--wait-ms".into(),
+            &"200".into(),
+        ],
+    );
+    assert!(!ok, "{stderr}");
+    assert!(stderr.contains("were not consumed"), "{stderr}");
+    assert_eq!(s["healthy"], false, "{s:#}");
+    assert!(
+        s["unhealthy"].to_string().contains("camera failed"),
+        "{:#}",
+        s["unhealthy"]
+    );
+    assert_eq!(counter(&s, "camera", "consumption_timeouts"), 5);
+}
+
 #[test]
 fn what_a_replay_cannot_run_is_refused_with_the_reason() {
     let dir = TempDir::new("replay_refused");

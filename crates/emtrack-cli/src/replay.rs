@@ -40,6 +40,10 @@ pub struct ReplayArgs {
     /// Write the summary JSON to this file.
     #[arg(long)]
     summary: Option<PathBuf>,
+    /// How long each frame waits for its estimate before the replay goes on without it, ms
+    /// (five in a row unanswered end the replay with an error).
+    #[arg(long, default_value_t = 2000)]
+    wait_ms: u64,
     /// Keep the replay's own recording (estimates, measurements, poses; no frames) here;
     /// default: a temporary file, removed at the end.
     #[arg(long, value_name = "FILE.mcap")]
@@ -100,7 +104,7 @@ fn config_of(args: &ReplayArgs) -> Result<(RunConfig, PathBuf)> {
 }
 
 /// Replaces the camera by the recording's, and leaves out what a replay does not run.
-fn derive(config: &mut RunConfig, file: &Path, speed: toml::Value) -> Result<()> {
+fn derive(config: &mut RunConfig, file: &Path, speed: toml::Value, wait_ms: u64) -> Result<()> {
     let camera = config.run.camera.clone();
     config.processes.retain(|p| {
         let exe = Path::new(&p.executable)
@@ -124,6 +128,7 @@ fn derive(config: &mut RunConfig, file: &Path, speed: toml::Value) -> Result<()>
             .into(),
     );
     recording.insert("speed".into(), speed);
+    recording.insert("wait_ms".into(), i64::try_from(wait_ms)?.into());
     recording.insert("target".into(), config.run.target.clone().into());
     let mut table = toml::Table::new();
     for key in ["sensor", "camera_info"] {
@@ -334,7 +339,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     }
     let (mut config, config_path) = config_of(args)?;
     run::check_tables(&config, &config_path)?;
-    derive(&mut config, &args.file, speed_value)?;
+    derive(&mut config, &args.file, speed_value, args.wait_ms)?;
     let (out, _temporary) = match &args.record {
         Some(p) => (p.clone(), Temporary(None)),
         None => {

@@ -106,10 +106,10 @@ pub struct ProcessSpec {
     /// Restart the process when it exits unexpectedly.
     #[serde(default = "yes")]
     pub restart: bool,
-    /// A clean exit (status 0) of this process while the run is running ends the run, as the
-    /// end of `run.duration_s` would: the ordered stop begins. For a process whose work has an
-    /// end, such as a replay's camera at the end of its recording. Any other exit is handled
-    /// as `restart` says.
+    /// An exit of this process while the run is running ends the run, as the end of
+    /// `run.duration_s` would: the ordered stop begins (and a failed exit makes the run
+    /// unhealthy). For a process whose work has an end, such as a replay's camera at the end
+    /// of its recording; `restart` does not apply.
     #[serde(default)]
     pub ends_run: bool,
     /// Scheduling niceness, 0 (default) to 19: a process that serves the outside (the gateway)

@@ -362,8 +362,14 @@ impl Supervisor {
             let mut expected = child.stopping || matches!(self.phase, Phase::Stopping { .. });
             let mut restart_in_ms = None;
             match self.phase {
-                Phase::Running if !expected && child.spec.ends_run && status.success() => {
-                    expected = true;
+                Phase::Running if !expected && child.spec.ends_run => {
+                    // Its work is done, or it could not do it: either way the run is over
+                    // (a failure says so in the summary).
+                    if status.success() {
+                        expected = true;
+                    } else {
+                        self.failure = Some(format!("{name} failed ({})", describe(&status)));
+                    }
                     finished = Some(name.clone());
                 }
                 Phase::Starting { .. } if !expected => {

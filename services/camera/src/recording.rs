@@ -82,6 +82,10 @@ fn default_wait_ms() -> u64 {
     2000
 }
 
+/// Frames in a row left unconsumed (each after `wait_ms`) before the replay gives up with an
+/// error: the pipeline downstream is not there.
+const MAX_UNANSWERED: u32 = 5;
+
 /// A frame the recorded estimator consumed, and the poses it had drained by then.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Step {
@@ -216,6 +220,7 @@ pub struct RecordingSource {
     missing: u64,
     wrong_size: u64,
     timeouts: u64,
+    unanswered_in_a_row: u32,
 }
 
 impl RecordingSource {
@@ -280,6 +285,7 @@ impl RecordingSource {
             missing: 0,
             wrong_size: 0,
             timeouts: 0,
+            unanswered_in_a_row: 0,
         })
     }
 
@@ -330,6 +336,16 @@ impl FrameSource for RecordingSource {
                     return Ok(());
                 }
                 self.timeouts += 1;
+                self.unanswered_in_a_row += 1;
+                if self.unanswered_in_a_row >= MAX_UNANSWERED {
+                    bail!(
+                        "recording: the last {MAX_UNANSWERED} replayed frames were not consumed \
+                         within {} ms each: is the detector or the estimator of target `{}` \
+                         running?",
+                        self.config.wait_ms,
+                        self.config.target
+                    );
+                }
                 tracing::warn!(
                     ms = self.config.wait_ms,
                     "no estimate for a replayed frame: going on without"
@@ -422,6 +438,7 @@ impl FrameSource for RecordingSource {
                 .is_some_and(|(stamp, _)| stamp == input.stamp_ns)
         {
             self.awaiting = None;
+            self.unanswered_in_a_row = 0;
         }
     }
 }
