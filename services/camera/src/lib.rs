@@ -253,17 +253,9 @@ fn open_source(config: &CameraConfig, dir: &Path) -> Result<Box<dyn FrameSource>
                 camera.height,
             )?)
         }
-        SourceKind::Recording => {
-            let Some(r) = &config.recording else {
-                bail!("`source = \"recording\"` needs a [recording] table");
-            };
-            Box::new(recording::RecordingSource::open(
-                &recording::RecordingConfig {
-                    path: dir.join(&r.path),
-                    ..r.clone()
-                },
-            )?)
-        }
+        SourceKind::Recording => Box::new(recording::RecordingSource::open(&recording_config(
+            config, dir,
+        )?)?),
         SourceKind::V4l2 => {
             let v4l2 = v4l2_config(config)?;
             let opened = capture::v4l2::open(v4l2, camera.width, camera.height)?;
@@ -303,6 +295,16 @@ fn files_config(config: &CameraConfig, dir: &Path) -> Result<files::FilesConfig>
     })
 }
 
+fn recording_config(config: &CameraConfig, dir: &Path) -> Result<recording::RecordingConfig> {
+    let Some(r) = &config.recording else {
+        bail!("`source = \"recording\"` needs a [recording] table");
+    };
+    Ok(recording::RecordingConfig {
+        path: dir.join(&r.path),
+        ..r.clone()
+    })
+}
+
 fn v4l2_config(config: &CameraConfig) -> Result<&capture::v4l2::V4l2Config> {
     config
         .v4l2
@@ -338,9 +340,8 @@ fn live_format(
 /// exists.
 pub fn check(config: &CameraConfig, dir: &Path) -> Result<()> {
     match config.source {
-        SourceKind::Sim | SourceKind::Files | SourceKind::Recording => {
-            open_source(config, dir).map(|_| ())
-        }
+        SourceKind::Sim | SourceKind::Files => open_source(config, dir).map(|_| ()),
+        SourceKind::Recording => recording::RecordingSource::check(&recording_config(config, dir)?),
         SourceKind::V4l2 => {
             let camera = load_camera_info(&dir.join(&config.camera_info))?;
             let v4l2 = v4l2_config(config)?;

@@ -18,7 +18,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::mpsc;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use emtrack_bus::csv::ReplayClock;
 use emtrack_flight::FramePixels;
 use emtrack_msgs::{EstimatorInput, FrameHeader, SensorPose, Truth, input_kind};
@@ -196,6 +196,73 @@ fn read_ahead(mut frames: emtrack_flight::Frames) -> mpsc::Receiver<Read> {
     rx
 }
 
+/// The frames of the recording at `path`, and the first of them (which sets the replay's
+/// frame size): an error when the file is not MCAP or holds no readable native frame.
+fn first_frame(
+    path: &std::path::Path,
+) -> Result<(emtrack_flight::Frames, (FrameHeader, FramePixels))> {
+    let mut frames = emtrack_flight::frames(path)?;
+    match frames.next() {
+        Some(first) => Ok((frames, first)),
+        None => bail!(
+            "recording: {} holds no readable native frame (recorded with `frames = false`?{}{}): \
+             a replay runs the detector on the frames",
+            path.display(),
+            frames
+                .truncated
+                .as_ref()
+                .map_or(String::new(), |why| format!("; reading stopped: {why}")),
+            if frames.rejected.is_empty() {
+                String::new()
+            } else {
+                format!("; refused: {:?}", frames.rejected)
+            },
+        ),
+    }
+}
+
+/// What the planning thread hands over.
+struct Loaded {
+    poses: Vec<SensorPose>,
+    /// By stamp.
+    truths: BTreeMap<u64, Truth>,
+    plan: Plan,
+}
+
+/// Reads the recording's poses, truth and consumption record, and plans the replay, on a
+/// thread of its own.
+fn load(path: PathBuf) -> mpsc::Receiver<Result<Loaded>> {
+    let (tx, rx) = mpsc::sync_channel(1);
+    std::thread::spawn(move || {
+        let _ = tx.send(plan_of(&path));
+    });
+    rx
+}
+
+fn plan_of(path: &std::path::Path) -> Result<Loaded> {
+    let flight = emtrack_flight::read(path)?;
+    if let Some(why) = &flight.truncated {
+        tracing::warn!(path = %path.display(), "the recording ends early: {why}");
+    }
+    let plan = if flight.inputs.is_empty() {
+        tracing::warn!(
+            "recording: no estimator input channel: frames go by their stamps, and the replay \
+             may not reproduce the recorded estimates"
+        );
+        let stamps: Vec<u64> = emtrack_flight::frames(path)?
+            .map(|(h, _)| h.stamp_ns)
+            .collect();
+        Plan::from_frame_stamps(&stamps, &flight.poses)
+    } else {
+        Plan::from_inputs(&flight.inputs, &flight.poses)
+    };
+    Ok(Loaded {
+        truths: flight.truths.iter().map(|t| (t.stamp_ns, *t)).collect(),
+        poses: flight.poses,
+        plan,
+    })
+}
+
 /// A recording being replayed.
 pub struct RecordingSource {
     config: RecordingConfig,
@@ -207,6 +274,8 @@ pub struct RecordingSource {
     unreadable: u64,
     /// The next frame of the file, taken from the reader.
     pending: Option<(FrameHeader, FramePixels)>,
+    /// The plan being read, until it is there.
+    loading: Option<mpsc::Receiver<Result<Loaded>>>,
     poses: Vec<SensorPose>,
     next_pose: usize,
     truths: BTreeMap<u64, Truth>,
@@ -224,43 +293,16 @@ pub struct RecordingSource {
 }
 
 impl RecordingSource {
-    /// Reads the recording's poses, truth and consumption record (the frames are streamed as
-    /// they are replayed) and plans the replay.
+    /// Opens the recording: its first frame (the size of every frame), then two threads, one
+    /// reading the poses, truth and consumption record into the plan, one streaming the frames.
+    /// Reading the plan means decompressing the whole file (a minute of flight takes a couple
+    /// of seconds here), so it happens after the camera reported ready, while the loop ticks;
+    /// the first frame goes once the plan is there.
     pub fn open(config: &RecordingConfig) -> Result<Self> {
-        let flight = emtrack_flight::read(&config.path)?;
-        if let Some(why) = &flight.truncated {
-            tracing::warn!(path = %config.path.display(), "the recording ends early: {why}");
-        }
-        if flight.frames == 0 {
-            bail!(
-                "recording: {} holds no native frames (recorded with `frames = false`?): a \
-                 replay runs the detector on them",
-                config.path.display()
-            );
-        }
-        let mut frames = emtrack_flight::frames(&config.path)?;
-        let first = frames.next().with_context(|| {
-            format!(
-                "recording: {}: no readable frame ({:?})",
-                config.path.display(),
-                frames.rejected
-            )
-        })?;
+        let (frames, first) = first_frame(&config.path)?;
         let (h, _) = &first;
         let (width, height, frame_bytes) =
             (h.width, h.height, h.stride as usize * h.height as usize);
-        let plan = if flight.inputs.is_empty() {
-            tracing::warn!(
-                "recording: no estimator input channel: frames go by their stamps, and the \
-                 replay may not reproduce the recorded estimates"
-            );
-            let mut stamps = Vec::new();
-            let mut scan = emtrack_flight::frames(&config.path)?;
-            stamps.extend(scan.by_ref().map(|(h, _)| h.stamp_ns));
-            Plan::from_frame_stamps(&stamps, &flight.poses)
-        } else {
-            Plan::from_inputs(&flight.inputs, &flight.poses)
-        };
         let clock = match config.speed {
             Speed::Max => None,
             Speed::Factor(f) => Some(ReplayClock::new(f)?),
@@ -273,10 +315,11 @@ impl RecordingSource {
             frames: read_ahead(frames),
             unreadable: 0,
             pending: Some(first),
-            truths: flight.truths.iter().map(|t| (t.stamp_ns, *t)).collect(),
-            poses: flight.poses,
+            loading: Some(load(config.path.clone())),
+            truths: BTreeMap::new(),
+            poses: Vec::new(),
             next_pose: 0,
-            plan,
+            plan: Plan::default(),
             clock,
             awaiting: None,
             finished: false,
@@ -287,6 +330,32 @@ impl RecordingSource {
             timeouts: 0,
             unanswered_in_a_row: 0,
         })
+    }
+
+    /// Checks the recording as [`RecordingSource::open`] would open it (a readable MCAP file
+    /// with a native frame), starting nothing.
+    pub fn check(config: &RecordingConfig) -> Result<()> {
+        first_frame(&config.path).map(|_| ())
+    }
+
+    /// Takes the plan once the reading thread has it; `false` while it is still reading.
+    fn loaded(&mut self) -> Result<bool> {
+        let Some(rx) = &self.loading else {
+            return Ok(true);
+        };
+        let loaded = match rx.try_recv() {
+            Ok(loaded) => loaded?,
+            Err(mpsc::TryRecvError::Empty) => return Ok(false),
+            Err(mpsc::TryRecvError::Disconnected) => bail!(
+                "recording: the thread reading {} ended without a plan",
+                self.config.path.display()
+            ),
+        };
+        self.poses = loaded.poses;
+        self.truths = loaded.truths;
+        self.plan = loaded.plan;
+        self.loading = None;
+        Ok(true)
     }
 
     /// The next frame of the file, `None` at its end.
@@ -330,6 +399,9 @@ impl FrameSource for RecordingSource {
     }
 
     fn advance(&mut self, now_ns: u64, out: &mut dyn SourceOutput) -> Result<()> {
+        if !self.loaded()? {
+            return Ok(());
+        }
         loop {
             if let Some((_, since)) = self.awaiting {
                 if now_ns.saturating_sub(since) < self.config.wait_ms * 1_000_000 {
