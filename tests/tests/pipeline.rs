@@ -100,11 +100,11 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
         counter(&s, "detector", "frames")
     );
     // Shared memory of the whole run: 13 frames of the frame service (2 subscribers × 6 + 1
-    // loaned) plus the other services (mostly the 512-deep measurement, estimate and truth
-    // streams; docs/messages.md).
+    // loaned) plus the other services (mostly the 512-deep measurement, estimate, estimator
+    // input and truth streams: 3.83 MB measured; docs/messages.md).
     let frame = 640 * 480;
     assert!(
-        u(&s, "shm_bytes") <= 13 * frame + (7 << 19),
+        u(&s, "shm_bytes") <= 13 * frame + (1 << 22),
         "{} bytes of /dev/shm",
         u(&s, "shm_bytes")
     );

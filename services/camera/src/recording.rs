@@ -404,7 +404,7 @@ impl FrameSource for RecordingSource {
         }
         loop {
             if let Some((_, since)) = self.awaiting {
-                if now_ns.saturating_sub(since) < self.config.wait_ms * 1_000_000 {
+                if now_ns.saturating_sub(since) < self.config.wait_ms.saturating_mul(1_000_000) {
                     return Ok(());
                 }
                 self.timeouts += 1;
