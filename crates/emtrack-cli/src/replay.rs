@@ -329,14 +329,9 @@ impl Drop for Temporary {
 pub fn run(args: &ReplayArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let speed_value = speed(&args.speed)?;
-    let recorded = emtrack_flight::read(&args.file)?;
-    if recorded.frames == 0 {
-        bail!(
-            "{} holds no native frames (recorded with `frames = false`): a replay runs the \
-             detector on the frames",
-            args.file.display()
-        );
-    }
+    // Replayable (MCAP, with frames) before anything starts; read whole only after the run,
+    // for the comparison (the camera reads it for the replay).
+    emtrack_flight::first_frame(&args.file)?;
     let (mut config, config_path) = config_of(args)?;
     run::check_tables(&config, &config_path)?;
     derive(&mut config, &args.file, speed_value, args.wait_ms)?;
@@ -362,20 +357,18 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         events: args.events,
     };
     let summary = serde_json::to_value(run::execute(config, &launch)?)?;
+    let recorded = emtrack_flight::read(&args.file)?;
     let replayed = emtrack_flight::read(&out)
         .with_context(|| format!("the replay's recording {}", out.display()))?;
     let lost: u64 = ["estimates_lost", "estimator_inputs_lost"]
         .iter()
         .filter_map(|k| summary["counters"]["recorder"][k].as_u64())
         .sum();
-    let stamps = || {
-        recorded
-            .estimates
-            .iter()
-            .filter(|e| e.measurement_seq != u64::MAX)
-            .map(|e| e.stamp_ns)
-    };
-    let span_ns = stamps().max().unwrap_or(0) - stamps().min().unwrap_or(0);
+    let stamps: Vec<u64> = answering(&recorded.estimates)
+        .iter()
+        .map(|e| e.stamp_ns)
+        .collect();
+    let span_ns = stamps.iter().max().unwrap_or(&0) - stamps.iter().min().unwrap_or(&0);
     let processing_s = processing_s(&replayed.estimates);
     let section = ReplaySection {
         recording: args.file.clone(),

@@ -177,6 +177,8 @@ pub struct Frames {
     pub rejected: BTreeMap<String, u64>,
     /// Why the stream ended before the end of a complete file, if it did.
     pub truncated: Option<String>,
+    /// Messages read so far, of every channel.
+    read: u64,
 }
 
 /// Opens the frames of the recording at `path`.
@@ -186,7 +188,35 @@ pub fn frames(path: &Path) -> Result<Frames> {
         messages: mcap::io::MessageReader::new(BufReader::with_capacity(1 << 20, file)),
         rejected: BTreeMap::new(),
         truncated: None,
+        read: 0,
     })
+}
+
+/// The frames of the recording at `path` and the first of them (which sets a replay's frame
+/// size), reading no further than that frame: an error, with the reason, when the file is not
+/// MCAP or holds no readable native frame (recorded with `frames = false`).
+pub fn first_frame(path: &Path) -> Result<(Frames, (FrameHeader, FramePixels))> {
+    let mut frames = frames(path)?;
+    if let Some(first) = frames.next() {
+        return Ok((frames, first));
+    }
+    if let (0, Some(why)) = (frames.read, &frames.truncated) {
+        bail!("{} is not a readable MCAP file: {why}", path.display());
+    }
+    bail!(
+        "{} holds no native frames (recorded with `frames = false`?{}{}): a replay runs the \
+         detector on the frames",
+        path.display(),
+        frames
+            .truncated
+            .as_ref()
+            .map_or(String::new(), |why| format!("; reading stopped: {why}")),
+        if frames.rejected.is_empty() {
+            String::new()
+        } else {
+            format!("; refused: {:?}", frames.rejected)
+        },
+    )
 }
 
 /// A frame's pixels, in the message they were read with (no copy).
@@ -210,7 +240,10 @@ impl Iterator for Frames {
     fn next(&mut self) -> Option<Self::Item> {
         loop {
             let m = match self.messages.next()? {
-                Ok(m) => m,
+                Ok(m) => {
+                    self.read += 1;
+                    m
+                }
                 Err(e) => {
                     self.truncated = Some(format!("{:#}", anyhow::Error::from(e)));
                     return None;

@@ -196,31 +196,6 @@ fn read_ahead(mut frames: emtrack_flight::Frames) -> mpsc::Receiver<Read> {
     rx
 }
 
-/// The frames of the recording at `path`, and the first of them (which sets the replay's
-/// frame size): an error when the file is not MCAP or holds no readable native frame.
-fn first_frame(
-    path: &std::path::Path,
-) -> Result<(emtrack_flight::Frames, (FrameHeader, FramePixels))> {
-    let mut frames = emtrack_flight::frames(path)?;
-    match frames.next() {
-        Some(first) => Ok((frames, first)),
-        None => bail!(
-            "recording: {} holds no readable native frame (recorded with `frames = false`?{}{}): \
-             a replay runs the detector on the frames",
-            path.display(),
-            frames
-                .truncated
-                .as_ref()
-                .map_or(String::new(), |why| format!("; reading stopped: {why}")),
-            if frames.rejected.is_empty() {
-                String::new()
-            } else {
-                format!("; refused: {:?}", frames.rejected)
-            },
-        ),
-    }
-}
-
 /// What the planning thread hands over.
 struct Loaded {
     poses: Vec<SensorPose>,
@@ -299,7 +274,7 @@ impl RecordingSource {
     /// of seconds here), so it happens after the camera reported ready, while the loop ticks;
     /// the first frame goes once the plan is there.
     pub fn open(config: &RecordingConfig) -> Result<Self> {
-        let (frames, first) = first_frame(&config.path)?;
+        let (frames, first) = emtrack_flight::first_frame(&config.path)?;
         let (h, _) = &first;
         let (width, height, frame_bytes) =
             (h.width, h.height, h.stride as usize * h.height as usize);
@@ -335,7 +310,7 @@ impl RecordingSource {
     /// Checks the recording as [`RecordingSource::open`] would open it (a readable MCAP file
     /// with a native frame), starting nothing.
     pub fn check(config: &RecordingConfig) -> Result<()> {
-        first_frame(&config.path).map(|_| ())
+        emtrack_flight::first_frame(&config.path).map(|_| ())
     }
 
     /// Takes the plan once the reading thread has it; `false` while it is still reading.
