@@ -207,7 +207,8 @@ impl Pipeline {
 /// same version as ours (`examples/python/detector.py`), Zenoh's own Python client (the
 /// attacker of the public endpoint, the ground-station example), numpy, pymavlink (the fake
 /// autopilot `tests/python/fake_autopilot.py`), and Foxglove's MCAP reader with its protobuf
-/// decoder and the Foxglove schemas (the reader of recordings, `tests/python/read_mcap.py`).
+/// decoder and the Foxglove schemas (the reader of recordings, `tests/python/read_mcap.py`), and
+/// `websockets` (the Foxglove WebSocket client of `emtrack view`).
 pub const PYTHON_PACKAGES: &[&str] = &[
     "iceoryx2==0.10.0",
     "eclipse-zenoh==1.10.2",
@@ -216,6 +217,9 @@ pub const PYTHON_PACKAGES: &[&str] = &[
     "mcap==1.6.0",
     "mcap-protobuf-support==0.6.0",
     "foxglove-schemas-protobuf==0.4.0",
+    // The WebSocket client that speaks Foxglove's protocol to `emtrack view`
+    // (`tests/python/foxglove_client.py`).
+    "websockets==15.0.1",
     // mcap's chunk decompressors (its dependencies, pinned).
     "lz4==4.4.5",
     "zstandard==0.26.0",

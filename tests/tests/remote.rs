@@ -19,6 +19,22 @@ fn emtrack(args: &[&str]) -> Output {
         .expect("emtrack runs")
 }
 
+/// Runs `tests/python/<script>` with `args` in the test venv; the JSON figures it prints last.
+fn python_figures(script: &str, args: &[&str]) -> Value {
+    let out = Command::new(emtrack_tests::python())
+        .arg(emtrack_tests::repo_dir().join("tests/python").join(script))
+        .args(args)
+        .output()
+        .expect("python runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{script}: {text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(text.lines().last().unwrap_or("")).expect("the figures")
+}
+
 fn lines(o: &Output) -> Vec<Value> {
     String::from_utf8_lossy(&o.stdout)
         .lines()
@@ -421,20 +437,12 @@ fn a_remote_planner_follows_the_vehicle_over_zenoh() {
 /// the subscriber, and the real estimates keep flowing.
 #[test]
 fn a_spoofed_put_on_the_public_endpoint_reaches_no_subscriber() {
-    let python = emtrack_tests::python();
+    emtrack_tests::python();
     let mut demo = Demo::start(14.0);
-    let out = Command::new(&python)
-        .arg(emtrack_tests::repo_dir().join("tests/python/spoof.py"))
-        .args(["--connect", &demo.public, "--vehicle", &demo.vehicle])
-        .output()
-        .expect("python runs");
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{text}\n{}",
-        String::from_utf8_lossy(&out.stderr)
+    let r = python_figures(
+        "spoof.py",
+        &["--connect", &demo.public, "--vehicle", &demo.vehicle],
     );
-    let r: Value = serde_json::from_str(text.lines().last().unwrap_or("")).expect("the figures");
     assert_eq!(r["spoofed"], 0, "a spoofed put reached a subscriber: {r}");
     assert_eq!(r["deletes"], 0, "{r}");
     assert_eq!(
@@ -613,4 +621,220 @@ fn estimates_reach_a_client_over_tls_and_plain_tcp_is_refused() {
     let read = lines(&out).iter().filter(|l| l["key"].is_string()).count();
     assert_eq!(read, 0, "plain TCP read estimates from the TLS port");
     demo.finish();
+}
+
+/// `emtrack view` started on any free port, killed and reaped if the test ends early.
+struct View {
+    child: std::process::Child,
+    port: u16,
+}
+
+impl View {
+    /// Starts the view on `endpoint` for `seconds`, writing its counts to `summary`; waits
+    /// (bounded) for the line that names its port.
+    fn start(endpoint: &str, vehicle: &str, seconds: f64, summary: &std::path::Path) -> Self {
+        let mut child = Command::new(binary("emtrack"))
+            .args(["view", "--connect", endpoint, "--vehicle", vehicle])
+            .args(["--listen", "127.0.0.1:0", "--seconds", &seconds.to_string()])
+            .arg("--summary")
+            .arg(summary)
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("emtrack view starts");
+        let stdout = child.stdout.take().expect("piped");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut line = String::new();
+            let _ = BufReader::new(stdout).read_line(&mut line);
+            let _ = tx.send(line);
+        });
+        let mut view = Self { child, port: 0 };
+        let line = rx
+            .recv_timeout(Duration::from_secs(20))
+            .expect("the view names its port");
+        view.port = line
+            .split("ws://127.0.0.1:")
+            .nth(1)
+            .and_then(|rest| rest.split_whitespace().next())
+            .and_then(|p| p.parse().ok())
+            .unwrap_or_else(|| panic!("no port in {line:?}"));
+        view
+    }
+
+    /// Waits (bounded) for the view to exit by itself, which it must do cleanly; its counts.
+    fn finish(mut self, summary: &std::path::Path) -> Value {
+        let end = Instant::now() + Duration::from_secs(30);
+        let status = loop {
+            if let Some(status) = self.child.try_wait().expect("wait") {
+                break status;
+            }
+            assert!(Instant::now() < end, "the view did not stop by itself");
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        assert!(status.success(), "emtrack view: {status}");
+        let text = std::fs::read_to_string(summary).expect("the view's summary");
+        serde_json::from_str(&text).expect("JSON counts")
+    }
+}
+
+impl Drop for View {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The live view end to end: the demo's gateway on Zenoh, `emtrack view` serving Foxglove's
+/// WebSocket protocol, and an independent client (`websockets` + `foxglove-schemas-protobuf`)
+/// with an eclipse-zenoh subscriber on the JSON estimates beside it as the reference: every
+/// scene update and track point it receives agrees with the JSON estimate of the same stamp,
+/// and the image patch is the crop around the flare.
+#[test]
+fn foxglove_shows_the_live_track_the_view_serves_from_zenoh() {
+    emtrack_tests::python();
+    let mut demo = Demo::start(16.0);
+    let dir = emtrack_tests::TempDir::new("view");
+    let summary = dir.path().join("view.json");
+    let view = View::start(&demo.public, &demo.vehicle, 9.0, &summary);
+    let url = format!("ws://127.0.0.1:{}", view.port);
+    let r = python_figures(
+        "foxglove_client.py",
+        &[
+            "--url",
+            &url,
+            "--connect",
+            &demo.public,
+            "--vehicle",
+            &demo.vehicle,
+            "--seconds",
+            "4",
+        ],
+    );
+    eprintln!("foxglove client: {r}");
+    assert_eq!(r["subprotocol"], "foxglove.sdk.v1", "{r}");
+    assert_eq!(r["server_info"]["op"], "serverInfo", "{r}");
+    let v = &demo.vehicle;
+    for (topic, schema) in [
+        (format!("/{v}/target0/scene"), "foxglove.SceneUpdate"),
+        (format!("/{v}/target0/track"), "emtrack.Track"),
+        (format!("/{v}/cam0/pose"), "foxglove.PoseInFrame"),
+        (format!("/{v}/cam0/patch"), "foxglove.RawImage"),
+        ("/tf".to_owned(), "foxglove.FrameTransform"),
+    ] {
+        assert_eq!(r["channels"][&topic]["schemaName"], schema, "{topic}: {r}");
+    }
+    // 4 s of a 50 Hz track, 20 Hz pose, 2 Hz patches.
+    let count = |k: &str| r["counts"][k].as_u64().unwrap_or(0);
+    assert!(count("scene") >= 150 && count("track") >= 150, "{r}");
+    assert!(count("pose") >= 50 && count("tf") >= 50, "{r}");
+    assert!((6..=10).contains(&count("patch")), "{r}");
+    // Agreement with the reference, value for value.
+    assert_eq!(r["scene_mismatched"], 0, "{r}");
+    assert_eq!(r["track_mismatched"], 0, "{r}");
+    assert!(r["scene_matched"].as_u64().unwrap_or(0) >= 150, "{r}");
+    assert!(r["track_matched"].as_u64().unwrap_or(0) >= 150, "{r}");
+    assert_eq!(
+        (&r["tf"]["parent"], &r["tf"]["child"]),
+        (&Value::from("map"), &Value::from("cam0_optical_frame")),
+        "{r}"
+    );
+    // The crop: 64 × 64 mono8, the flare at its centre (the crop is cut around the detection
+    // of its own frame), brighter than the background.
+    let p = &r["patch"];
+    assert_eq!(
+        (&p["width"], &p["height"], &p["encoding"]),
+        (&Value::from(64), &Value::from(64), &Value::from("mono8")),
+        "{r}"
+    );
+    let brightest: Vec<i64> = serde_json::from_value(p["brightest"].clone()).expect("pixel");
+    assert!(brightest.iter().all(|&c| (c - 32).abs() <= 1), "{r}");
+    assert!(
+        p["max"].as_u64() > Some(p["min"].as_u64().unwrap_or(0) + 20),
+        "{r}"
+    );
+    assert_eq!(p["log_time_is_stamp"], true, "{r}");
+    // The protocol's old name: refused at the handshake (the crate's server speaks only the
+    // renamed protocol), not a hang.
+    assert_eq!(r["legacy_name_status"], 400, "{r}");
+    let counts = view.finish(&summary);
+    eprintln!("view: {counts}");
+    // The view counted what it showed, at least what the client received, and nothing
+    // malformed came from a real gateway.
+    assert!(
+        counts["estimates"].as_u64() >= r["counts"]["scene"].as_u64(),
+        "{counts}"
+    );
+    assert!(
+        counts["patches"].as_u64() >= r["counts"]["patch"].as_u64(),
+        "{counts}"
+    );
+    assert_eq!(counts["malformed"], 0, "{counts}");
+    assert_eq!(counts["clients_max"], 1, "{counts}");
+    let summary = demo.finish();
+    let detector_patches = emtrack_tests::summary::counter(&summary, "detector", "patches");
+    let gateway_patches = emtrack_tests::summary::counter(&summary, "gateway", "patches");
+    // 16 s at 2 Hz, by frame stamps; every one the detector cut went out.
+    assert!((28..=34).contains(&detector_patches), "{detector_patches}");
+    assert_eq!(gateway_patches, detector_patches);
+}
+
+/// Samples a view must not show: a short estimate, a pose of the wrong length, a patch whose
+/// data does not fill its rows. Published by a Zenoh peer of the test's own (the vehicle's
+/// public endpoint refuses every put from peers), beside good ones encoded by hand from the
+/// documented layout: the bad ones are counted and dropped, the good ones shown.
+#[test]
+fn the_view_counts_and_drops_malformed_samples_and_shows_the_good_ones() {
+    let python = emtrack_tests::python();
+    let port = emtrack_supervisor::harness::free_port().expect("a free port");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let script = r#"
+import json, struct, sys, time
+import zenoh
+endpoint, seconds = sys.argv[1], float(sys.argv[2])
+c = zenoh.Config()
+c.insert_json5("listen/endpoints", json.dumps([endpoint]))
+c.insert_json5("scouting/multicast/enabled", "false")
+s = zenoh.open(c)
+print("listening", flush=True)
+def string(t):
+    return struct.pack("<Q", len(t)) + t.encode()
+pose = struct.pack("<Q7d", 1000, 1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0)
+def patch(data):
+    return (struct.pack("<I", 1) + string("crop") + struct.pack("<QQ", 7, 1000) + string("mono8")
+            + struct.pack("<IIIII", 4, 2, 10, 20, 1) + struct.pack("<Q", len(data)) + data)
+end = time.monotonic() + seconds
+while time.monotonic() < end:
+    s.put("emtrack/junk/cam0/pose/bincode", pose)
+    s.put("emtrack/junk/cam0/patch", patch(bytes(range(8))))
+    s.put("emtrack/junk/target0/estimate/bincode", b"\x01\x02\x03")
+    s.put("emtrack/junk/cam0/pose/bincode", pose[:10])
+    s.put("emtrack/junk/cam0/patch", patch(bytes(7)))
+    time.sleep(0.05)   # the publisher's pace, not a synchronisation
+s.close()
+"#;
+    let mut publisher = Command::new(&python)
+        .args(["-c", script, &endpoint, "8"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("python runs");
+    // The peer says when it listens; the view connects after that.
+    let mut lines = BufReader::new(publisher.stdout.take().expect("piped")).lines();
+    let first = lines.next().and_then(Result::ok).unwrap_or_default();
+    assert_eq!(first, "listening", "the peer did not come up");
+    let dir = emtrack_tests::TempDir::new("view-junk");
+    let summary = dir.path().join("view.json");
+    let counts = View::start(&endpoint, "junk", 3.0, &summary).finish(&summary);
+    let _ = publisher.kill();
+    let _ = publisher.wait();
+    eprintln!("view: {counts}");
+    let n = |k: &str| counts[k].as_u64().unwrap_or(0);
+    assert!(n("poses") >= 20 && n("patches") >= 20, "{counts}");
+    assert_eq!(n("estimates"), 0, "{counts}");
+    // Three bad samples a round beside two good ones (the view may join or leave mid-round).
+    let good = n("poses") + n("patches");
+    let bad = n("malformed");
+    assert!(
+        bad + 6 >= good * 3 / 2 && bad <= good * 3 / 2 + 6,
+        "{counts}"
+    );
 }

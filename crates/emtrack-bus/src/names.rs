@@ -42,6 +42,10 @@ impl Names {
     pub fn measurement(&self, sensor: &str) -> Result<ServiceName> {
         self.name(&[sensor, "measurement"])
     }
+    /// Low-rate image patches of a sensor's frames, for remote viewers.
+    pub fn patch(&self, sensor: &str) -> Result<ServiceName> {
+        self.name(&[sensor, "patch"])
+    }
     /// Simulation truth of a sensor's scene (scoring only).
     pub fn truth(&self, sensor: &str) -> Result<ServiceName> {
         self.name(&[sensor, "truth"])

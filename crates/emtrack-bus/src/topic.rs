@@ -49,6 +49,15 @@ impl Qos {
         buffer: 64,
         history: 0,
     };
+    /// Image patches (8 kB each, a few a second) for people: the gateway and one more
+    /// subscriber, little buffering (a late picture is worth nothing), about 70 kB of shared
+    /// memory in all.
+    pub const PATCH: Qos = Qos {
+        max_publishers: 2,
+        max_subscribers: 2,
+        buffer: 2,
+        history: 1,
+    };
     /// Latest-value topics (status, commands): a late subscriber gets the last one.
     pub const LATEST: Qos = Qos {
         max_publishers: 2,

@@ -4,6 +4,8 @@
 //! - `emtrack sim` runs the estimators on Monte Carlo runs of a scenario and scores them against
 //!   the truth and the posterior Cramér–Rao bound;
 //! - `emtrack watch` and `emtrack query` are remote clients of a vehicle's gateway over Zenoh;
+//! - `emtrack view` serves a vehicle's live track to the Foxglove app (Foxglove's WebSocket
+//!   protocol), from Zenoh;
 //! - `emtrack replay` runs a recording through the detector and estimator again, exactly;
 //! - `emtrack report` turns a recording into plots and figures;
 //! - `emtrack bench` measures the detector, the estimators, the pipeline and the remote link.
@@ -42,6 +44,9 @@ enum Command {
     Sim(sim::SimArgs),
     /// Print a vehicle's estimates (or liveliness tokens) live, over Zenoh; Ctrl-C stops.
     Watch(remote::WatchArgs),
+    /// Serve a vehicle's live track (from Zenoh) to the Foxglove app over Foxglove's WebSocket
+    /// protocol: 3D scene, plots of uncertainty, NIS and observability, the image patches.
+    View(remote::ViewArgs),
     /// Query a vehicle over Zenoh: latest estimate, health, config, or an operator command.
     Query(remote::QueryArgs),
     /// The camera linearity test: strength against a stepped exposure (or simulated power);
@@ -78,6 +83,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run::run(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Watch(args) => remote::watch(&args),
+        Command::View(args) => remote::view(&args),
         Command::Query(args) => remote::query(&args),
         Command::CameraCheck(args) => camera_check::run(&args),
         Command::Report(args) => report::run(&args),

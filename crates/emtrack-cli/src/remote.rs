@@ -40,6 +40,14 @@ pub fn client_config(
 
 impl Link {
     async fn open(&self) -> Result<zenoh::Session> {
+        zenoh::open(self.config()?)
+            .await
+            .map_err(|e| anyhow::anyhow!("opening a Zenoh session: {e}"))
+    }
+
+    /// The session's config: the `--config` file, and client mode to the `--connect`
+    /// endpoints (the demo's `tcp/127.0.0.1:7447` when neither is given).
+    pub fn config(&self) -> Result<zenoh::Config> {
         let default = ["tcp/127.0.0.1:7447".to_owned()];
         let endpoints: &[String] = if !self.connect.is_empty() {
             &self.connect
@@ -48,10 +56,7 @@ impl Link {
         } else {
             &[]
         };
-        let config = client_config(self.config.as_deref(), endpoints)?;
-        zenoh::open(config)
-            .await
-            .map_err(|e| anyhow::anyhow!("opening a Zenoh session: {e}"))
+        client_config(self.config.as_deref(), endpoints)
     }
 }
 
@@ -127,6 +132,71 @@ fn describe_estimate(key: &str, bytes: &[u8]) -> String {
         Ok(e) => format!("{key} seq={} {:?} (no track)", e.seq, e.status),
         Err(_) => format!("{key} {}", String::from_utf8_lossy(bytes)),
     }
+}
+
+/// Arguments of `emtrack view`.
+#[derive(Debug, Args)]
+pub struct ViewArgs {
+    #[command(flatten)]
+    link: Link,
+    /// The vehicle to show (`*`: every vehicle on the link).
+    #[arg(long, default_value = "*")]
+    vehicle: String,
+    /// Address to serve Foxglove's WebSocket protocol on (`host:port`; port 0: any free one,
+    /// printed). 127.0.0.1 keeps it to this computer.
+    #[arg(long, default_value = "127.0.0.1:8765")]
+    listen: String,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// At exit, write what the view counted (JSON) to this file.
+    #[arg(long)]
+    summary: Option<PathBuf>,
+}
+
+/// Runs `emtrack view`.
+pub fn view(args: &ViewArgs) -> Result<()> {
+    let (host, port) = args
+        .listen
+        .rsplit_once(':')
+        .and_then(|(h, p)| {
+            Some((
+                h.trim_matches(['[', ']']).to_owned(),
+                p.parse::<u16>().ok()?,
+            ))
+        })
+        .with_context(|| format!("--listen {}: expected host:port", args.listen))?;
+    anyhow::ensure!(
+        args.seconds.is_none_or(|s| s.is_finite() && s > 0.0),
+        "--seconds must be > 0"
+    );
+    let settings = emtrack_view::ViewSettings {
+        zenoh: args.link.config()?,
+        vehicle: args.vehicle.clone(),
+        host: host.clone(),
+        port,
+        seconds: args.seconds,
+    };
+    let counts = runtime()?.block_on(emtrack_view::serve(settings, |port| {
+        // One line on stdout, for people and for scripts that asked for port 0.
+        println!("serving Foxglove on ws://{host}:{port} (foxglove.sdk.v1, the foxglove.websocket.v1 protocol)");
+        use std::io::Write;
+        let _ = std::io::stdout().flush();
+    }))?;
+    eprintln!(
+        "emtrack view: {} estimates, {} poses, {} patches shown on {} topics, {} malformed dropped; {} clients at most",
+        counts.estimates,
+        counts.poses,
+        counts.patches,
+        counts.topics,
+        counts.malformed,
+        counts.clients_max
+    );
+    if let Some(path) = &args.summary {
+        std::fs::write(path, serde_json::to_vec_pretty(&counts)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
 }
 
 /// Runs `emtrack watch`.

@@ -317,6 +317,54 @@ pub struct Truth {
     pub sensor_position: [f64; 3],
 }
 
+/// Largest side of an [`ImagePatch`], pixels.
+pub const PATCH_SIDE: usize = 64;
+
+/// Kinds of [`ImagePatch::kind`].
+pub mod patch_kind {
+    /// A window of the frame at full resolution around the detected flare.
+    pub const CROP: u32 = 1;
+    /// The whole frame, block-averaged down to fit the patch.
+    pub const THUMBNAIL: u32 = 2;
+}
+
+/// A small picture of a frame for people, on `<ns>/<sensor>/patch`: the detector cuts it at a
+/// low rate (it already holds the frame and knows where the flare is), the gateway forwards it
+/// to remote viewers. Full frames never leave the vehicle; this is at most 8 kB.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
+#[type_name("emtrack::ImagePatch")]
+pub struct ImagePatch {
+    /// [`VERSION`].
+    pub version: u32,
+    /// [`patch_kind`].
+    pub kind: u32,
+    /// `seq` of the frame it was cut from.
+    pub frame_seq: u64,
+    /// That frame's stamp, ns.
+    pub stamp_ns: u64,
+    /// [`pixel_format`] of the frame (the values below keep its depth).
+    pub pixel_format: u32,
+    /// Patch width, pixels (≤ [`PATCH_SIDE`]).
+    pub width: u32,
+    /// Patch height, pixels (≤ [`PATCH_SIDE`]).
+    pub height: u32,
+    /// Frame pixel of the patch's top-left corner, `[u, v]`.
+    pub origin: [u32; 2],
+    /// Frame pixels per patch pixel along each axis (1 for a crop).
+    pub scale: u32,
+    /// Gray values, row-major, `width` per row; the rest is 0.
+    pub pixels: [u16; PATCH_SIDE * PATCH_SIDE],
+}
+
+impl ImagePatch {
+    /// The patch's values, `width × height`, row-major.
+    pub fn values(&self) -> &[u16] {
+        let n = (self.width as usize * self.height as usize).min(self.pixels.len());
+        &self.pixels[..n]
+    }
+}
+
 /// A pursuit command from the planner, on `<ns>/<vehicle>/cmd_vel`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]

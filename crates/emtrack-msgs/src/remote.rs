@@ -199,6 +199,80 @@ pub struct RemotePose {
     pub orientation_wxyz: [f64; 4],
 }
 
+/// Schema (Zenoh `Encoding` suffix) of a bincode image patch.
+pub const PATCH_SCHEMA: &str = "emtrack.ImagePatch.v1";
+
+/// An image patch as remote clients see it (bincode only, on `.../<sensor>/patch`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RemotePatch {
+    /// Layout version ([`REMOTE_VERSION`]).
+    pub version: u32,
+    /// `crop` or `thumbnail`.
+    pub kind: String,
+    /// `seq` of the frame it was cut from.
+    pub frame_seq: u64,
+    /// That frame's stamp, ns, vehicle CLOCK_MONOTONIC.
+    pub stamp_ns: u64,
+    /// `mono8` or `mono16` (ROS / Foxglove encoding names).
+    pub encoding: String,
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Frame pixel of the top-left corner, `[u, v]`.
+    pub origin: [u32; 2],
+    /// Frame pixels per patch pixel.
+    pub scale: u32,
+    /// Row-major pixels, `width` per row: one byte each (`mono8`) or two little-endian.
+    pub data: Vec<u8>,
+}
+
+impl RemotePatch {
+    /// The remote form of a local patch; `None` for a kind or pixel format it has no name for.
+    pub fn from_patch(p: &crate::ImagePatch) -> Option<Self> {
+        let kind = match p.kind {
+            crate::patch_kind::CROP => "crop",
+            crate::patch_kind::THUMBNAIL => "thumbnail",
+            _ => return None,
+        };
+        let (encoding, data): (&str, Vec<u8>) = match p.pixel_format {
+            crate::pixel_format::MONO8 => ("mono8", p.values().iter().map(|&v| v as u8).collect()),
+            crate::pixel_format::MONO16 => (
+                "mono16",
+                p.values().iter().flat_map(|v| v.to_le_bytes()).collect(),
+            ),
+            _ => return None,
+        };
+        Some(Self {
+            version: REMOTE_VERSION,
+            kind: kind.into(),
+            frame_seq: p.frame_seq,
+            stamp_ns: p.stamp_ns,
+            encoding: encoding.into(),
+            width: p.width,
+            height: p.height,
+            origin: p.origin,
+            scale: p.scale,
+            data,
+        })
+    }
+
+    /// Bytes per row of `data`; `None` for an unknown encoding.
+    pub fn step(&self) -> Option<u32> {
+        match self.encoding.as_str() {
+            "mono8" => Some(self.width),
+            "mono16" => self.width.checked_mul(2),
+            _ => None,
+        }
+    }
+
+    /// Whether `data` holds exactly `height` rows of `step` bytes of a known encoding.
+    pub fn is_consistent(&self) -> bool {
+        self.step()
+            .is_some_and(|s| s as usize * self.height as usize == self.data.len())
+    }
+}
+
 /// A velocity command as remote clients see it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RemoteVelocityCommand {

@@ -51,6 +51,13 @@ fn estimator_input() {
 }
 
 #[test]
+fn image_patch() {
+    assert_layout!(ImagePatch, size 8240,
+        version @ 0, kind @ 4, frame_seq @ 8, stamp_ns @ 16, pixel_format @ 24, width @ 28,
+        height @ 32, origin @ 36, scale @ 44, pixels @ 48);
+}
+
+#[test]
 fn truth() {
     assert_layout!(Truth, size 104,
         version @ 0, reserved @ 4, frame_seq @ 8, stamp_ns @ 16, emitter_position @ 24,
@@ -91,6 +98,7 @@ fn type_names_are_explicit_and_stable() {
             Estimate::type_name(),
             EstimatorInput::type_name(),
             Truth::type_name(),
+            ImagePatch::type_name(),
             VelocityCommand::type_name(),
             Status::type_name(),
             TrackerCommand::type_name(),
@@ -107,6 +115,7 @@ fn type_names_are_explicit_and_stable() {
             "emtrack::Estimate",
             "emtrack::EstimatorInput",
             "emtrack::Truth",
+            "emtrack::ImagePatch",
             "emtrack::VelocityCommand",
             "emtrack::Status",
             "emtrack::TrackerCommand",

@@ -106,6 +106,10 @@ impl Keys {
     pub fn pose(&self, sensor: &str) -> String {
         format!("{ROOT}/{}/{sensor}/pose", self.vehicle)
     }
+    /// Image patches of a sensor (bincode [`emtrack_msgs::remote::RemotePatch`]).
+    pub fn patch(&self, sensor: &str) -> String {
+        format!("{ROOT}/{}/{sensor}/patch", self.vehicle)
+    }
     /// Velocity commands of a remote planner (JSON).
     pub fn cmd_vel(&self) -> String {
         format!("{ROOT}/{}/cmd_vel", self.vehicle)

@@ -9,6 +9,8 @@
 
 #![forbid(unsafe_code)]
 
+pub mod patch;
+
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -21,8 +23,8 @@ use emtrack_bus::{
 use emtrack_core::camera::CameraModel;
 use emtrack_detect::{Detection, DetectorConfig, Frame, detect};
 use emtrack_msgs::{
-    EXPOSURE_AUTO, FrameHeader, Measurement, VERSION, measurement_flags as mf, pixel_format,
-    process_state, reject_reason,
+    EXPOSURE_AUTO, FrameHeader, ImagePatch, Measurement, VERSION, measurement_flags as mf,
+    pixel_format, process_state, reject_reason,
 };
 use serde::Deserialize;
 
@@ -44,6 +46,8 @@ pub struct DetectorServiceConfig {
     /// Report the process degraded when no frame arrived for this long, ms.
     #[serde(default = "default_deadline")]
     pub frame_deadline_ms: u64,
+    /// Low-rate image patches for remote viewers (`<ns>/<sensor>/patch`); none without.
+    pub patch: Option<patch::PatchConfig>,
     /// Faults for tests of the accounting; never set in a real configuration.
     #[serde(default)]
     pub test_faults: TestFaults,
@@ -103,11 +107,13 @@ pub struct Counters {
     /// Detections whose strength was flagged invalid because the camera's exposure is not
     /// fixed ([`emtrack_msgs::EXPOSURE_AUTO`]).
     pub strength_auto_exposure: u64,
+    /// Image patches published (`[patch]`).
+    pub patches: u64,
 }
 
 impl Counters {
     /// The counters by name, as published.
-    pub fn list(&self) -> [(&'static str, u64); 16] {
+    pub fn list(&self) -> [(&'static str, u64); 17] {
         [
             ("frames", self.frames),
             ("measurements", self.measurements),
@@ -125,6 +131,7 @@ impl Counters {
             ("received_on_deadline", self.received_on_deadline),
             ("frames_realigned", self.frames_realigned),
             ("strength_auto_exposure", self.strength_auto_exposure),
+            ("patches", self.patches),
         ]
     }
 
@@ -380,12 +387,16 @@ enum Key {
 /// the camera model loads (for `emtrack run --check`).
 pub fn check(config: &DetectorServiceConfig, dir: &Path) -> Result<()> {
     load_camera_info(&dir.join(&config.camera_info))?;
+    if let Some(p) = &config.patch {
+        p.check()?;
+    }
     Ok(())
 }
 
 /// Runs the detector process until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: DetectorServiceConfig = load_config(config_path)?;
+    check(&config, Path::new("."))?;
     let camera = load_camera_info(&config.camera_info)?;
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;
@@ -393,6 +404,13 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let frames = FrameReceiver::open(&node, &names.frame(&config.sensor)?)?;
     let out: Sender<Measurement> =
         Sender::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
+    let mut patches = match config.patch {
+        Some(p) => Some((
+            patch::PatchCutter::new(p),
+            Sender::<ImagePatch>::open(&node, &names.patch(&config.sensor)?, Qos::PATCH)?,
+        )),
+        None => None,
+    };
     let mut detector =
         FrameDetector::new(camera, config.detector).counting_from_frame_zero(status.restart() == 0);
     let skip_every = config.test_faults.skip_uncounted_every;
@@ -425,6 +443,16 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                 return;
             }
             let m = detector.measure(header, pixels);
+            if m.reject_reason == reject_reason::NONE
+                && let Some((cutter, sender)) = &mut patches
+                && let Some(p) = cutter.cut(header, pixels, &m)
+            {
+                // A picture for people: a failed send is logged, never a failed frame.
+                match sender.send(p) {
+                    Ok(_) => detector.counters.patches += 1,
+                    Err(e) => tracing::warn!("image patch not sent: {e}"),
+                }
+            }
             // Counted before it is sent: a kill in between is a loss the launcher
             // attributes to the kill.
             status.record(&detector.counters.list());

@@ -12,6 +12,7 @@
 //! | `emtrack/<vehicle>/health` | queryable: every process, alive or not, with its last status |
 //! | `emtrack/<vehicle>/config` | queryable: the running configuration |
 //! | `emtrack/<vehicle>/<target>/command` | queryable for operator commands: see below |
+//! | `emtrack/<vehicle>/<sensor>/patch` | the detector's low-rate image patches (crop or thumbnail), bincode (`…;emtrack.ImagePatch.v1`); full frames never leave the vehicle |
 //!
 //! Estimates go out express, at real-time priority, dropped under congestion: a slow or lost
 //! remote link must never hold up the vehicle.
@@ -47,9 +48,12 @@ use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
 };
 use emtrack_msgs::remote::{
-    ESTIMATE_SCHEMA, Health, RemoteEstimate, RemotePose, RemoteStatus, STATUS_SCHEMA,
+    ESTIMATE_SCHEMA, Health, PATCH_SCHEMA, RemoteEstimate, RemotePatch, RemotePose, RemoteStatus,
+    STATUS_SCHEMA,
 };
-use emtrack_msgs::{CommandAck, Estimate, SensorPose, Status, TrackerCommand, process_state};
+use emtrack_msgs::{
+    CommandAck, Estimate, ImagePatch, SensorPose, Status, TrackerCommand, process_state,
+};
 use emtrack_remote::{DualPublisher, Keys, session_config};
 use serde::Deserialize;
 use state::{
@@ -227,6 +231,9 @@ fn reply_err(query: &Query, message: impl Into<String>, failures: &SharedFailure
 struct Counters {
     estimates: u64,
     statuses: u64,
+    patches: u64,
+    /// Patches of a kind or pixel format with no remote name (a newer detector).
+    patches_refused: u64,
     tokens_declared: u64,
     tokens_withdrawn: u64,
     puts_failed: Failures,
@@ -240,6 +247,7 @@ struct Counters {
 enum Key {
     Estimates,
     Acks,
+    Patches,
     /// The status of watched process `i`.
     Status(usize),
     /// Liveliness, health and the command link: 20 Hz.
@@ -270,6 +278,8 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let acks: Receiver<CommandAck> =
         Receiver::open(&node, &names.command_ack(&config.target)?, Qos::LATEST)?;
     let poses: Sampler<SensorPose> = Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
+    let patches: Receiver<ImagePatch> =
+        Receiver::open(&node, &names.patch(&config.sensor)?, Qos::PATCH)?;
 
     let public = config
         .zenoh
@@ -278,6 +288,15 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let estimate_out =
         DualPublisher::declare(&public, &keys.estimate(&config.target), ESTIMATE_SCHEMA)?;
     let pose_out = DualPublisher::declare(&public, &keys.pose(&config.sensor), "emtrack.Pose.v1")?;
+    // Pictures for people: low priority, dropped under congestion, never ahead of estimates.
+    let patch_key = keys.patch(&config.sensor);
+    let patch_out = public
+        .declare_publisher(patch_key.clone())
+        .encoding(emtrack_remote::bincode_encoding(PATCH_SCHEMA))
+        .priority(zenoh::qos::Priority::DataLow)
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("publisher on {patch_key}: {e}"))?;
     let pose_period = Duration::from_secs_f64(1.0 / config.pose_rate_hz);
     let mut last_pose_put: Option<Instant> = None;
     let status_out: Vec<DualPublisher> = config
@@ -446,6 +465,8 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         [
             ("estimates", c.estimates),
             ("statuses", c.statuses),
+            ("patches", c.patches),
+            ("patches_refused", c.patches_refused),
             ("commands_applied", desk.applied),
             ("commands_refused", desk.refused),
             ("commands_rate_limited", desk.rate_limited),
@@ -467,7 +488,8 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let mut events = EventLoop::new();
     events
         .input(Key::Estimates, estimates.listener())
-        .input(Key::Acks, acks.listener());
+        .input(Key::Acks, acks.listener())
+        .input(Key::Patches, patches.listener());
     for (i, s) in statuses.iter().enumerate() {
         events.input(Key::Status(i), s.listener());
     }
@@ -525,6 +547,27 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                     && counters.reads_failed.count()
                 {
                     tracing::warn!("reading estimates: {e}");
+                }
+            }
+            Wake::Input(Key::Patches) => {
+                let drained = patches.drain(|p| {
+                    let Some(remote) = RemotePatch::from_patch(p) else {
+                        counters.patches_refused += 1;
+                        return;
+                    };
+                    match patch_out.put(emtrack_msgs::remote::to_bincode(&remote)).wait() {
+                        Ok(()) => counters.patches += 1,
+                        Err(e) => {
+                            if counters.puts_failed.count() {
+                                tracing::warn!("patch not published: {e}; further failures are counted");
+                            }
+                        }
+                    }
+                });
+                if let Err(e) = drained
+                    && counters.reads_failed.count()
+                {
+                    tracing::warn!("reading image patches: {e}");
                 }
             }
             Wake::Input(Key::Acks) => {

@@ -1,0 +1,500 @@
+//! `emtrack view`: the live track of one or more vehicles, on a ground station, in the Foxglove
+//! app. It subscribes to what each vehicle's gateway publishes on Zenoh (the bincode estimates,
+//! the decimated sensor pose, the detector's image patches) and serves it over Foxglove's
+//! WebSocket protocol (`foxglove.websocket.v1`, the `foxglove` crate's server), so Foxglove
+//! connects to `ws://127.0.0.1:8765` and shows:
+//!
+//! | topic | schema | what |
+//! |---|---|---|
+//! | `/<vehicle>/<target>/scene` | `foxglove.SceneUpdate` | the estimate, its 3σ ellipsoid, its velocity |
+//! | `/<vehicle>/<target>/track` | JSON `emtrack.Track` | per estimate: ±3σ per axis, NIS and its χ² bounds, observability, range: for the Plot panel |
+//! | `/tf` | `foxglove.FrameTransform` | `map` → `<sensor>_optical_frame` |
+//! | `/<vehicle>/<sensor>/pose` | `foxglove.PoseInFrame` | the sensor pose |
+//! | `/<vehicle>/<sensor>/patch` | `foxglove.RawImage` | the crop around the flare or the thumbnail |
+//!
+//! Nothing is computed from the truth: a real flight has none. The error against the truth
+//! of a simulated flight is in `emtrack report` of its recording.
+//!
+//! A sample that does not decode (another layout version, a hostile peer) is counted and
+//! dropped, never logged to Foxglove. Stamps are the vehicle's CLOCK_MONOTONIC, as in the
+//! recordings, so a live view and a recording of the same flight line up.
+
+#![forbid(unsafe_code)]
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use emtrack_core::stats::chi2_quantile;
+use emtrack_msgs::remote::{RemoteEstimate, RemotePatch, RemotePose, from_bincode};
+use emtrack_msgs::{Estimate, SensorPose};
+use emtrack_recorder::view::{self, FrameIds};
+use foxglove::messages::{FrameTransform, PoseInFrame, RawImage, SceneUpdate};
+use foxglove::{Channel, Context as FoxgloveContext, Encode, RawChannel, Schema};
+use serde::Serialize;
+
+/// Where `emtrack view` serves Foxglove by default (Foxglove's own default).
+pub const DEFAULT_PORT: u16 = 8765;
+
+/// What `emtrack view` does.
+#[derive(Debug)]
+pub struct ViewSettings {
+    /// The Zenoh session to the vehicles (client of a vehicle's or a router's endpoint).
+    pub zenoh: zenoh::Config,
+    /// The vehicle to show (`*`: every vehicle on the link).
+    pub vehicle: String,
+    /// Address the WebSocket server binds (127.0.0.1: this computer only).
+    pub host: String,
+    /// Its port (0: any free port, printed).
+    pub port: u16,
+    /// Stop after this many seconds (none: until SIGINT/SIGTERM).
+    pub seconds: Option<f64>,
+}
+
+/// What the view counted, by what it received.
+#[derive(Debug, Default, Clone, PartialEq, Eq, Serialize)]
+pub struct ViewCounts {
+    /// Estimates received and logged (scene and track).
+    pub estimates: u64,
+    /// Sensor poses received and logged (transform and pose).
+    pub poses: u64,
+    /// Image patches received and logged.
+    pub patches: u64,
+    /// Samples that did not decode or did not hold together, dropped.
+    pub malformed: u64,
+    /// Topics advertised to Foxglove clients.
+    pub topics: usize,
+    /// Most Foxglove clients connected at once (sampled each second).
+    pub clients_max: usize,
+    /// The port served.
+    pub port: u16,
+}
+
+/// One estimate's figures for Foxglove's Plot panel (`/<vehicle>/<target>/track.nis`, ...).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrackPoint {
+    /// Stamp of the estimate, ns (vehicle CLOCK_MONOTONIC).
+    pub stamp_ns: u64,
+    /// Estimate counter.
+    pub seq: u64,
+    /// Track status word (`tracking`, `coasting`, ...).
+    pub status: String,
+    /// Whether the estimate holds a state (the figures below are 0 without one).
+    pub has_state: bool,
+    /// Position, world ENU, m.
+    pub position: [f64; 3],
+    /// Three standard deviations of the position along each world axis, m: the band the
+    /// error should stay within.
+    pub three_sigma_m: [f64; 3],
+    /// NIS of the update (0 without one).
+    pub nis: f64,
+    /// Its degrees of freedom (3 full, 2 bearing-only, 0 none).
+    pub nis_dof: u32,
+    /// The two-sided 95 % χ² bounds of that many degrees of freedom (0 without an update).
+    pub nis_low: f64,
+    /// See `nis_low`.
+    pub nis_high: f64,
+    /// The live observability figure.
+    pub observability: f64,
+    /// Whether it is above its threshold.
+    pub observable: bool,
+    /// Distance from the vehicle's latest sensor pose to the estimate, m (none before a pose).
+    pub range_m: Option<f64>,
+}
+
+/// The JSON schema of [`TrackPoint`], so Foxglove offers its fields in the Plot panel.
+pub const TRACK_SCHEMA: &str = r#"{"type":"object","title":"emtrack.Track","properties":{
+"stamp_ns":{"type":"integer"},"seq":{"type":"integer"},"status":{"type":"string"},
+"has_state":{"type":"boolean"},"position":{"type":"array","items":{"type":"number"}},
+"three_sigma_m":{"type":"array","items":{"type":"number"}},"nis":{"type":"number"},
+"nis_dof":{"type":"integer"},"nis_low":{"type":"number"},"nis_high":{"type":"number"},
+"observability":{"type":"number"},"observable":{"type":"boolean"},
+"range_m":{"type":["number","null"]}}}"#;
+
+impl TrackPoint {
+    /// The figures of `e`, with the range from `sensor` when known.
+    pub fn of(e: &RemoteEstimate, sensor: Option<[f64; 3]>) -> Self {
+        let (nis_low, nis_high) = if e.nis_dof > 0 {
+            let dof = f64::from(e.nis_dof);
+            (chi2_quantile(0.025, dof), chi2_quantile(0.975, dof))
+        } else {
+            (0.0, 0.0)
+        };
+        let sigma = |i: usize| 3.0 * e.covariance[i][i].max(0.0).sqrt();
+        let status = serde_json::to_value(e.status)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default();
+        Self {
+            stamp_ns: e.stamp_ns,
+            seq: e.seq,
+            status,
+            has_state: e.has_state,
+            position: e.position,
+            three_sigma_m: [sigma(0), sigma(1), sigma(2)],
+            nis: e.nis,
+            nis_dof: e.nis_dof,
+            nis_low,
+            nis_high,
+            observability: e.observability,
+            observable: e.observable,
+            range_m: sensor.filter(|_| e.has_state).map(|s| {
+                (0..3)
+                    .map(|i| (e.position[i] - s[i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            }),
+        }
+    }
+}
+
+/// What a Zenoh key names: `emtrack/<vehicle>/<name>/<kind>[/bincode]`.
+pub fn key_parts(key: &str) -> Option<(&str, &str)> {
+    let mut parts = key.split('/');
+    (parts.next()? == "emtrack").then_some(())?;
+    let vehicle = parts.next().filter(|v| !v.is_empty())?;
+    let name = parts.next().filter(|n| !n.is_empty())?;
+    Some((vehicle, name))
+}
+
+/// The patch as a `foxglove.RawImage` in the sensor's optical frame; `None` when its data
+/// does not hold `height` rows of its encoding.
+pub fn patch_image(p: &RemotePatch, sensor: &str) -> Option<RawImage> {
+    if !p.is_consistent() {
+        return None;
+    }
+    Some(RawImage {
+        timestamp: Some(view::timestamp(p.stamp_ns)),
+        frame_id: FrameIds::for_sensor(sensor).optical,
+        width: p.width,
+        height: p.height,
+        encoding: p.encoding.clone(),
+        step: p.step()?,
+        data: foxglove::bytes::Bytes::copy_from_slice(&p.data),
+    })
+}
+
+/// The Foxglove channels, made the first time their topic has something to show.
+struct Channels {
+    ctx: Arc<FoxgloveContext>,
+    scenes: HashMap<String, Channel<SceneUpdate>>,
+    tracks: HashMap<String, Arc<RawChannel>>,
+    poses: HashMap<String, Channel<PoseInFrame>>,
+    images: HashMap<String, Channel<RawImage>>,
+    tf: Channel<FrameTransform>,
+    /// Each vehicle's latest sensor position (for the range).
+    sensors: HashMap<String, [f64; 3]>,
+}
+
+fn typed<'a, T: Encode>(
+    map: &'a mut HashMap<String, Channel<T>>,
+    ctx: &Arc<FoxgloveContext>,
+    topic: String,
+) -> &'a Channel<T> {
+    map.entry(topic.clone())
+        .or_insert_with(|| ctx.channel_builder(topic).build::<T>())
+}
+
+impl Channels {
+    fn new(ctx: Arc<FoxgloveContext>) -> Self {
+        Self {
+            tf: ctx.channel_builder("/tf").build::<FrameTransform>(),
+            ctx,
+            scenes: HashMap::new(),
+            tracks: HashMap::new(),
+            poses: HashMap::new(),
+            images: HashMap::new(),
+            sensors: HashMap::new(),
+        }
+    }
+
+    fn topics(&self) -> usize {
+        1 + self.scenes.len() + self.tracks.len() + self.poses.len() + self.images.len()
+    }
+
+    fn estimate(&mut self, vehicle: &str, target: &str, e: &RemoteEstimate) -> Result<()> {
+        let local = Estimate::from(e);
+        let ids = FrameIds::for_sensor("");
+        typed(
+            &mut self.scenes,
+            &self.ctx,
+            format!("/{vehicle}/{target}/scene"),
+        )
+        .log_with_time(&view::scene(&local, None, &ids), e.stamp_ns);
+        let topic = format!("/{vehicle}/{target}/track");
+        let track = match self.tracks.get(&topic) {
+            Some(c) => c.clone(),
+            None => {
+                let c = self
+                    .ctx
+                    .channel_builder(topic.clone())
+                    .message_encoding("json")
+                    .schema(Schema::new(
+                        "emtrack.Track",
+                        "jsonschema",
+                        TRACK_SCHEMA.as_bytes().to_vec(),
+                    ))
+                    .build_raw()
+                    .with_context(|| format!("channel {topic}"))?;
+                self.tracks.insert(topic, c.clone());
+                c
+            }
+        };
+        let point = TrackPoint::of(e, self.sensors.get(vehicle).copied());
+        track.log_with_meta(
+            &serde_json::to_vec(&point)?,
+            foxglove::PartialMetadata::with_log_time(e.stamp_ns),
+        );
+        Ok(())
+    }
+
+    fn pose(&mut self, vehicle: &str, sensor: &str, p: &RemotePose) {
+        let local = SensorPose::new(p.stamp_ns, p.position, p.orientation_wxyz);
+        let ids = FrameIds::for_sensor(sensor);
+        self.tf
+            .log_with_time(&view::transform(&local, &ids), p.stamp_ns);
+        typed(
+            &mut self.poses,
+            &self.ctx,
+            format!("/{vehicle}/{sensor}/pose"),
+        )
+        .log_with_time(&view::pose_in_frame(&local, &ids), p.stamp_ns);
+        self.sensors.insert(vehicle.to_owned(), p.position);
+    }
+
+    fn patch(&mut self, vehicle: &str, sensor: &str, image: &RawImage, stamp_ns: u64) {
+        typed(
+            &mut self.images,
+            &self.ctx,
+            format!("/{vehicle}/{sensor}/patch"),
+        )
+        .log_with_time(image, stamp_ns);
+    }
+}
+
+/// Which stream a sample came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stream {
+    Estimate,
+    Pose,
+    Patch,
+}
+
+/// Serves the view until `settings.seconds` pass or SIGINT/SIGTERM; `serving(port)` is called
+/// once the WebSocket server listens and the Zenoh subscribers are declared.
+pub async fn serve(settings: ViewSettings, serving: impl FnOnce(u16)) -> Result<ViewCounts> {
+    let ctx = FoxgloveContext::new();
+    let server = foxglove::WebSocketServer::new()
+        .name("emtrack view")
+        .context(&ctx)
+        .bind(settings.host.clone(), settings.port)
+        .start()
+        .await
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "serving Foxglove on {}:{}: {e}",
+                settings.host,
+                settings.port
+            )
+        })?;
+    let session = zenoh::open(settings.zenoh)
+        .await
+        .map_err(|e| anyhow::anyhow!("opening a Zenoh session: {e}"))?;
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(Stream, zenoh::sample::Sample)>();
+    let v = &settings.vehicle;
+    let mut subscribers = Vec::new();
+    for (stream, key) in [
+        (Stream::Estimate, format!("emtrack/{v}/*/estimate/bincode")),
+        (Stream::Pose, format!("emtrack/{v}/*/pose/bincode")),
+        (Stream::Patch, format!("emtrack/{v}/*/patch")),
+    ] {
+        let tx = tx.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(key.clone())
+                .callback(move |sample| {
+                    let _ = tx.send((stream, sample));
+                })
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?,
+        );
+    }
+    drop(tx);
+    let mut channels = Channels::new(ctx);
+    let mut counts = ViewCounts {
+        port: server.port(),
+        ..ViewCounts::default()
+    };
+    serving(counts.port);
+
+    let until = async {
+        match settings.seconds {
+            Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
+            None => std::future::pending::<()>().await,
+        }
+    };
+    tokio::pin!(until);
+    let stop = emtrack_remote::stop_signal();
+    tokio::pin!(stop);
+    let mut clients = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            sample = rx.recv() => {
+                let Some((stream, sample)) = sample else { break };
+                let key = sample.key_expr().as_str().to_owned();
+                let bytes = sample.payload().to_bytes();
+                let shown = show(&mut channels, &mut counts, stream, &key, &bytes);
+                if let Err(why) = shown {
+                    counts.malformed += 1;
+                    if counts.malformed == 1 {
+                        tracing::warn!(%key, "sample dropped: {why}; further ones are counted");
+                    }
+                }
+            }
+            _ = clients.tick() => {
+                counts.clients_max = counts.clients_max.max(server.client_count());
+            }
+            _ = &mut until => break,
+            _ = &mut stop => break,
+        }
+    }
+    counts.topics = channels.topics();
+    counts.clients_max = counts.clients_max.max(server.client_count());
+    drop(subscribers);
+    server.stop().wait().await;
+    Ok(counts)
+}
+
+/// Decodes one sample and logs it to its channels.
+fn show(
+    channels: &mut Channels,
+    counts: &mut ViewCounts,
+    stream: Stream,
+    key: &str,
+    bytes: &[u8],
+) -> Result<(), String> {
+    let (vehicle, name) = key_parts(key).ok_or_else(|| format!("unexpected key {key}"))?;
+    match stream {
+        Stream::Estimate => {
+            let e: RemoteEstimate = from_bincode(bytes)?;
+            channels
+                .estimate(vehicle, name, &e)
+                .map_err(|e| format!("{e:#}"))?;
+            counts.estimates += 1;
+        }
+        Stream::Pose => {
+            let p: RemotePose = from_bincode(bytes)?;
+            channels.pose(vehicle, name, &p);
+            counts.poses += 1;
+        }
+        Stream::Patch => {
+            let p: RemotePatch = from_bincode(bytes)?;
+            let image = patch_image(&p, name).ok_or_else(|| {
+                format!(
+                    "a {} patch whose data is {} bytes",
+                    p.encoding,
+                    p.data.len()
+                )
+            })?;
+            channels.patch(vehicle, name, &image, p.stamp_ns);
+            counts.patches += 1;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use emtrack_msgs::remote::{TrackState, Update};
+
+    fn estimate() -> RemoteEstimate {
+        let mut covariance = [[0.0; 7]; 7];
+        for (i, row) in covariance.iter_mut().enumerate() {
+            row[i] = (i + 1) as f64;
+        }
+        RemoteEstimate {
+            version: 1,
+            seq: 7,
+            stamp_ns: 1_000,
+            publish_ns: 1_100,
+            measurement_seq: 7,
+            status: TrackState::Tracking,
+            has_state: true,
+            observable: true,
+            position: [3.0, 4.0, 0.0],
+            velocity: [0.0; 3],
+            sqrt_power: 10.0,
+            power: 100.0,
+            covariance,
+            nis: 1.5,
+            nis_dof: 3,
+            observability: 12.0,
+            update: Update::Full,
+            filter: 1,
+        }
+    }
+
+    #[test]
+    fn a_track_point_has_the_sigma_bands_the_chi2_bounds_and_the_range() {
+        let p = TrackPoint::of(&estimate(), Some([0.0, 0.0, 0.0]));
+        assert_eq!(p.three_sigma_m, [3.0, 3.0 * 2f64.sqrt(), 3.0 * 3f64.sqrt()]);
+        // χ²(3) 2.5 % and 97.5 % quantiles.
+        assert!((p.nis_low - 0.2158).abs() < 1e-3, "{}", p.nis_low);
+        assert!((p.nis_high - 9.3484).abs() < 1e-3, "{}", p.nis_high);
+        assert_eq!(p.range_m, Some(5.0));
+        assert_eq!(p.status, "tracking");
+        let mut none = estimate();
+        (none.nis_dof, none.has_state) = (0, false);
+        let p = TrackPoint::of(&none, Some([0.0; 3]));
+        assert_eq!((p.nis_low, p.nis_high, p.range_m), (0.0, 0.0, None));
+        // The schema names every field the point serialises.
+        let schema: serde_json::Value = serde_json::from_str(TRACK_SCHEMA).expect("schema");
+        let fields = serde_json::to_value(&p).expect("point");
+        for name in fields.as_object().expect("object").keys() {
+            assert!(
+                schema["properties"].get(name).is_some(),
+                "{name} not in the schema"
+            );
+        }
+    }
+
+    #[test]
+    fn keys_name_vehicle_and_stream_owner_and_nothing_else_passes() {
+        assert_eq!(
+            key_parts("emtrack/demo/target0/estimate/bincode"),
+            Some(("demo", "target0"))
+        );
+        assert_eq!(key_parts("emtrack/demo/cam0/patch"), Some(("demo", "cam0")));
+        assert_eq!(key_parts("other/demo/cam0/patch"), None);
+        assert_eq!(key_parts("emtrack//cam0"), None);
+        assert_eq!(key_parts("emtrack/demo"), None);
+    }
+
+    #[test]
+    fn a_patch_whose_data_does_not_fill_its_rows_is_refused() {
+        let mut p = RemotePatch {
+            version: 1,
+            kind: "crop".into(),
+            frame_seq: 1,
+            stamp_ns: 5,
+            encoding: "mono16".into(),
+            width: 4,
+            height: 2,
+            origin: [0, 0],
+            scale: 1,
+            data: vec![1; 16],
+        };
+        let image = patch_image(&p, "cam0").expect("consistent");
+        assert_eq!((image.step, image.encoding.as_str()), (8, "mono16"));
+        assert_eq!(image.frame_id, "cam0_optical_frame");
+        p.data.pop();
+        assert!(patch_image(&p, "cam0").is_none());
+        p.encoding = "rgb8".into();
+        p.data = vec![0; 24];
+        assert!(patch_image(&p, "cam0").is_none());
+        (p.encoding, p.width, p.data) = ("mono16".into(), u32::MAX, Vec::new());
+        assert!(patch_image(&p, "cam0").is_none());
+    }
+}
