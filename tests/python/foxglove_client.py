@@ -7,8 +7,9 @@ eclipse-zenoh client beside it on the vehicle's JSON estimates as the reference.
 It waits (bounded) for the view to advertise the topics of `--vehicle`, subscribes to them,
 collects `--seconds` of message data, and prints one JSON line: the server info, the advertised
 channels, message counts per topic, how many scene updates and track points agree with the
-JSON estimate of the same stamp (and how many disagree), and the brightest pixel of the last
-image patch. Exit status 0 either way: the caller judges the figures.
+JSON estimate of the same stamp (and how many disagree), whether each track point's error is
+the JSON estimate minus the JSON truth of its stamp and lies within its ±3σ band, and the
+brightest pixel of the last image patch. Exit status 0 either way: the caller judges the figures.
 """
 
 import argparse
@@ -40,7 +41,7 @@ def stamp_ns(t):
     return t.seconds * 1_000_000_000 + t.nanos
 
 
-async def watch(args, reference):
+async def watch(args, reference, truths):
     v, target, sensor = args.vehicle, args.target, args.sensor
     wanted = {
         f"/{v}/{target}/scene": "scene",
@@ -58,6 +59,10 @@ async def watch(args, reference):
         "track_matched": 0,
         "track_mismatched": 0,
         "unreferenced": 0,
+        "error_matched": 0,
+        "error_mismatched": 0,
+        "within_three_sigma": 0,
+        "truth_entities": 0,
         "mismatches": [],
         "patch": None,
         "tf": None,
@@ -95,6 +100,7 @@ async def watch(args, reference):
                     await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
         out["subscribed"] = sorted(by_subscription.values())
         seen = []
+        errors = []
         end = time.monotonic() + args.seconds
         while time.monotonic() < end:
             try:
@@ -112,6 +118,7 @@ async def watch(args, reference):
             if name == "scene":
                 update = SceneUpdate.FromString(payload)
                 for e in update.entities:
+                    out["truth_entities"] += e.id == "truth"
                     if e.id != "estimate" or not e.spheres:
                         continue
                     p = e.spheres[0].pose.position
@@ -120,6 +127,7 @@ async def watch(args, reference):
                 t = json.loads(payload)
                 if t["has_state"]:
                     seen.append(("track", t["stamp_ns"], t["position"], t["nis"]))
+                    errors.append(t)
             elif name == "patch":
                 img = RawImage.FromString(payload)
                 values = list(img.data) if img.encoding == "mono8" else [
@@ -144,6 +152,20 @@ async def watch(args, reference):
     await asyncio.sleep(0.5)
     for what, stamp, position, nis in seen:
         judge(out, what, reference, stamp, position, nis)
+    for t in errors:
+        ref, truth = reference.get(t["stamp_ns"]), truths.get(t["stamp_ns"])
+        if ref is None or truth is None or t["error_m"] is None:
+            continue
+        expected = [ref["position"][i] - truth[i] for i in range(3)]
+        out["error_matched" if t["error_m"] == expected else "error_mismatched"] += 1
+        out["within_three_sigma"] += all(
+            abs(t["error_m"][i]) <= t["three_sigma_m"][i] for i in range(3)
+        )
+        ratios = [abs(t["error_m"][i]) / t["three_sigma_m"][i] for i in range(3)]
+        out["worst_error_to_three_sigma"] = [
+            max(w, r) for w, r in zip(out.get("worst_error_to_three_sigma", [0, 0, 0]), ratios)
+        ]
+        out["last_error_norm_m"] = t["error_norm_m"]
     return out
 
 
@@ -179,6 +201,11 @@ def main():
     ap.add_argument("--wait", type=float, default=15.0)
     args = ap.parse_args()
     reference = {}
+    truths = {}
+
+    def on_truth(sample):
+        t = json.loads(bytes(sample.payload.to_bytes()))
+        truths[t["stamp_ns"]] = t["emitter_position"]
 
     def on_estimate(sample):
         e = json.loads(bytes(sample.payload.to_bytes()))
@@ -188,13 +215,18 @@ def main():
     sub = session.declare_subscriber(
         f"emtrack/{args.vehicle}/{args.target}/estimate", on_estimate
     )
+    truth_sub = session.declare_subscriber(
+        f"emtrack/{args.vehicle}/{args.sensor}/truth", on_truth
+    )
     try:
-        out = asyncio.run(watch(args, reference))
+        out = asyncio.run(watch(args, reference, truths))
         out["legacy_name_status"] = asyncio.run(legacy_handshake(args.url))
     finally:
         sub.undeclare()
+        truth_sub.undeclare()
         session.close()
     out["reference_estimates"] = len(reference)
+    out["reference_truths"] = len(truths)
     print(json.dumps(out))
 
 

@@ -733,6 +733,21 @@ fn foxglove_shows_the_live_track_the_view_serves_from_zenoh() {
     assert_eq!(r["track_mismatched"], 0, "{r}");
     assert!(r["scene_matched"].as_u64().unwrap_or(0) >= 150, "{r}");
     assert!(r["track_matched"].as_u64().unwrap_or(0) >= 150, "{r}");
+    // The error against the simulator's truth (forwarded by the gateway): the JSON estimate
+    // minus the JSON truth of the same stamp, value for value. How big it is, and how much of
+    // it lies inside ±3σ, is printed, not judged: this window is 3-8 s into the run, where the
+    // range is still converging by a different amount each run (the wall clock decides which
+    // poses each measurement meets), and 200 consecutive estimates of one run are a few
+    // independent draws (consistency is judged by Monte Carlo NEES in emtrack-core; the
+    // demo's convergence by the pipeline test).
+    let matched = r["error_matched"].as_u64().unwrap_or(0);
+    assert!(matched >= 150, "{r}");
+    assert_eq!(r["error_mismatched"], 0, "{r}");
+    eprintln!(
+        "within ±3σ on every axis: {} of {matched}; worst |error| / 3σ per axis: {}; last error {} m",
+        r["within_three_sigma"], r["worst_error_to_three_sigma"], r["last_error_norm_m"]
+    );
+    assert!(r["truth_entities"].as_u64().unwrap_or(0) >= 150, "{r}");
     assert_eq!(
         (&r["tf"]["parent"], &r["tf"]["child"]),
         (&Value::from("map"), &Value::from("cam0_optical_frame")),
@@ -770,6 +785,12 @@ fn foxglove_shows_the_live_track_the_view_serves_from_zenoh() {
     );
     assert_eq!(counts["malformed"], 0, "{counts}");
     assert_eq!(counts["clients_max"], 1, "{counts}");
+    // Estimates found their frame's truth (the gateway sends it first).
+    let (scored, shown) = (
+        counts["scored"].as_u64().unwrap_or(0),
+        counts["estimates"].as_u64().unwrap_or(0),
+    );
+    assert!(scored * 100 >= shown * 98, "{counts}");
     let summary = demo.finish();
     let detector_patches = emtrack_tests::summary::counter(&summary, "detector", "patches");
     let gateway_patches = emtrack_tests::summary::counter(&summary, "gateway", "patches");

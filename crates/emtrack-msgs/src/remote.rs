@@ -199,6 +199,37 @@ pub struct RemotePose {
     pub orientation_wxyz: [f64; 4],
 }
 
+/// Schema (Zenoh `Encoding` suffix) of a bincode simulation truth.
+pub const TRUTH_SCHEMA: &str = "emtrack.Truth.v1";
+
+/// A simulated flight's truth as remote clients see it (the gateway forwards it when the run
+/// has one; a real flight has none): for scoring the live track, never for estimation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RemoteTruth {
+    /// `seq` of the frame rendered from it.
+    pub frame_seq: u64,
+    /// Its stamp, ns (the frame's, so the estimate answering that frame has the same).
+    pub stamp_ns: u64,
+    /// Emitter position, world ENU, m.
+    pub emitter_position: [f64; 3],
+    /// Emitter velocity, world ENU, m/s.
+    pub emitter_velocity: [f64; 3],
+    /// Sensor position, world ENU, m.
+    pub sensor_position: [f64; 3],
+}
+
+impl From<&crate::Truth> for RemoteTruth {
+    fn from(t: &crate::Truth) -> Self {
+        Self {
+            frame_seq: t.frame_seq,
+            stamp_ns: t.stamp_ns,
+            emitter_position: t.emitter_position,
+            emitter_velocity: t.emitter_velocity,
+            sensor_position: t.sensor_position,
+        }
+    }
+}
+
 /// Schema (Zenoh `Encoding` suffix) of a bincode image patch.
 pub const PATCH_SCHEMA: &str = "emtrack.ImagePatch.v1";
 

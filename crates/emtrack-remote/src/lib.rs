@@ -106,6 +106,10 @@ impl Keys {
     pub fn pose(&self, sensor: &str) -> String {
         format!("{ROOT}/{}/{sensor}/pose", self.vehicle)
     }
+    /// A simulated flight's truth (JSON; `/bincode` too).
+    pub fn truth(&self, sensor: &str) -> String {
+        format!("{ROOT}/{}/{sensor}/truth", self.vehicle)
+    }
     /// Image patches of a sensor (bincode [`emtrack_msgs::remote::RemotePatch`]).
     pub fn patch(&self, sensor: &str) -> String {
         format!("{ROOT}/{}/{sensor}/patch", self.vehicle)

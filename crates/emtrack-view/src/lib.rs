@@ -7,13 +7,14 @@
 //! | topic | schema | what |
 //! |---|---|---|
 //! | `/<vehicle>/<target>/scene` | `foxglove.SceneUpdate` | the estimate, its 3σ ellipsoid, its velocity |
-//! | `/<vehicle>/<target>/track` | JSON `emtrack.Track` | per estimate: ±3σ per axis, NIS and its χ² bounds, observability, range: for the Plot panel |
+//! | `/<vehicle>/<target>/track` | JSON `emtrack.Track` | per estimate: ±3σ per axis, the error against the truth of a simulated run, NIS and its χ² bounds, observability, range: for the Plot panel |
 //! | `/tf` | `foxglove.FrameTransform` | `map` → `<sensor>_optical_frame` |
 //! | `/<vehicle>/<sensor>/pose` | `foxglove.PoseInFrame` | the sensor pose |
 //! | `/<vehicle>/<sensor>/patch` | `foxglove.RawImage` | the crop around the flare or the thumbnail |
 //!
-//! Nothing is computed from the truth: a real flight has none. The error against the truth
-//! of a simulated flight is in `emtrack report` of its recording.
+//! The error needs the truth, which only a simulated run has: its gateway forwards it, one per
+//! frame, before the estimate of that frame; the view pairs them by stamp and shows the truth
+//! in the scene. A real flight has no truth, and the track then carries the ±3σ band alone.
 //!
 //! A sample that does not decode (another layout version, a hostile peer) is counted and
 //! dropped, never logged to Foxglove. Stamps are the vehicle's CLOCK_MONOTONIC, as in the
@@ -21,14 +22,14 @@
 
 #![forbid(unsafe_code)]
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
 use emtrack_core::stats::chi2_quantile;
-use emtrack_msgs::remote::{RemoteEstimate, RemotePatch, RemotePose, from_bincode};
-use emtrack_msgs::{Estimate, SensorPose};
+use emtrack_msgs::remote::{RemoteEstimate, RemotePatch, RemotePose, RemoteTruth, from_bincode};
+use emtrack_msgs::{Estimate, SensorPose, Truth, VERSION};
 use emtrack_recorder::view::{self, FrameIds};
 use foxglove::messages::{FrameTransform, PoseInFrame, RawImage, SceneUpdate};
 use foxglove::{Channel, Context as FoxgloveContext, Encode, RawChannel, Schema};
@@ -61,6 +62,10 @@ pub struct ViewCounts {
     pub poses: u64,
     /// Image patches received and logged.
     pub patches: u64,
+    /// Truths received (simulated runs only).
+    pub truths: u64,
+    /// Estimates paired with the truth of their stamp.
+    pub scored: u64,
     /// Samples that did not decode or did not hold together, dropped.
     pub malformed: u64,
     /// Topics advertised to Foxglove clients.
@@ -101,6 +106,10 @@ pub struct TrackPoint {
     pub observable: bool,
     /// Distance from the vehicle's latest sensor pose to the estimate, m (none before a pose).
     pub range_m: Option<f64>,
+    /// Estimate minus truth along each world axis, m (simulated runs only).
+    pub error_m: Option<[f64; 3]>,
+    /// Its length, m.
+    pub error_norm_m: Option<f64>,
 }
 
 /// The JSON schema of [`TrackPoint`], so Foxglove offers its fields in the Plot panel.
@@ -110,11 +119,17 @@ pub const TRACK_SCHEMA: &str = r#"{"type":"object","title":"emtrack.Track","prop
 "three_sigma_m":{"type":"array","items":{"type":"number"}},"nis":{"type":"number"},
 "nis_dof":{"type":"integer"},"nis_low":{"type":"number"},"nis_high":{"type":"number"},
 "observability":{"type":"number"},"observable":{"type":"boolean"},
-"range_m":{"type":["number","null"]}}}"#;
+"range_m":{"type":["number","null"]},
+"error_m":{"type":["array","null"],"items":{"type":"number"}},
+"error_norm_m":{"type":["number","null"]}}}"#;
 
 impl TrackPoint {
-    /// The figures of `e`, with the range from `sensor` when known.
-    pub fn of(e: &RemoteEstimate, sensor: Option<[f64; 3]>) -> Self {
+    /// The figures of `e`, with the range from `sensor` and the error against `truth` when
+    /// known.
+    pub fn of(e: &RemoteEstimate, sensor: Option<[f64; 3]>, truth: Option<&RemoteTruth>) -> Self {
+        let error_m = truth
+            .filter(|_| e.has_state)
+            .map(|t| std::array::from_fn(|i| e.position[i] - t.emitter_position[i]));
         let (nis_low, nis_high) = if e.nis_dof > 0 {
             let dof = f64::from(e.nis_dof);
             (chi2_quantile(0.025, dof), chi2_quantile(0.975, dof))
@@ -145,6 +160,8 @@ impl TrackPoint {
                     .sum::<f64>()
                     .sqrt()
             }),
+            error_m,
+            error_norm_m: error_m.map(|d: [f64; 3]| d.iter().map(|x| x * x).sum::<f64>().sqrt()),
         }
     }
 }
@@ -185,7 +202,13 @@ struct Channels {
     tf: Channel<FrameTransform>,
     /// Each vehicle's latest sensor position (for the range).
     sensors: HashMap<String, [f64; 3]>,
+    /// Each vehicle's latest truths, oldest first (for the error).
+    truths: HashMap<String, VecDeque<RemoteTruth>>,
 }
+
+/// Truths kept per vehicle to pair with estimates: 5 s at 50 Hz, far more than an estimate
+/// lags its frame.
+const TRUTHS_KEPT: usize = 256;
 
 fn typed<'a, T: Encode>(
     map: &'a mut HashMap<String, Channel<T>>,
@@ -206,6 +229,7 @@ impl Channels {
             poses: HashMap::new(),
             images: HashMap::new(),
             sensors: HashMap::new(),
+            truths: HashMap::new(),
         }
     }
 
@@ -213,15 +237,31 @@ impl Channels {
         1 + self.scenes.len() + self.tracks.len() + self.poses.len() + self.images.len()
     }
 
-    fn estimate(&mut self, vehicle: &str, target: &str, e: &RemoteEstimate) -> Result<()> {
+    /// Logs `e`; returns whether it was paired with a truth.
+    fn estimate(&mut self, vehicle: &str, target: &str, e: &RemoteEstimate) -> Result<bool> {
         let local = Estimate::from(e);
         let ids = FrameIds::for_sensor("");
+        let truth = self
+            .truths
+            .get(vehicle)
+            .and_then(|ts| ts.iter().rev().find(|t| t.stamp_ns == e.stamp_ns))
+            .cloned();
+        let scene_truth = truth.as_ref().map(|t| Truth {
+            version: VERSION,
+            reserved: 0,
+            frame_seq: t.frame_seq,
+            stamp_ns: t.stamp_ns,
+            emitter_position: t.emitter_position,
+            emitter_velocity: t.emitter_velocity,
+            sqrt_power: 0.0,
+            sensor_position: t.sensor_position,
+        });
         typed(
             &mut self.scenes,
             &self.ctx,
             format!("/{vehicle}/{target}/scene"),
         )
-        .log_with_time(&view::scene(&local, None, &ids), e.stamp_ns);
+        .log_with_time(&view::scene(&local, scene_truth.as_ref(), &ids), e.stamp_ns);
         let topic = format!("/{vehicle}/{target}/track");
         let track = match self.tracks.get(&topic) {
             Some(c) => c.clone(),
@@ -241,12 +281,20 @@ impl Channels {
                 c
             }
         };
-        let point = TrackPoint::of(e, self.sensors.get(vehicle).copied());
+        let point = TrackPoint::of(e, self.sensors.get(vehicle).copied(), truth.as_ref());
         track.log_with_meta(
             &serde_json::to_vec(&point)?,
             foxglove::PartialMetadata::with_log_time(e.stamp_ns),
         );
-        Ok(())
+        Ok(point.error_m.is_some())
+    }
+
+    fn truth(&mut self, vehicle: &str, t: RemoteTruth) {
+        let kept = self.truths.entry(vehicle.to_owned()).or_default();
+        if kept.len() == TRUTHS_KEPT {
+            kept.pop_front();
+        }
+        kept.push_back(t);
     }
 
     fn pose(&mut self, vehicle: &str, sensor: &str, p: &RemotePose) {
@@ -279,6 +327,7 @@ enum Stream {
     Estimate,
     Pose,
     Patch,
+    Truth,
 }
 
 /// Serves the view until `settings.seconds` pass or SIGINT/SIGTERM; `serving(port)` is called
@@ -308,6 +357,7 @@ pub async fn serve(settings: ViewSettings, serving: impl FnOnce(u16)) -> Result<
         (Stream::Estimate, format!("emtrack/{v}/*/estimate/bincode")),
         (Stream::Pose, format!("emtrack/{v}/*/pose/bincode")),
         (Stream::Patch, format!("emtrack/{v}/*/patch")),
+        (Stream::Truth, format!("emtrack/{v}/*/truth/bincode")),
     ] {
         let tx = tx.clone();
         subscribers.push(
@@ -378,10 +428,11 @@ fn show(
     match stream {
         Stream::Estimate => {
             let e: RemoteEstimate = from_bincode(bytes)?;
-            channels
+            let scored = channels
                 .estimate(vehicle, name, &e)
                 .map_err(|e| format!("{e:#}"))?;
             counts.estimates += 1;
+            counts.scored += u64::from(scored);
         }
         Stream::Pose => {
             let p: RemotePose = from_bincode(bytes)?;
@@ -399,6 +450,11 @@ fn show(
             })?;
             channels.patch(vehicle, name, &image, p.stamp_ns);
             counts.patches += 1;
+        }
+        Stream::Truth => {
+            let t: RemoteTruth = from_bincode(bytes)?;
+            channels.truth(vehicle, t);
+            counts.truths += 1;
         }
     }
     Ok(())
@@ -438,7 +494,16 @@ mod tests {
 
     #[test]
     fn a_track_point_has_the_sigma_bands_the_chi2_bounds_and_the_range() {
-        let p = TrackPoint::of(&estimate(), Some([0.0, 0.0, 0.0]));
+        let truth = RemoteTruth {
+            frame_seq: 7,
+            stamp_ns: 1_000,
+            emitter_position: [3.0, 4.5, -2.0],
+            emitter_velocity: [0.0; 3],
+            sensor_position: [0.0; 3],
+        };
+        let p = TrackPoint::of(&estimate(), Some([0.0, 0.0, 0.0]), Some(&truth));
+        assert_eq!(p.error_m, Some([0.0, -0.5, 2.0]));
+        assert_eq!(p.error_norm_m, Some(4.25f64.sqrt()));
         assert_eq!(p.three_sigma_m, [3.0, 3.0 * 2f64.sqrt(), 3.0 * 3f64.sqrt()]);
         // χ²(3) 2.5 % and 97.5 % quantiles.
         assert!((p.nis_low - 0.2158).abs() < 1e-3, "{}", p.nis_low);
@@ -447,8 +512,9 @@ mod tests {
         assert_eq!(p.status, "tracking");
         let mut none = estimate();
         (none.nis_dof, none.has_state) = (0, false);
-        let p = TrackPoint::of(&none, Some([0.0; 3]));
+        let p = TrackPoint::of(&none, Some([0.0; 3]), Some(&truth));
         assert_eq!((p.nis_low, p.nis_high, p.range_m), (0.0, 0.0, None));
+        assert_eq!(p.error_m, None);
         // The schema names every field the point serialises.
         let schema: serde_json::Value = serde_json::from_str(TRACK_SCHEMA).expect("schema");
         let fields = serde_json::to_value(&p).expect("point");

@@ -12,6 +12,7 @@
 //! | `emtrack/<vehicle>/health` | queryable: every process, alive or not, with its last status |
 //! | `emtrack/<vehicle>/config` | queryable: the running configuration |
 //! | `emtrack/<vehicle>/<target>/command` | queryable for operator commands: see below |
+//! | `emtrack/<vehicle>/<sensor>/truth` (`/bincode`) | a simulated run's truth, one per frame, just before the estimate of that frame (a real flight has none) |
 //! | `emtrack/<vehicle>/<sensor>/patch` | the detector's low-rate image patches (crop or thumbnail), bincode (`…;emtrack.ImagePatch.v1`); full frames never leave the vehicle |
 //!
 //! Estimates go out express, at real-time priority, dropped under congestion: a slow or lost
@@ -49,10 +50,10 @@ use emtrack_bus::{
 };
 use emtrack_msgs::remote::{
     ESTIMATE_SCHEMA, Health, PATCH_SCHEMA, RemoteEstimate, RemotePatch, RemotePose, RemoteStatus,
-    STATUS_SCHEMA,
+    RemoteTruth, STATUS_SCHEMA, TRUTH_SCHEMA,
 };
 use emtrack_msgs::{
-    CommandAck, Estimate, ImagePatch, SensorPose, Status, TrackerCommand, process_state,
+    CommandAck, Estimate, ImagePatch, SensorPose, Status, TrackerCommand, Truth, process_state,
 };
 use emtrack_remote::{DualPublisher, Keys, session_config};
 use serde::Deserialize;
@@ -232,6 +233,7 @@ struct Counters {
     estimates: u64,
     statuses: u64,
     patches: u64,
+    truths: u64,
     /// Patches of a kind or pixel format with no remote name (a newer detector).
     patches_refused: u64,
     tokens_declared: u64,
@@ -278,6 +280,8 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let acks: Receiver<CommandAck> =
         Receiver::open(&node, &names.command_ack(&config.target)?, Qos::LATEST)?;
     let poses: Sampler<SensorPose> = Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
+    // The simulator's truth, when the run has one (a real camera publishes none).
+    let truths: Sampler<Truth> = Sampler::open(&node, &names.truth(&config.sensor)?, Qos::STREAM)?;
     let patches: Receiver<ImagePatch> =
         Receiver::open(&node, &names.patch(&config.sensor)?, Qos::PATCH)?;
 
@@ -288,6 +292,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let estimate_out =
         DualPublisher::declare(&public, &keys.estimate(&config.target), ESTIMATE_SCHEMA)?;
     let pose_out = DualPublisher::declare(&public, &keys.pose(&config.sensor), "emtrack.Pose.v1")?;
+    let truth_out = DualPublisher::declare(&public, &keys.truth(&config.sensor), TRUTH_SCHEMA)?;
     // Pictures for people: low priority, dropped under congestion, never ahead of estimates.
     let patch_key = keys.patch(&config.sensor);
     let patch_out = public
@@ -466,6 +471,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             ("estimates", c.estimates),
             ("statuses", c.statuses),
             ("patches", c.patches),
+            ("truths", c.truths),
             ("patches_refused", c.patches_refused),
             ("commands_applied", desk.applied),
             ("commands_refused", desk.refused),
@@ -521,6 +527,22 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                     {
                         tracing::warn!("pose not published: {e}; further failures are counted");
                     }
+                }
+                // Truth first: a frame's truth goes out before the estimate answering it, on
+                // the same session and priority, so a remote scorer has it when the estimate
+                // arrives.
+                let drained = truths.drain(|t| match truth_out.put(&RemoteTruth::from(t)) {
+                    Ok(_) => counters.truths += 1,
+                    Err(e) => {
+                        if counters.puts_failed.count() {
+                            tracing::warn!("truth not published: {e}; further failures are counted");
+                        }
+                    }
+                });
+                if let Err(e) = drained
+                    && counters.reads_failed.count()
+                {
+                    tracing::warn!("reading truth: {e}");
                 }
                 let drained = estimates.drain(|e| {
                     let remote = RemoteEstimate::from(e);
