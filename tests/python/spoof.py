@@ -20,15 +20,9 @@ import time
 
 import zenoh
 
+from zenoh_peer import client
+
 MADE_UP = [123.0, -456.0, 789.0]
-
-
-def client(endpoint):
-    config = zenoh.Config()
-    config.insert_json5("mode", '"client"')
-    config.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(config)
 
 
 def is_spoof(payload: bytes) -> bool:

@@ -396,7 +396,9 @@ pub fn check(config: &DetectorServiceConfig, dir: &Path) -> Result<()> {
 /// Runs the detector process until SIGINT/SIGTERM.
 pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let config: DetectorServiceConfig = load_config(config_path)?;
-    check(&config, Path::new("."))?;
+    if let Some(p) = &config.patch {
+        p.check()?;
+    }
     let camera = load_camera_info(&config.camera_info)?;
     let names = Names::new(&config.bus.namespace);
     let node = create_node(&config.bus, name)?;

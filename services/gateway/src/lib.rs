@@ -508,11 +508,8 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             Wake::Input(Key::Estimates) => {
                 // The pose, decimated, for remote planners.
                 let mut latest_pose = None;
-                if let Err(e) = poses.drain(|p| latest_pose = Some(*p))
-                    && counters.reads_failed.count()
-                {
-                    tracing::warn!("reading poses: {e}");
-                }
+                let drained = poses.drain(|p| latest_pose = Some(*p));
+                counters.reads_failed.check("reading poses", drained);
                 if let Some(p) = latest_pose
                     && last_pose_put.is_none_or(|t| now.duration_since(t) >= pose_period)
                 {
@@ -522,54 +519,34 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                         position: p.position,
                         orientation_wxyz: p.orientation_wxyz,
                     };
-                    if let Err(e) = pose_out.put(&pose)
-                        && counters.puts_failed.count()
-                    {
-                        tracing::warn!("pose not published: {e}; further failures are counted");
-                    }
+                    counters
+                        .puts_failed
+                        .check("pose not published", pose_out.put(&pose));
                 }
                 // Truth first: a frame's truth goes out before the estimate answering it, on
                 // the same session and priority, so a remote scorer has it when the estimate
                 // arrives.
-                let drained = truths.drain(|t| match truth_out.put(&RemoteTruth::from(t)) {
-                    Ok(_) => counters.truths += 1,
-                    Err(e) => {
-                        if counters.puts_failed.count() {
-                            tracing::warn!("truth not published: {e}; further failures are counted");
-                        }
+                let drained = truths.drain(|t| {
+                    let put = truth_out.put(&RemoteTruth::from(t));
+                    if counters.puts_failed.check("truth not published", put).is_some() {
+                        counters.truths += 1;
                     }
                 });
-                if let Err(e) = drained
-                    && counters.reads_failed.count()
-                {
-                    tracing::warn!("reading truth: {e}");
-                }
+                counters.reads_failed.check("reading truth", drained);
                 let drained = estimates.drain(|e| {
                     let remote = RemoteEstimate::from(e);
-                    match estimate_out.put(&remote) {
-                        Ok(json) => {
-                            counters.estimates += 1;
-                            if let Ok(mut l) = latest_json.lock() {
-                                *l = Some(json);
-                            }
-                            if let Ok(mut l) = latest_bincode.lock() {
-                                *l = Some(emtrack_msgs::remote::to_bincode(&remote));
-                            }
+                    let put = estimate_out.put(&remote);
+                    if let Some(json) = counters.puts_failed.check("estimate not published", put) {
+                        counters.estimates += 1;
+                        if let Ok(mut l) = latest_json.lock() {
+                            *l = Some(json);
                         }
-                        Err(err) => {
-                            if counters.puts_failed.count() {
-                                tracing::warn!(
-                                    "estimate not published: {err}; further failures are counted"
-                                );
-                            }
+                        if let Ok(mut l) = latest_bincode.lock() {
+                            *l = Some(emtrack_msgs::remote::to_bincode(&remote));
                         }
                     }
                 });
-                if let Err(e) = drained
-                    && counters.reads_failed.count()
-                {
-                    tracing::warn!("reading estimates: {e}");
-                }
+                counters.reads_failed.check("reading estimates", drained);
             }
             Wake::Input(Key::Patches) => {
                 let drained = patches.drain(|p| {
@@ -577,20 +554,12 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                         counters.patches_refused += 1;
                         return;
                     };
-                    match patch_out.put(emtrack_msgs::remote::to_bincode(&remote)).wait() {
-                        Ok(()) => counters.patches += 1,
-                        Err(e) => {
-                            if counters.puts_failed.count() {
-                                tracing::warn!("patch not published: {e}; further failures are counted");
-                            }
-                        }
+                    let put = patch_out.put(emtrack_msgs::remote::to_bincode(&remote)).wait();
+                    if counters.puts_failed.check("patch not published", put).is_some() {
+                        counters.patches += 1;
                     }
                 });
-                if let Err(e) = drained
-                    && counters.reads_failed.count()
-                {
-                    tracing::warn!("reading image patches: {e}");
-                }
+                counters.reads_failed.check("reading image patches", drained);
             }
             Wake::Input(Key::Acks) => {
                 let drained = acks.drain(|a| {
@@ -598,20 +567,14 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                         reply_json(&query, &command_key, &reply, &failures);
                     }
                 });
-                if let Err(e) = drained
-                    && counters.reads_failed.count()
-                {
-                    tracing::warn!("reading command answers: {e}");
-                }
+                counters.reads_failed.check("reading command answers", drained);
             }
             Wake::Input(Key::Status(i)) => {
                 let drained = statuses[i].drain(|s| {
                     counters.statuses += 1;
-                    if let Err(e) = status_out[i].put(&RemoteStatus::from(s))
-                        && counters.puts_failed.count()
-                    {
-                        tracing::warn!("status not published: {e}; further failures are counted");
-                    }
+                    counters
+                        .puts_failed
+                        .check("status not published", status_out[i].put(&RemoteStatus::from(s)));
                     if liveliness.on_status(i, s, now, pid_alive) {
                         match public
                             .liveliness()
@@ -632,11 +595,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                         }
                     }
                 });
-                if let Err(e) = drained
-                    && counters.reads_failed.count()
-                {
-                    tracing::warn!("reading statuses: {e}");
-                }
+                counters.reads_failed.check("reading statuses", drained);
             }
             Wake::Tick(Key::Housekeeping) => {
                 // Liveliness: withdraw the token of a process that died, stopped or went silent.

@@ -306,6 +306,24 @@ impl Failures {
         self.count += 1;
         self.count == 1
     }
+
+    /// `result`'s value; its error counted, and logged with `what` only the first time (a
+    /// failing link would otherwise log at the data's rate).
+    pub fn check<T, E: std::fmt::Display>(
+        &mut self,
+        what: &str,
+        result: Result<T, E>,
+    ) -> Option<T> {
+        match result {
+            Ok(v) => Some(v),
+            Err(e) => {
+                if self.count() {
+                    tracing::warn!("{what}: {e}; further failures are counted");
+                }
+                None
+            }
+        }
+    }
 }
 
 #[cfg(test)]
