@@ -25,6 +25,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod direct;
 pub mod recording;
 pub mod view;
 
@@ -35,8 +36,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{
-    BusConfig, FrameReceiver, Names, Qos, Receiver, Sampler, SequenceGaps, StatusReporter,
-    create_node, load_camera_info, load_config, monotonic_ns,
+    BusConfig, FrameReceiver, Names, Qos, Sampler, SequenceGaps, StatusReporter, create_node,
+    load_camera_info, load_config, monotonic_ns,
 };
 use emtrack_core::camera::CameraModel;
 use emtrack_msgs::{
@@ -80,6 +81,12 @@ pub struct RecorderConfig {
     /// `foxglove.RawImage`; 0: no images in the view. The native frames are all recorded.
     #[serde(default = "default_decimation")]
     pub image_decimation: u64,
+    /// The most sensor poses a second the view shows (`/tf`, `/<sensor>/pose`); 0: every one.
+    /// The native poses are all recorded (a replay needs them); the view's two messages per
+    /// pose were, at the demo's 200 Hz, 40 % of the recorder's messages for no visible gain
+    /// over the frame rate.
+    #[serde(default = "default_view_pose_hz")]
+    pub view_pose_hz: f64,
     /// Record the native frames (every frame's pixels, what a replay runs the detector on).
     /// Off, a recording holds the measurements and everything after them, and the view's
     /// images.
@@ -103,6 +110,11 @@ pub struct RecorderConfig {
     /// Replace an existing file (default: refuse, a flight log is never overwritten).
     #[serde(default)]
     pub overwrite: bool,
+    /// Write the file with `O_DIRECT`, past the page cache (default; a filesystem that does not
+    /// take it is written through the page cache, counter `direct_io` 0): the kernel's copy
+    /// of 15 MB/s of frames costs more than the rest of the recorder (docs/recording.md).
+    #[serde(default = "yes")]
+    pub direct_io: bool,
     /// The run's config file, kept in the recording (metadata `emtrack.run_config`: its path
     /// and text) so that `emtrack replay` can rerun the flight with it; `emtrack run --record`
     /// sets it.
@@ -112,6 +124,9 @@ pub struct RecorderConfig {
 
 fn default_decimation() -> u64 {
     5
+}
+fn default_view_pose_hz() -> f64 {
+    50.0
 }
 fn yes() -> bool {
     true
@@ -185,6 +200,12 @@ pub fn check(config: &RecorderConfig, dir: &Path) -> Result<()> {
     }
     if config.chunk_kib == 0 {
         bail!("`chunk_kib` must be > 0");
+    }
+    if !(config.view_pose_hz.is_finite() && config.view_pose_hz >= 0.0) {
+        bail!(
+            "`view_pose_hz` must be ≥ 0 (0: every pose), got {}",
+            config.view_pose_hz
+        );
     }
     if config.zstd_level > 19 {
         bail!("`zstd_level` must be 0 to 19, got {}", config.zstd_level);
@@ -284,6 +305,12 @@ pub struct Recorder {
     commands: Stream,
     view: ViewChannels,
     images: u64,
+    /// Shortest interval between two poses in the view, ns (0: every pose).
+    view_pose_period_ns: u64,
+    /// Stamp of the last pose the view showed.
+    last_view_pose_ns: Option<u64>,
+    /// The encoded image of the frame being recorded (kept: a frame's worth of memory).
+    image: Vec<u8>,
     last_truth: Option<Truth>,
 }
 
@@ -308,6 +335,7 @@ impl Recorder {
                 compression: config.compression,
                 zstd_level: config.zstd_level,
                 overwrite: config.overwrite,
+                direct_io: config.direct_io,
             },
         )?;
         fn topic(name: emtrack_bus::Result<impl std::fmt::Display>) -> Result<String> {
@@ -392,6 +420,13 @@ impl Recorder {
             commands: Stream::new(Some(commands), false),
             view,
             images: 0,
+            view_pose_period_ns: if config.view_pose_hz > 0.0 {
+                (1e9 / config.view_pose_hz) as u64
+            } else {
+                0
+            },
+            last_view_pose_ns: None,
+            image: Vec::new(),
             last_truth: None,
         })
     }
@@ -412,10 +447,10 @@ impl Recorder {
         }
         if self.decimation > 0
             && header.seq.is_multiple_of(self.decimation)
-            && let Some(image) = view::raw_image(header, pixels, &self.ids)
+            && view::encode_raw_image(header, pixels, &self.ids, &mut self.image)
         {
             self.file
-                .write_view(self.view.image, now, header.stamp_ns, &image);
+                .write(self.view.image, now, header.stamp_ns, &[&self.image]);
             self.images += 1;
             if let (Some(channel), Some(camera)) = (self.view.calibration, &self.camera) {
                 let c = view::calibration(camera, header.stamp_ns, &self.ids);
@@ -424,11 +459,22 @@ impl Recorder {
         }
     }
 
-    /// A pose: native, as the camera's transform and as a pose in the world.
+    /// A pose: native, and (at most `view_pose_hz`) as the camera's transform and as a pose
+    /// in the world.
     pub fn pose(&mut self, pose: &SensorPose) {
         let now = monotonic_ns();
         self.poses.gaps.see(pose.seq);
         self.native(Which::Poses, now, pose.stamp_ns, bytemuck::bytes_of(pose));
+        let shown = match self.last_view_pose_ns {
+            // A stamp before the last one shown (a restarted pose source): shown, and the
+            // interval counts from it.
+            Some(last) => pose.stamp_ns < last || pose.stamp_ns - last >= self.view_pose_period_ns,
+            None => true,
+        };
+        if !shown {
+            return;
+        }
+        self.last_view_pose_ns = Some(pose.stamp_ns);
         self.file.write_view(
             self.view.tf,
             now,
@@ -513,10 +559,11 @@ impl Recorder {
         self.file.failure()
     }
 
-    /// The counters of its status and counter board.
-    pub fn counters(&self) -> Vec<(&'static str, u64)> {
+    /// The counters of its status and counter board (an array: they go to the board after
+    /// every message, which must not allocate).
+    pub fn counters(&self) -> [(&'static str, u64); 20] {
         let f = self.file.counts();
-        vec![
+        [
             ("frames", self.frames.recorded),
             ("frames_lost", self.frames.gaps.missed()),
             ("poses", self.poses.recorded),
@@ -536,6 +583,7 @@ impl Recorder {
             ("write_failures", f.write_failures),
             ("unrecorded", f.unrecorded),
             ("encode_failures", f.encode_failures),
+            ("direct_io", f.direct_io),
         ]
     }
 }
@@ -554,14 +602,13 @@ enum Which {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Key {
     Frames,
-    Estimates,
     Tick,
 }
 
 /// The iceoryx2 ports the recorder reads.
 struct Inputs {
     frames: FrameReceiver,
-    estimates: Receiver<Estimate>,
+    estimates: Sampler<Estimate>,
     poses: Sampler<SensorPose>,
     measurements: Sampler<Measurement>,
     inputs: Sampler<EstimatorInput>,
@@ -626,7 +673,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .transpose()?;
     let inputs = Inputs {
         frames: FrameReceiver::open(&node, &names.frame(&config.sensor)?)?,
-        estimates: Receiver::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?,
+        estimates: Sampler::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?,
         poses: Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?,
         measurements: Sampler::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?,
         inputs: Sampler::open(&node, &names.estimator_input(&config.target)?, Qos::STREAM)?,
@@ -643,11 +690,13 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
     let mut last_status = Instant::now();
     let mut failure = None;
     let mut events = EventLoop::new();
+    // Only a frame wakes the recorder: everything else (poses, measurements, estimates, ...)
+    // is drained on that wake, the previous frame's estimate among it. One wake a frame instead
+    // of one per stream halves the recorder's wake-ups, a fifth of its CPU at 50 Hz; the
+    // samplers' queues (`Qos::STREAM` 512, `Qos::POSE` 64) hold far more than a frame period,
+    // and the tick bounds their wait when no frame comes.
     events
         .input(Key::Frames, inputs.frames.listener())
-        .input(Key::Estimates, inputs.estimates.listener())
-        // The samplers (poses, measurements, truth, commands) are drained on every wake; the
-        // tick bounds their wait when no frame or estimate wakes the loop.
         .tick(Key::Tick, Duration::from_millis(100))?;
     events.run(|wake| {
         if let Err(e) = inputs.drain(&mut rec, &status) {

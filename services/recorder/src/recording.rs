@@ -7,13 +7,21 @@
 //! in any MCAP reader (without the summary and footer a clean stop adds, readers stream it).
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use bytemuck::Pod;
 use foxglove::Encode;
+
+use crate::direct::DirectFile;
+
+/// The recording is flushed when this much has been written since the last flush (and at
+/// least every `flush_ms`): the file's buffer holds that and the chunk being finished, and
+/// the kernel gets one write of a few MiB at a time.
+const FLUSH_BYTES: u64 = 2 << 20;
+
+/// The file buffer's initial size: [`FLUSH_BYTES`] and a chunk (it grows for larger).
+const WRITE_BUFFER: usize = 4 << 20;
 
 /// Schema and message encoding of emtrack's own messages: the `#[repr(C)]` bytes of
 /// `docs/messages.md`, little-endian, exactly as they were in shared memory.
@@ -56,6 +64,8 @@ pub struct FileOptions {
     pub zstd_level: u32,
     /// Replace an existing file instead of refusing to.
     pub overwrite: bool,
+    /// Write with `O_DIRECT` where the filesystem takes it ([`crate::direct`]).
+    pub direct_io: bool,
 }
 
 /// What the file has taken: counted by the recorder as it writes.
@@ -72,11 +82,15 @@ pub struct FileCounts {
     pub unrecorded: u64,
     /// View messages not made: a Foxglove encoding failed.
     pub encode_failures: u64,
+    /// 1 when the file is written with `O_DIRECT`, 0 through the page cache.
+    pub direct_io: u64,
 }
 
 /// An open recording.
 pub struct Recording {
-    writer: Option<mcap::Writer<BufWriter<File>>>,
+    writer: Option<mcap::Writer<DirectFile>>,
+    /// Message bytes written since the last flush.
+    unflushed: u64,
     path: PathBuf,
     failure: Option<String>,
     /// The next MCAP `sequence` of each channel, by channel id.
@@ -108,17 +122,19 @@ impl Recording {
         } else {
             open.create_new(true);
         }
-        let file = open.open(path).with_context(|| {
-            if path.exists() && !options.overwrite {
-                format!(
-                    "{} exists: a recording is never overwritten (set `overwrite = true` to \
+        let file =
+            DirectFile::open(path, &open, WRITE_BUFFER, options.direct_io).with_context(|| {
+                if path.exists() && !options.overwrite {
+                    format!(
+                        "{} exists: a recording is never overwritten (set `overwrite = true` to \
                      replace it)",
-                    path.display()
-                )
-            } else {
-                format!("creating the recording {}", path.display())
-            }
-        })?;
+                        path.display()
+                    )
+                } else {
+                    format!("creating the recording {}", path.display())
+                }
+            })?;
+        let direct = file.direct();
         let writer = mcap::WriteOptions::new()
             .compression(match options.compression {
                 Compression::Zstd => Some(mcap::Compression::Zstd),
@@ -127,20 +143,23 @@ impl Recording {
             .compression_level(options.zstd_level)
             .compression_threads(0)
             .chunk_size(Some(options.chunk_bytes))
-            // Each chunk is built (and compressed) in memory and written whole, header and
-            // length included: a seeking writer writes a placeholder length first and fills it in
-            // when the chunk ends, so a killed recorder would leave a chunk no reader can skip.
-            .disable_seeking(true)
+            // The writer builds each chunk in the file's buffer and goes back to fill in its
+            // header; nothing reaches the file but at a flush (`DirectFile`), so a killed
+            // recorder leaves only whole chunks.
             .profile("")
             .library(concat!("emtrack-recorder ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::with_capacity(1 << 16, file))
+            .create(file)
             .with_context(|| format!("writing the MCAP header of {}", path.display()))?;
         Ok(Self {
             writer: Some(writer),
+            unflushed: 0,
             path: path.to_owned(),
             failure: None,
             sequence: BTreeMap::new(),
-            counts: FileCounts::default(),
+            counts: FileCounts {
+                direct_io: u64::from(direct),
+                ..FileCounts::default()
+            },
             buf: Vec::new(),
         })
     }
@@ -259,6 +278,7 @@ impl Recording {
             publish_time,
         };
         *sequence = sequence.wrapping_add(1);
+        let bytes: usize = parts.iter().map(|p| p.len()).sum();
         let result = if let [one] = parts {
             writer.write_to_known_channel(&header, one)
         } else {
@@ -269,7 +289,13 @@ impl Recording {
             writer.write_to_known_channel(&header, &self.buf)
         };
         match result {
-            Ok(()) => self.counts.messages += 1,
+            Ok(()) => {
+                self.counts.messages += 1;
+                self.unflushed += bytes as u64;
+                if self.unflushed >= FLUSH_BYTES {
+                    self.flush();
+                }
+            }
             Err(e) => {
                 self.counts.unrecorded += 1;
                 self.fail(format!("writing a message: {}", chain(e)));
@@ -303,6 +329,7 @@ impl Recording {
         let Some(writer) = self.writer.as_mut() else {
             return;
         };
+        self.unflushed = 0;
         match writer.flush() {
             Ok(()) => self.counts.messages_durable = self.counts.messages,
             Err(e) => self.fail(format!("flushing: {}", chain(e))),
@@ -320,12 +347,12 @@ impl Recording {
         writer
             .finish()
             .map_err(|e| anyhow::anyhow!("finishing {}: {}", self.path.display(), chain(e)))?;
-        // `finish` flushed the chunk and the summary into the BufWriter; the file gets them
-        // when the writer is dropped, which must not hide an error.
+        // `finish` flushed the chunk and the summary into the file's buffer; its last block
+        // and the file's exact length follow.
         writer
             .into_inner()
-            .into_inner()
-            .map_err(|e| anyhow::anyhow!("finishing {}: {}", self.path.display(), e.error()))?;
+            .finish()
+            .map_err(|e| anyhow::anyhow!("finishing {}: {e}", self.path.display()))?;
         self.counts.messages_durable = self.counts.messages;
         Ok(())
     }
@@ -338,9 +365,11 @@ impl Recording {
         );
         self.failure = Some(why);
         // Closed without its summary (`Writer`'s drop would try to finish a file whose last
-        // write failed): the file keeps every complete chunk before the failure.
+        // write failed): the file keeps every complete chunk before the failure, and what the
+        // buffer still holds goes after them if the file takes it (a size limit, not a full
+        // disk).
         if let Some(writer) = self.writer.take() {
-            drop(writer.into_inner());
+            let _ = std::io::Write::flush(&mut writer.into_inner());
         }
     }
 }

@@ -10,12 +10,14 @@ fn config(path: &Path) -> RecorderConfig {
         vehicle: "vehicle0".into(),
         camera_info: None,
         image_decimation: 2,
+        view_pose_hz: 0.0,
         frames: true,
         compression: recording::Compression::Zstd,
         chunk_kib: 64,
         flush_ms: 1000,
         zstd_level: 1,
         overwrite: false,
+        direct_io: true,
         run_config: None,
     }
 }
@@ -369,4 +371,40 @@ fn each_compression_writes_its_chunks_with_the_same_messages() {
     assert_eq!(zstd, ["zstd".to_owned()].into());
     assert_eq!(zstd_messages, plain_messages);
     assert!(zstd_bytes < plain_bytes, "{zstd_bytes} vs {plain_bytes}");
+}
+
+#[test]
+fn the_view_shows_at_most_view_pose_hz_poses_and_the_native_stream_has_every_one() {
+    let dir = temp("view_poses");
+    let path = dir.join("r.mcap");
+    let config = RecorderConfig {
+        view_pose_hz: 50.0,
+        ..config(&path)
+    };
+    let mut rec = Recorder::create(&path, &config, None, true).expect("created");
+    // 200 Hz for 100 ms, then the source restarts with earlier stamps.
+    let stamps: Vec<u64> = (0..20)
+        .map(|k| 1_000_000_000 + k * 5_000_000)
+        .chain([500_000_000, 505_000_000, 520_000_000])
+        .collect();
+    for (seq, stamp) in stamps.iter().enumerate() {
+        let pose = SensorPose {
+            seq: seq as u64,
+            ..SensorPose::new(*stamp, [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+        };
+        rec.pose(&pose);
+    }
+    rec.finish().expect("finished");
+    let r = read(&path);
+    let count = |topic: &str| r.messages.iter().filter(|m| m.0 == topic).count();
+    assert_eq!(count("/emtrack/cam0/pose"), 23, "every native pose");
+    // 0, 20, 40, 60, 80 ms of the first source; 500 and 520 ms of the restarted one.
+    assert_eq!(count("/tf"), 7);
+    assert_eq!(count("/cam0/pose"), 7);
+    let bad = RecorderConfig {
+        view_pose_hz: f64::NAN,
+        ..config
+    };
+    let e = check(&bad, &dir).expect_err("NaN refused");
+    assert!(format!("{e:#}").contains("view_pose_hz"), "{e:#}");
 }

@@ -11,6 +11,7 @@ use emtrack_msgs::{
     Estimate, FrameHeader, Measurement, SensorPose, Truth, estimate_flags, measurement_flags,
     pixel_format,
 };
+use foxglove::Encode;
 use foxglove::bytes::Bytes;
 use foxglove::messages::{
     ArrowPrimitive, CameraCalibration, CircleAnnotation, Color, FrameTransform, ImageAnnotations,
@@ -51,6 +52,50 @@ pub fn timestamp(ns: u64) -> Timestamp {
 /// The frame as a `foxglove.RawImage` (`mono8` or `mono16`, little-endian in both), or `None`
 /// for a pixel format Foxglove has no name for or a payload shorter than its header says.
 pub fn raw_image(header: &FrameHeader, pixels: &[u8], ids: &FrameIds) -> Option<RawImage> {
+    let (mut image, data) = raw_image_head(header, pixels, ids)?;
+    image.data = Bytes::copy_from_slice(data);
+    Some(image)
+}
+
+/// The protobuf key of `RawImage.data` (field 6, length-delimited).
+const RAW_IMAGE_DATA_KEY: u8 = (6 << 3) | 2;
+
+/// The frame encoded as a `foxglove.RawImage` into `out` (replacing what it held), its pixels
+/// copied once, straight from shared memory: the other fields encoded, then the `data` field
+/// appended (protobuf decoders take fields in any order). At 50 Hz with images every 5th frame
+/// this is 3 MB/s, and [`raw_image`] followed by its encoding would copy it twice more. `false`
+/// for what [`raw_image`] refuses.
+pub fn encode_raw_image(
+    header: &FrameHeader,
+    pixels: &[u8],
+    ids: &FrameIds,
+    out: &mut Vec<u8>,
+) -> bool {
+    let Some((image, data)) = raw_image_head(header, pixels, ids) else {
+        return false;
+    };
+    out.clear();
+    out.reserve(image.encoded_len().unwrap_or(64) + 11 + data.len());
+    if foxglove::Encode::encode(&image, out).is_err() {
+        return false;
+    }
+    out.push(RAW_IMAGE_DATA_KEY);
+    let mut len = data.len() as u64;
+    while len >= 0x80 {
+        out.push((len as u8 & 0x7f) | 0x80);
+        len >>= 7;
+    }
+    out.push(len as u8);
+    out.extend_from_slice(data);
+    true
+}
+
+/// Every field of the image but its data, and the pixels its data is.
+fn raw_image_head<'a>(
+    header: &FrameHeader,
+    pixels: &'a [u8],
+    ids: &FrameIds,
+) -> Option<(RawImage, &'a [u8])> {
     let encoding = match header.pixel_format {
         pixel_format::MONO8 => "mono8",
         pixel_format::MONO16 => "mono16",
@@ -58,15 +103,16 @@ pub fn raw_image(header: &FrameHeader, pixels: &[u8], ids: &FrameIds) -> Option<
     };
     let len = header.stride as usize * header.height as usize;
     let data = pixels.get(..len)?;
-    Some(RawImage {
+    let image = RawImage {
         timestamp: Some(timestamp(header.stamp_ns)),
         frame_id: ids.optical.clone(),
         width: header.width,
         height: header.height,
         encoding: encoding.into(),
         step: header.stride,
-        data: Bytes::copy_from_slice(data),
-    })
+        data: Bytes::new(),
+    };
+    Some((image, data))
 }
 
 /// The camera model as a `foxglove.CameraCalibration` (ROS `CameraInfo`'s K, D, R, P).
@@ -388,5 +434,37 @@ mod tests {
         assert!(raw_image(&h, &px[..15], &ids).is_none(), "short payload");
         h.pixel_format = 77;
         assert!(raw_image(&h, &px, &ids).is_none(), "unknown format");
+    }
+
+    #[test]
+    fn the_single_copy_image_encoding_decodes_to_the_same_image() {
+        use prost::Message;
+        let ids = FrameIds::for_sensor("cam0");
+        // A payload long enough for a 3-byte length varint, and a short one.
+        for (width, height) in [(640u32, 480u32), (3, 2)] {
+            let h = FrameHeader {
+                version: emtrack_msgs::VERSION,
+                pixel_format: pixel_format::MONO8,
+                seq: 5,
+                stamp_ns: 1_234_567_890,
+                width,
+                height,
+                stride: width,
+                exposure_us: 100,
+                publish_ns: 0,
+            };
+            let px: Vec<u8> = (0..width * height + 7)
+                .map(|i| (i * 7 % 256) as u8)
+                .collect();
+            let mut out = vec![1, 2, 3];
+            assert!(encode_raw_image(&h, &px, &ids, &mut out));
+            let decoded = RawImage::decode(out.as_slice()).expect("protobuf");
+            assert_eq!(decoded, raw_image(&h, &px, &ids).expect("image"));
+            assert_eq!(decoded.data.len(), (width * height) as usize);
+            assert!(
+                !encode_raw_image(&h, &px[..5], &ids, &mut out),
+                "short payload"
+            );
+        }
     }
 }
