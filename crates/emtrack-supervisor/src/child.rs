@@ -89,6 +89,25 @@ pub fn cpu_seconds(pid: u32) -> Option<f64> {
     Some((utime + stime) / 100.0)
 }
 
+/// The CPU time of a live process's threads, seconds, to the nanosecond: the sum of each
+/// thread's time on a CPU (`/proc/<pid>/task/*/schedstat`, the scheduler's own account).
+/// `cpu_seconds` is the kernel's tick-sampled `utime + stime`, 10 ms steps: over a bench's
+/// 4 s window that is 0.25 % of a core, too coarse for a figure whose target is 1 %. Threads
+/// that ended are not in it (emtrack's processes start theirs at start-up); `None` where the
+/// kernel keeps no schedstat.
+pub fn cpu_seconds_precise(pid: u32) -> Option<f64> {
+    let mut ns: u64 = 0;
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
+        let path = task.ok()?.path().join("schedstat");
+        // A thread that ended since the listing: not counted.
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            continue;
+        };
+        ns += text.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 / 1e9)
+}
+
 pub fn describe(status: &ExitStatus) -> String {
     match (status.code(), status.signal()) {
         (Some(c), _) => format!("exit code {c}"),
@@ -336,5 +355,48 @@ impl Supervised {
 impl Drop for Supervised {
     fn drop(&mut self) {
         self.kill_and_reap();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_precise_cpu_time_is_the_schedulers_own_account_of_this_process() {
+        use nix::time::{ClockId, clock_gettime};
+        let process_s = || {
+            let t = clock_gettime(ClockId::CLOCK_PROCESS_CPUTIME_ID).expect("clock");
+            t.tv_sec() as f64 + t.tv_nsec() as f64 / 1e9
+        };
+        let pid = std::process::id();
+        let (p0, c0) = (process_s(), cpu_seconds_precise(pid).expect("schedstat"));
+        // Some work on this thread and on a second one: 60 ms of this process's CPU time.
+        let spin = move || {
+            let thread_s = || {
+                let t = clock_gettime(ClockId::CLOCK_THREAD_CPUTIME_ID).expect("clock");
+                t.tv_sec() as f64 + t.tv_nsec() as f64 / 1e9
+            };
+            let start = thread_s();
+            while thread_s() < start + 0.03 {
+                std::hint::spin_loop();
+            }
+        };
+        let other = std::thread::spawn(move || {
+            spin();
+            std::thread::park_timeout(std::time::Duration::from_millis(50));
+        });
+        spin();
+        let c1 = cpu_seconds_precise(pid).expect("schedstat");
+        let p1 = process_s();
+        other.join().expect("joined");
+        // Read between the two clock readings, the schedstat sum lies within them, give or take
+        // the reads themselves.
+        let (worked, counted) = (p1 - p0, c1 - c0);
+        assert!(worked > 0.03, "the work took {worked} s");
+        assert!(
+            counted <= worked + 2e-3 && counted >= 0.5 * worked,
+            "schedstat {counted} s against the process clock's {worked} s"
+        );
     }
 }

@@ -20,7 +20,7 @@ mod event;
 pub mod harness;
 mod supervisor;
 
-pub use child::{ProcessReport, cpu_seconds};
+pub use child::{ProcessReport, cpu_seconds, cpu_seconds_precise};
 pub use config::{ProcessSpec, Readiness, RunConfig, RunSection};
 pub use event::Event;
 pub use supervisor::{Counts, Supervisor};

@@ -561,7 +561,7 @@ impl Recorder {
 
     /// The counters of its status and counter board (an array: they go to the board after
     /// every message, which must not allocate).
-    pub fn counters(&self) -> [(&'static str, u64); 20] {
+    pub fn counters(&self) -> [(&'static str, u64); 21] {
         let f = self.file.counts();
         [
             ("frames", self.frames.recorded),
@@ -584,6 +584,7 @@ impl Recorder {
             ("unrecorded", f.unrecorded),
             ("encode_failures", f.encode_failures),
             ("direct_io", f.direct_io),
+            ("flushes", f.flushes),
         ]
     }
 }
@@ -618,14 +619,17 @@ struct Inputs {
 
 impl Inputs {
     /// Everything waiting, into the file, upstream first (poses, frames, then what was made of
-    /// them), so the file's order follows the data's. The counters go to the board after every
-    /// message: the MCAP writer may hand a finished chunk to the file inside the next write, and
-    /// the board must never count fewer messages than the file holds when the recorder is
-    /// killed.
+    /// them), so the file's order follows the data's. The counters go to the board after each
+    /// pass, and at once after any message whose write made the file take data (a flush: the
+    /// file takes nothing in between), so that the board never counts fewer messages than the
+    /// file holds when the recorder is killed, without a board write for every message.
     fn drain(&self, rec: &mut Recorder, status: &StatusReporter) -> emtrack_bus::Result<()> {
         let one = |rec: &mut Recorder, record: &dyn Fn(&mut Recorder)| {
+            let flushes = rec.file.counts().flushes;
             record(rec);
-            status.record(&rec.counters());
+            if rec.file.counts().flushes != flushes {
+                status.record(&rec.counters());
+            }
         };
         self.poses.drain(|p| one(rec, &|r| r.pose(p)))?;
         self.frames.drain(|h, px| one(rec, &|r| r.frame(h, px)))?;
@@ -635,6 +639,7 @@ impl Inputs {
         self.estimates.drain(|e| one(rec, &|r| r.estimate(e)))?;
         self.inputs.drain(|i| one(rec, &|r| r.input(i)))?;
         self.commands.drain(|c| one(rec, &|r| r.command(c)))?;
+        status.record(&rec.counters());
         Ok(())
     }
 }

@@ -84,6 +84,8 @@ pub struct FileCounts {
     pub encode_failures: u64,
     /// 1 when the file is written with `O_DIRECT`, 0 through the page cache.
     pub direct_io: u64,
+    /// Flushes tried: the only times the file takes data.
+    pub flushes: u64,
 }
 
 /// An open recording.
@@ -330,6 +332,7 @@ impl Recording {
             return;
         };
         self.unflushed = 0;
+        self.counts.flushes += 1;
         match writer.flush() {
             Ok(()) => self.counts.messages_durable = self.counts.messages,
             Err(e) => self.fail(format!("flushing: {}", chain(e))),
@@ -369,6 +372,7 @@ impl Recording {
         // buffer still holds goes after them if the file takes it (a size limit, not a full
         // disk).
         if let Some(writer) = self.writer.take() {
+            self.counts.flushes += 1;
             let _ = std::io::Write::flush(&mut writer.into_inner());
         }
     }

@@ -14,7 +14,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{BusConfig, Names, Qos, Receiver, create_node, monotonic_ns, remove_run_files};
 use emtrack_msgs::Estimate;
-use emtrack_supervisor::{cpu_seconds, harness};
+use emtrack_supervisor::{cpu_seconds, cpu_seconds_precise, harness};
 use serde::Serialize;
 
 use crate::measure::Spread;
@@ -451,7 +451,7 @@ pub fn measure(
             if baseline_instant.is_none() && now >= baseline_at {
                 baseline_instant = Some(now);
                 for (name, pid) in &pids {
-                    let cpu = cpu_seconds(*pid).unwrap_or(f64::NAN);
+                    let cpu = process_cpu_s(*pid);
                     let (rss, shm) = rss_kb(*pid).unwrap_or((0, 0));
                     at_start.insert(name.clone(), (cpu, rss as i64, shm as i64));
                 }
@@ -485,7 +485,7 @@ pub fn measure(
             }
             if now >= window_end {
                 for (name, pid) in &pids {
-                    let cpu = cpu_seconds(*pid).unwrap_or(f64::NAN);
+                    let cpu = process_cpu_s(*pid);
                     let (rss, shm) = rss_kb(*pid).unwrap_or((0, 0));
                     at_end.insert(name.clone(), (cpu, rss, shm));
                 }
@@ -546,4 +546,12 @@ pub fn measure(
         },
         remote,
     ))
+}
+
+/// A process's CPU time for a window's figure: the scheduler's exact account where the kernel
+/// keeps it, else the tick-sampled one.
+fn process_cpu_s(pid: u32) -> f64 {
+    cpu_seconds_precise(pid)
+        .or_else(|| cpu_seconds(pid))
+        .unwrap_or(f64::NAN)
 }
