@@ -23,13 +23,14 @@
 //! rewrites that block from the same offset; bytes before the logical end never change, so
 //! the file is consistent at every instant. [`DirectFile::finish`] cuts the padding off.
 //!
-//! A filesystem without `O_DIRECT` (tmpfs, some network filesystems) refuses the flag at open
-//! or the first write (`EINVAL`): the file is then written through the page cache, by the
-//! same code, and [`DirectFile::direct`] says so.
+//! A filesystem without `O_DIRECT` (some network and FUSE filesystems, older kernels' tmpfs)
+//! refuses the flag when it is set on the open file, or fails the first write with `EINVAL`:
+//! the file is then written through the page cache, by the same code, and
+//! [`DirectFile::direct`] says so.
 
 use std::fs::File;
 use std::io::{self, Seek, SeekFrom, Write};
-use std::os::unix::fs::{FileExt, OpenOptionsExt};
+use std::os::unix::fs::FileExt;
 use std::path::Path;
 
 /// The device block every write is aligned to (offset, length and buffer address): 4 KiB, the
@@ -111,7 +112,7 @@ fn is_einval(e: &io::Error) -> bool {
 }
 
 impl DirectFile {
-    /// Opens `path` with `options` (its `write`/`create` flags), adding `O_DIRECT` unless
+    /// Opens `path` with `options` (its `write`/`create` flags), then sets `O_DIRECT` unless
     /// `direct` is false or the filesystem refuses it. `buffer`: the bytes the buffer holds
     /// before it grows (rounded up to whole blocks, at least two).
     pub fn open(
@@ -120,30 +121,27 @@ impl DirectFile {
         buffer: usize,
         direct: bool,
     ) -> io::Result<Self> {
-        let with_flag = |flag: i32| {
-            let mut o = options.clone();
-            o.custom_flags(flag);
-            o.open(path)
-        };
-        let (file, direct) = if direct {
-            match with_flag(nix::libc::O_DIRECT) {
-                Ok(f) => (f, true),
-                Err(e) if is_einval(&e) => (with_flag(0)?, false),
-                Err(e) => return Err(e),
-            }
-        } else {
-            (with_flag(0)?, false)
-        };
-        let capacity = buffer.div_ceil(BLOCK).max(2) * BLOCK;
-        Ok(Self {
+        // Opened without the flag, then the flag set: a filesystem that refuses it fails the
+        // `fcntl` with the file open as asked, where an `open` with the flag could fail after
+        // creating the file (and a retry with `create_new` would then find it there).
+        let file = options.open(path)?;
+        let mut this = Self {
             file,
-            buffer: AlignedBuffer::new(capacity),
+            buffer: AlignedBuffer::new(buffer.div_ceil(BLOCK).max(2) * BLOCK),
             len: 0,
             cursor: 0,
             base: 0,
-            direct,
+            direct: false,
             counts: DirectCounts::default(),
-        })
+        };
+        if direct && let Err(e) = this.set_direct(true) {
+            tracing::info!(
+                path = %path.display(),
+                "the filesystem does not take O_DIRECT ({e}): the recording goes through the page \
+                 cache"
+            );
+        }
+        Ok(this)
     }
 
     /// Whether the writes bypass the page cache.

@@ -559,8 +559,8 @@ impl Recorder {
         self.file.failure()
     }
 
-    /// The counters of its status and counter board (an array: they go to the board after
-    /// every message, which must not allocate).
+    /// The counters of its status and counter board (an array, not a `Vec`: they go to the
+    /// board after every pass of the loop).
     pub fn counters(&self) -> [(&'static str, u64); 21] {
         let f = self.file.counts();
         [

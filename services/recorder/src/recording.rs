@@ -2,9 +2,11 @@
 //! durable point at least every `flush_ms`, and a write failure that ends the recording but not
 //! the process.
 //!
-//! A chunk reaches the file when it is full or at a flush; what a SIGKILL loses is the chunk
-//! being filled (at most `flush_ms` of data), and the file up to its last complete chunk opens
-//! in any MCAP reader (without the summary and footer a clean stop adds, readers stream it).
+//! Nothing reaches the file but at a flush (after every [`FLUSH_BYTES`] of messages, or a
+//! chunk's worth if that is more, and at least every `flush_ms`), which completes the open
+//! chunk first ([`crate::direct`]); what a SIGKILL loses is what came since (at most
+//! `flush_ms` of data), and the file up to its last complete chunk opens in any MCAP reader
+//! (without the summary and footer a clean stop adds, readers stream it).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -15,9 +17,9 @@ use foxglove::Encode;
 
 use crate::direct::DirectFile;
 
-/// The recording is flushed when this much has been written since the last flush (and at
-/// least every `flush_ms`): the file's buffer holds that and the chunk being finished, and
-/// the kernel gets one write of a few MiB at a time.
+/// The recording is flushed when this much (or a chunk's worth, if `chunk_bytes` is more) has
+/// been written since the last flush, and at least every `flush_ms`: the file's buffer holds
+/// that and the chunk being finished, and the kernel gets one write of a few MiB at a time.
 const FLUSH_BYTES: u64 = 2 << 20;
 
 /// The file buffer's initial size: [`FLUSH_BYTES`] and a chunk (it grows for larger).
@@ -93,6 +95,8 @@ pub struct Recording {
     writer: Option<mcap::Writer<DirectFile>>,
     /// Message bytes written since the last flush.
     unflushed: u64,
+    /// A flush is due when `unflushed` reaches this.
+    flush_bytes: u64,
     path: PathBuf,
     failure: Option<String>,
     /// The next MCAP `sequence` of each channel, by channel id.
@@ -155,6 +159,7 @@ impl Recording {
         Ok(Self {
             writer: Some(writer),
             unflushed: 0,
+            flush_bytes: FLUSH_BYTES.max(options.chunk_bytes),
             path: path.to_owned(),
             failure: None,
             sequence: BTreeMap::new(),
@@ -294,7 +299,7 @@ impl Recording {
             Ok(()) => {
                 self.counts.messages += 1;
                 self.unflushed += bytes as u64;
-                if self.unflushed >= FLUSH_BYTES {
+                if self.unflushed >= self.flush_bytes {
                     self.flush();
                 }
             }
