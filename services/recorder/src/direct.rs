@@ -72,15 +72,6 @@ impl AlignedBuffer {
     }
 }
 
-/// What the file took, for the recorder's counters.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct DirectCounts {
-    /// `write` calls to the kernel.
-    pub writes: u64,
-    /// Bytes of those (the rewritten partial blocks included).
-    pub bytes: u64,
-}
-
 /// A file written in aligned blocks with `O_DIRECT` (or, where the filesystem refuses it,
 /// through the page cache in the same blocks).
 pub struct DirectFile {
@@ -93,7 +84,8 @@ pub struct DirectFile {
     /// File offset of the buffer's first byte (a multiple of [`BLOCK`]).
     base: u64,
     direct: bool,
-    counts: DirectCounts,
+    /// `write` calls to the kernel.
+    writes: u64,
 }
 
 impl std::fmt::Debug for DirectFile {
@@ -102,7 +94,7 @@ impl std::fmt::Debug for DirectFile {
             .field("len", &self.len)
             .field("base", &self.base)
             .field("direct", &self.direct)
-            .field("counts", &self.counts)
+            .field("writes", &self.writes)
             .finish_non_exhaustive()
     }
 }
@@ -132,7 +124,7 @@ impl DirectFile {
             cursor: 0,
             base: 0,
             direct: false,
-            counts: DirectCounts::default(),
+            writes: 0,
         };
         if direct && let Err(e) = this.set_direct(true) {
             tracing::info!(
@@ -149,9 +141,9 @@ impl DirectFile {
         self.direct
     }
 
-    /// What was written.
-    pub fn counts(&self) -> DirectCounts {
-        self.counts
+    /// How many `write` calls the file has had (one per flush that had data).
+    pub fn writes(&self) -> u64 {
+        self.writes
     }
 
     /// The file's length so far (what was written to this writer).
@@ -187,8 +179,7 @@ impl DirectFile {
             r => r,
         };
         result?;
-        self.counts.writes += 1;
-        self.counts.bytes += end as u64;
+        self.writes += 1;
         Ok(())
     }
 
@@ -372,14 +363,14 @@ mod tests {
             std::fs::read(&path).expect("read").is_empty(),
             "not before a flush"
         );
-        assert_eq!(f.counts().writes, 0);
+        assert_eq!(f.writes(), 0);
         // Back to rewrite 4 bytes (a chunk's header), then on at the end.
         assert_eq!(f.seek(SeekFrom::Start(100)).expect("seek"), 100);
         f.write_all(&[9, 9, 9, 9]).expect("rewrite");
         assert_eq!(f.seek(SeekFrom::End(0)).expect("end"), data.len() as u64);
         f.write_all(&[7]).expect("append");
         f.flush().expect("flush");
-        assert_eq!(f.counts().writes, 1);
+        assert_eq!(f.writes(), 1);
         let mut want = data.clone();
         want[100..104].copy_from_slice(&[9, 9, 9, 9]);
         want.push(7);
