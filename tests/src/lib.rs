@@ -208,7 +208,8 @@ impl Pipeline {
 /// attacker of the public endpoint, the ground-station example), numpy, pymavlink (the fake
 /// autopilot `tests/python/fake_autopilot.py`), and Foxglove's MCAP reader with its protobuf
 /// decoder and the Foxglove schemas (the reader of recordings, `tests/python/read_mcap.py`), and
-/// `websockets` (the Foxglove WebSocket client of `emtrack view`).
+/// `websockets` (the Foxglove WebSocket client of `emtrack view`), and `rosbags` (the ROS 2
+/// decoder of the gateway's rmw_zenoh topics).
 pub const PYTHON_PACKAGES: &[&str] = &[
     "iceoryx2==0.10.0",
     "eclipse-zenoh==1.10.2",
@@ -223,6 +224,13 @@ pub const PYTHON_PACKAGES: &[&str] = &[
     // mcap's chunk decompressors (its dependencies, pinned).
     "lz4==4.4.5",
     "zstandard==0.26.0",
+    // The ROS 2 peer without ROS (`tests/python/ros2_peer.py`): CDR, Jazzy's message
+    // definitions and the RIHS01 type hash, pure Python; then its dependencies, pinned.
+    "rosbags==0.11.9",
+    "apsw==3.55.0.0",
+    "backports.zstd==1.9.0",
+    "ruamel.yaml==0.19.1",
+    "typing_extensions==4.16.0",
 ];
 
 /// The Python interpreter of a virtual environment with [`PYTHON_PACKAGES`], made once under

@@ -859,3 +859,147 @@ s.close()
         "{counts}"
     );
 }
+
+/// ROS 2 sees the track: a subscriber made of PyPI's `eclipse-zenoh` and `rosbags` (no ROS)
+/// finds the gateway's node and publisher tokens, decodes the CDR of each topic with rosbags'
+/// Jazzy definitions, checks rmw_zenoh's attachment, the type hashes against rosbags' RIHS01, and
+/// each `PoseWithCovarianceStamped` against the JSON estimate of the same state.
+#[test]
+fn ros_2_decodes_the_estimates_from_the_rmw_zenoh_topics() {
+    emtrack_tests::python();
+    let mut demo = Demo::start(12.0);
+    let r = python_figures(
+        "ros2_peer.py",
+        &[
+            "--connect",
+            &demo.public,
+            "--vehicle",
+            &demo.vehicle,
+            "--seconds",
+            "4",
+        ],
+    );
+    eprintln!("ROS 2 peer: {r}");
+    // 4 s at 50 Hz: every pose the peer got equals an estimate it got.
+    let poses = r["topics"]["pose"]["samples"].as_u64().expect("poses");
+    assert!(poses >= 150, "{r}");
+    assert!(
+        r["matched"].as_u64().expect("matched") as f64 >= 0.95 * poses as f64,
+        "{r}"
+    );
+    assert!(
+        r["topics"]["cmd_vel"]["samples"].as_u64().expect("cmd_vel") >= 100,
+        "{r}"
+    );
+    assert!(
+        r["topics"]["diagnostics"]["samples"]
+            .as_u64()
+            .expect("diagnostics")
+            >= 3,
+        "{r}"
+    );
+    assert_eq!(r["tokens"]["nodes"][0], "/emtrack/gateway", "{r}");
+    let s = demo.finish();
+    let counter = |c: &str| {
+        s["counters"]["gateway"][c]
+            .as_u64()
+            .unwrap_or_else(|| panic!("gateway.{c}"))
+    };
+    // Every estimate the gateway forwarded went out on ROS 2, or had no state to put there.
+    assert_eq!(
+        counter("ros2_estimates") + counter("ros2_no_state"),
+        counter("estimates"),
+        "{}",
+        s["counters"]["gateway"]
+    );
+    assert!(counter("ros2_estimates") > 0);
+    assert_eq!(counter("puts_failed"), 0);
+}
+
+/// The vehicle's pose from a ROS 2 motion-capture topic: a Python publisher (rosbags' CDR,
+/// eclipse-zenoh, rmw_zenoh's key and attachment) streams the demo's scripted camera path as
+/// `PoseStamped` at 200 Hz with system-clock stamps; the vehicle (`source = "ros2"`) maps them
+/// to CLOCK_MONOTONIC and the pipeline tracks from them. The samples it must refuse (a wrong
+/// type hash, no attachment, truncated CDR) are refused and counted, each kind exactly.
+#[test]
+fn the_pipeline_tracks_from_a_ros_2_pose_stream() {
+    emtrack_tests::python();
+    let dir = emtrack_tests::TempDir::new("ros2-mocap");
+    let port = emtrack_tests::harness::free_port().expect("a free port");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    // The camera path the demo's vehicle would fly, as the mocap would see it (the camera's
+    // optical frame, `frame = "sensor"`), 200 Hz for 12 s.
+    let (demo, _) = demo_config();
+    let mut demo = demo;
+    let script: emtrack_sim::ScriptConfig = process(&mut demo, "vehicle")["config"]["script"]
+        .clone()
+        .try_into()
+        .expect("the demo's script");
+    let path = emtrack_sim::ScriptedSensor::new(&script).expect("the script");
+    let mut csv = String::from("#t_s,px,py,pz,qx,qy,qz,qw\n");
+    for k in 0..2400 {
+        let t = f64::from(k) * 0.005;
+        let (p, q) = path.pose_at(t).expect("a pose");
+        let c = q.coords;
+        csv.push_str(&format!(
+            "{t},{},{},{},{},{},{},{}\n",
+            p[0], p[1], p[2], c[0], c[1], c[2], c[3]
+        ));
+    }
+    let poses = dir.path().join("poses.csv");
+    std::fs::write(&poses, csv).expect("poses");
+
+    let listen = endpoint.clone();
+    let mut demo = Demo::start_with(40.0, move |config, _, _| {
+        let vehicle = process(config, "vehicle")["config"]
+            .as_table_mut()
+            .expect("config");
+        vehicle.remove("script");
+        vehicle.insert("source".into(), "ros2".into());
+        let ros2: toml::Table = toml::from_str(&format!(
+            r#"topic = "/mocap/cam0/pose"
+frame = "sensor"
+frame_id = "world"
+[zenoh.set]
+mode = '"peer"'
+"listen/endpoints" = '["{listen}"]'
+"scouting/multicast/enabled" = "false""#
+        ))
+        .expect("valid");
+        vehicle.insert("ros2".into(), ros2.into());
+    });
+    let sent = python_figures(
+        "ros2_mocap.py",
+        &[
+            "--connect",
+            &endpoint,
+            "--poses",
+            &poses.display().to_string(),
+            "--bad",
+            "3",
+        ],
+    );
+    demo.run.interrupt();
+    let s = demo.finish();
+    let counter = |c: &str| {
+        s["counters"]["vehicle"][c]
+            .as_u64()
+            .unwrap_or_else(|| panic!("vehicle.{c}: {}", s["counters"]["vehicle"]))
+    };
+    eprintln!("sent {sent}; vehicle {}", s["counters"]["vehicle"]);
+    assert_eq!(sent["good"], 2400, "{sent}");
+    assert_eq!(counter("poses"), 2400, "every good pose published");
+    assert_eq!(counter("ros2_refused_type_hash"), 3);
+    assert_eq!(counter("ros2_refused_attachment"), 3);
+    assert_eq!(counter("ros2_refused_cdr"), 3);
+    assert_eq!(counter("ros2_samples"), 2400 + 9);
+    for c in ["stale", "backwards", "invalid", "frame_id"] {
+        assert_eq!(counter(&format!("ros2_refused_{c}")), 0, "{c}");
+    }
+    assert_eq!(counter("ros2_queue_full"), 0);
+    let error = s["final_position_error_m"].as_f64().expect("error");
+    assert!(
+        error < 0.2,
+        "final error {error} m tracking from the ROS 2 poses"
+    );
+}

@@ -103,6 +103,22 @@ pub fn run_epoch_ns() -> Option<u64> {
     std::env::var(EPOCH_ENV).ok().and_then(|v| v.parse().ok())
 }
 
+/// CLOCK_REALTIME (the system clock, ns since the UNIX epoch) minus CLOCK_MONOTONIC, now: what
+/// maps a stamp between emtrack's time base and the wall-clock time ROS 2 and other foreign
+/// systems stamp with. Read both clocks back to back; it moves when the system clock is
+/// stepped or slewed.
+pub fn realtime_minus_monotonic_ns() -> i64 {
+    // `time_t` is 32 bits on some targets: the conversions are not useless there.
+    #[allow(clippy::useless_conversion)]
+    let ns = |clock| {
+        nix::time::clock_gettime(clock).map_or(0, |t| {
+            i64::from(t.tv_sec()).saturating_mul(1_000_000_000) + i64::from(t.tv_nsec())
+        })
+    };
+    let real = ns(nix::time::ClockId::CLOCK_REALTIME);
+    real - ns(nix::time::ClockId::CLOCK_MONOTONIC)
+}
+
 /// CLOCK_MONOTONIC in nanoseconds: the time base of every stamp on a vehicle.
 pub fn monotonic_ns() -> u64 {
     match nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC) {

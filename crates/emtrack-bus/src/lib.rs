@@ -30,7 +30,8 @@ mod status;
 mod topic;
 
 pub use config::{
-    BusConfig, EPOCH_ENV, init_logging, load_camera_info, load_config, monotonic_ns, run_epoch_ns,
+    BusConfig, EPOCH_ENV, init_logging, load_camera_info, load_config, monotonic_ns,
+    realtime_minus_monotonic_ns, run_epoch_ns,
 };
 pub use error::{Error, Result};
 pub use names::Names;

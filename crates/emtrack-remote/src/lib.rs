@@ -1,6 +1,6 @@
 //! emtrack's Zenoh plumbing, kept in its own crate so that Zenoh stays out of the hot
 //! processes (camera, detector, estimator link iceoryx2 only): only the gateway, the planner's
-//! remote mode and the remote CLI commands depend on this.
+//! remote mode, the vehicle's ROS 2 pose source and the remote CLI commands depend on this.
 //!
 //! - [`Keys`]: the key expressions of DESIGN.md §3 (`emtrack/<vehicle>/...`).
 //! - [`session_config`]: a Zenoh config from a JSON5 file plus `key = json5` overrides (how
@@ -143,6 +143,37 @@ pub fn session_config(file: Option<&Path>, overrides: &[(&str, String)]) -> Resu
     Ok(config)
 }
 
+/// One Zenoh session as a config file names it: a JSON5 Zenoh config and `key = json5 value`
+/// overrides (the `[zenoh]` tables of the gateway and the vehicle's ROS 2 source).
+#[derive(Debug, Clone, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSession {
+    /// Zenoh JSON5 config (relative to the working directory); Zenoh's defaults without.
+    pub config: Option<std::path::PathBuf>,
+    /// Overrides, e.g. `"listen/endpoints" = '["tcp/127.0.0.1:7447"]'`.
+    #[serde(default)]
+    pub set: std::collections::BTreeMap<String, String>,
+}
+
+impl ZenohSession {
+    /// The session's Zenoh config (file, relative to `dir`, and overrides), checked but not
+    /// opened.
+    pub fn config(&self, dir: &Path) -> Result<zenoh::Config> {
+        let overrides: Vec<(&str, String)> = self
+            .set
+            .iter()
+            .map(|(k, v)| (k.as_str(), v.clone()))
+            .collect();
+        let file = self.config.as_ref().map(|f| dir.join(f));
+        session_config(file.as_deref(), &overrides)
+    }
+
+    /// Opens the session (paths relative to the working directory).
+    pub fn open(&self) -> Result<zenoh::Session> {
+        open(self.config(Path::new("."))?)
+    }
+}
+
 /// Resolves when SIGINT or SIGTERM arrives (for the async remote clients).
 pub async fn stop_signal() {
     let term = async {
@@ -172,6 +203,40 @@ pub fn open(config: zenoh::Config) -> Result<zenoh::Session> {
     zenoh::open(config)
         .wait()
         .map_err(|e| Error::zenoh("opening a session", e))
+}
+
+/// Declares a liveliness token on `key`.
+pub fn declare_token(
+    session: &zenoh::Session,
+    key: &str,
+) -> Result<zenoh::liveliness::LivelinessToken> {
+    session
+        .liveliness()
+        .declare_token(key.to_owned())
+        .wait()
+        .map_err(|e| Error::zenoh(format!("liveliness token {key}"), e))
+}
+
+/// The ROS 2 node `namespace`/`name` of domain `domain` on `session` (rmw_zenoh's identity of a
+/// node: the session's Zenoh id, no security enclave), with its liveliness token declared.
+pub fn ros2_node(
+    session: &zenoh::Session,
+    domain: u32,
+    namespace: &str,
+    name: &str,
+) -> Result<(
+    emtrack_ros2::graph::Node,
+    zenoh::liveliness::LivelinessToken,
+)> {
+    let node = emtrack_ros2::graph::Node {
+        domain,
+        zid: session.zid().to_string(),
+        namespace: namespace.to_owned(),
+        name: name.to_owned(),
+        enclave: "/".into(),
+    };
+    let token = declare_token(session, &node.token())?;
+    Ok((node, token))
 }
 
 /// The encoding of a bincode sample of `schema`.

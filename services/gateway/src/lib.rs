@@ -13,6 +13,7 @@
 //! | `emtrack/<vehicle>/config` | queryable: the running configuration |
 //! | `emtrack/<vehicle>/<target>/command` | queryable for operator commands: see below |
 //! | `emtrack/<vehicle>/<sensor>/truth` (`/bincode`) | a simulated run's truth, one per frame, just before the estimate of that frame (a real flight has none) |
+//! | `<domain>/<namespace>/<target>/pose/…`, `…/odom/…`, `<namespace>/<vehicle>/cmd_vel/…`, `diagnostics/…` | with a `[ros2]` table: ROS 2 topics in rmw_zenoh's layout, CDR, with their liveliness tokens under `@ros2_lv/<domain>/…` ([`ros2`], docs/ros2.md) |
 //! | `emtrack/<vehicle>/<sensor>/patch` | the detector's low-rate image patches (crop or thumbnail), bincode (`…;emtrack.ImagePatch.v1`); full frames never leave the vehicle |
 //!
 //! Estimates go out express, at real-time priority, dropped under congestion: a slow or lost
@@ -35,9 +36,9 @@
 
 #![forbid(unsafe_code)]
 
+pub mod ros2;
 pub mod state;
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -53,44 +54,17 @@ use emtrack_msgs::remote::{
     RemoteTruth, STATUS_SCHEMA, TRUTH_SCHEMA,
 };
 use emtrack_msgs::{
-    CommandAck, Estimate, ImagePatch, SensorPose, Status, TrackerCommand, Truth, process_state,
+    CommandAck, Estimate, ImagePatch, SensorPose, Status, TrackerCommand, Truth, VelocityCommand,
+    process_state,
 };
-use emtrack_remote::{DualPublisher, Keys, session_config};
+pub use emtrack_remote::ZenohSession;
+use emtrack_remote::{DualPublisher, Keys};
 use serde::Deserialize;
 use state::{
     Admission, CommandDesk, Failures, Liveliness, REFUSALS_REPLIED_PER_SECOND, ReplyBudget,
 };
 use zenoh::Wait;
 use zenoh::query::Query;
-
-/// One Zenoh session: a JSON5 config file and `key = json5 value` overrides.
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ZenohSession {
-    /// Zenoh JSON5 config (relative to the working directory); Zenoh's defaults without.
-    pub config: Option<PathBuf>,
-    /// Overrides, e.g. `"listen/endpoints" = '["tcp/127.0.0.1:7447"]'`.
-    #[serde(default)]
-    pub set: BTreeMap<String, String>,
-}
-
-impl ZenohSession {
-    /// The session's Zenoh config (file, relative to `dir`, and overrides), checked but not
-    /// opened.
-    pub fn config(&self, dir: &Path) -> Result<zenoh::Config> {
-        let overrides: Vec<(&str, String)> = self
-            .set
-            .iter()
-            .map(|(k, v)| (k.as_str(), v.clone()))
-            .collect();
-        let file = self.config.as_ref().map(|f| dir.join(f));
-        Ok(session_config(file.as_deref(), &overrides)?)
-    }
-
-    fn open(&self) -> Result<zenoh::Session> {
-        Ok(emtrack_remote::open(self.config(Path::new("."))?)?)
-    }
-}
 
 /// The authenticated command link.
 #[derive(Debug, Clone, Deserialize)]
@@ -145,6 +119,8 @@ pub struct GatewayConfig {
     pub zenoh: ZenohSession,
     /// The authenticated command session; none disables commands.
     pub command: Option<CommandLink>,
+    /// ROS 2 topics on the public session (rmw_zenoh's layout); none publishes none.
+    pub ros2: Option<ros2::Ros2Config>,
 }
 
 impl GatewayConfig {
@@ -160,6 +136,9 @@ impl GatewayConfig {
                 "`command.max_per_second` must be > 0, got {}",
                 link.max_per_second
             );
+        }
+        if let Some(r) = &self.ros2 {
+            r.check().context("[ros2]")?;
         }
         anyhow::ensure!(
             self.pose_rate_hz.is_finite() && self.pose_rate_hz > 0.0,
@@ -238,6 +217,14 @@ struct Counters {
     patches_refused: u64,
     tokens_declared: u64,
     tokens_withdrawn: u64,
+    /// Estimates published as ROS 2 pose and odometry.
+    ros2_estimates: u64,
+    /// Estimates without a state, which have no ROS 2 form.
+    ros2_no_state: u64,
+    /// Planner commands published as ROS 2 `cmd_vel`.
+    ros2_commands: u64,
+    /// ROS 2 diagnostics published.
+    ros2_diagnostics: u64,
     puts_failed: Failures,
     tokens_failed: Failures,
     forward_failed: Failures,
@@ -250,6 +237,8 @@ enum Key {
     Estimates,
     Acks,
     Patches,
+    /// The planner's commands (for ROS 2).
+    Commands,
     /// The status of watched process `i`.
     Status(usize),
     /// Liveliness, health and the command link: 20 Hz.
@@ -302,6 +291,22 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .congestion_control(zenoh::qos::CongestionControl::Drop)
         .wait()
         .map_err(|e| anyhow::anyhow!("publisher on {patch_key}: {e}"))?;
+    let mut ros2_out = match &config.ros2 {
+        Some(r) if r.enabled => Some(
+            ros2::Ros2Out::declare(&public, r, &config.target)
+                .context("declaring the ROS 2 topics")?,
+        ),
+        _ => None,
+    };
+    // The planner's commands, read only to republish them on ROS 2.
+    let ros2_commands: Option<Receiver<VelocityCommand>> = match &config.ros2 {
+        Some(r) if r.enabled => Some(Receiver::open(
+            &node,
+            &names.cmd_vel(&r.vehicle)?,
+            Qos::LATEST,
+        )?),
+        _ => None,
+    };
     let pose_period = Duration::from_secs_f64(1.0 / config.pose_rate_hz);
     let mut last_pose_put: Option<Instant> = None;
     let status_out: Vec<DualPublisher> = config
@@ -482,6 +487,10 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             ),
             ("tokens_declared", c.tokens_declared),
             ("tokens_withdrawn", c.tokens_withdrawn),
+            ("ros2_estimates", c.ros2_estimates),
+            ("ros2_no_state", c.ros2_no_state),
+            ("ros2_commands", c.ros2_commands),
+            ("ros2_diagnostics", c.ros2_diagnostics),
             ("replies_failed", failures.replies.load(Ordering::Relaxed)),
             ("puts_failed", c.puts_failed.count),
             ("tokens_failed", c.tokens_failed.count),
@@ -496,6 +505,9 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .input(Key::Estimates, estimates.listener())
         .input(Key::Acks, acks.listener())
         .input(Key::Patches, patches.listener());
+    if let Some(c) = &ros2_commands {
+        events.input(Key::Commands, c.listener());
+    }
     for (i, s) in statuses.iter().enumerate() {
         events.input(Key::Status(i), s.listener());
     }
@@ -545,6 +557,13 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                             *l = Some(emtrack_msgs::remote::to_bincode(&remote));
                         }
                     }
+                    if let Some(out) = ros2_out.as_mut() {
+                        match counters.puts_failed.check("ROS 2 estimate not published", out.estimate(e)) {
+                            Some(true) => counters.ros2_estimates += 1,
+                            Some(false) => counters.ros2_no_state += 1,
+                            None => {}
+                        }
+                    }
                 });
                 counters.reads_failed.check("reading estimates", drained);
             }
@@ -560,6 +579,17 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                     }
                 });
                 counters.reads_failed.check("reading image patches", drained);
+            }
+            Wake::Input(Key::Commands) => {
+                if let (Some(receiver), Some(out)) = (&ros2_commands, ros2_out.as_mut()) {
+                    let drained = receiver.drain(|c| {
+                        let put = out.command(c);
+                        if counters.puts_failed.check("ROS 2 command not published", put).is_some() {
+                            counters.ros2_commands += 1;
+                        }
+                    });
+                    counters.reads_failed.check("reading planner commands", drained);
+                }
             }
             Wake::Input(Key::Acks) => {
                 let drained = acks.drain(|a| {
@@ -646,6 +676,12 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             }
             // The 1 s report (the loop has no other source).
             _ => {
+                if let Some(out) = ros2_out.as_mut() {
+                    let put = out.diagnostics(&liveliness.health(&config.vehicle));
+                    if counters.puts_failed.check("ROS 2 diagnostics not published", put).is_some() {
+                        counters.ros2_diagnostics += 1;
+                    }
+                }
                 status.heartbeat(process_state::READY, &counter_list(&counters, &desk));
             }
         }

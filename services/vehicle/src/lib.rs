@@ -20,11 +20,14 @@
 //!   flight mode.
 //! - `files`: a recorded pose list ([`replay`]), for replaying a recording with the camera's
 //!   `files` source.
+//! - `ros2`: a ROS 2 `PoseStamped` topic over rmw_zenoh ([`mocap`]): a motion-capture system's
+//!   pose of the vehicle (or of the camera), the commands judged but not flown.
 
 #![forbid(unsafe_code)]
 
 pub mod autopilot;
 pub mod gate;
+pub mod mocap;
 pub mod multirotor;
 pub mod replay;
 pub mod sim;
@@ -55,6 +58,8 @@ pub enum SourceKind {
     Mavlink,
     /// A recorded pose list (the `[files]` table).
     Files,
+    /// A ROS 2 `PoseStamped` topic (the `[ros2]` table).
+    Ros2,
 }
 
 /// How the vehicle turns.
@@ -137,6 +142,9 @@ pub struct VehicleConfig {
     /// The recording (`source = "files"`).
     #[serde(default)]
     pub files: Option<replay::FilesConfig>,
+    /// The ROS 2 pose topic (`source = "ros2"`).
+    #[serde(default)]
+    pub ros2: Option<mocap::Ros2PoseConfig>,
     /// `source = "sim"`: fly this scripted path instead of the planner's commands.
     #[serde(default)]
     pub script: Option<ScriptConfig>,
@@ -180,6 +188,16 @@ pub fn check(config: &VehicleConfig, dir: &Path) -> Result<()> {
         ),
         (_, None) => {}
     }
+    match (config.source, &config.ros2) {
+        (SourceKind::Ros2, Some(ros2)) => ros2.validated(dir)?,
+        (SourceKind::Ros2, None) => {
+            anyhow::bail!("`source = \"ros2\"` needs a `[ros2]` table with `topic`")
+        }
+        (_, Some(_)) => anyhow::bail!(
+            "a `[ros2]` table is only read with `source = \"ros2\"`: remove it or change the source"
+        ),
+        (_, None) => {}
+    }
     match (config.source, &config.script, config.start_enu) {
         (SourceKind::Sim, Some(script), start) => {
             emtrack_sim::ScriptedSensor::new(script)?;
@@ -198,7 +216,8 @@ pub fn check(config: &VehicleConfig, dir: &Path) -> Result<()> {
         _ => {}
     }
     anyhow::ensure!(
-        config.source != SourceKind::Mavlink || config.faults == sim::PoseFaults::default(),
+        matches!(config.source, SourceKind::Sim | SourceKind::Files)
+            || config.faults == sim::PoseFaults::default(),
         "`[faults]` are injected into simulated and replayed poses only, never an autopilot's"
     );
     anyhow::ensure!(
@@ -324,6 +343,10 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         (SourceKind::Sim | SourceKind::Files, _) => sim::fly(&config, &ports, &mount),
         (SourceKind::Mavlink, Some(link)) => autopilot::fly(&config, link, &ports, &mount),
         (SourceKind::Mavlink, None) => unreachable!("checked: source = \"mavlink\" has a table"),
+        (SourceKind::Ros2, _) => match &config.ros2 {
+            Some(ros2) => mocap::fly(&config, ros2, &ports, &mount),
+            None => unreachable!("checked: source = \"ros2\" has a table"),
+        },
     }
 }
 
@@ -354,6 +377,11 @@ mod tests {
                 "unknown scenario `spiral`",
             ),
             ("source = \"files\"\n", "needs a `[files]` table"),
+            ("source = \"ros2\"\n", "needs a `[ros2]` table"),
+            (
+                "source = \"sim\"\nstart_enu = [0.0, 0.0, 3.0]\n[ros2]\ntopic = \"/p\"\n",
+                "only read with `source = \"ros2\"`",
+            ),
             (
                 "source = \"files\"\n[files]\nposes_csv = \"absent.csv\"\n",
                 "absent.csv",

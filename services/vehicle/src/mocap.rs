@@ -1,0 +1,542 @@
+//! The `ros2` source: the vehicle's pose from a ROS 2 `geometry_msgs/msg/PoseStamped` topic
+//! over rmw_zenoh (a motion-capture system in a lab: Vicon, OptiTrack and Qualisys drivers
+//! publish one per rigid body), read straight off Zenoh with no ROS install.
+//!
+//! Each sample must carry rmw_zenoh's attachment, arrive on the topic's key with
+//! `PoseStamped`'s Jazzy type hash (or Humble's `TypeHashNotSupported`), decode as exactly one
+//! `PoseStamped`, be finite with a unit quaternion, and be stamped within `max_age_ms` of now;
+//! anything else is refused and counted by cause. The ROS stamp (system clock) is mapped to
+//! CLOCK_MONOTONIC with the offset between the two clocks read when the sample is handled: the
+//! mocap computer's clock must be synchronised with this one (chrony/PTP), which `max_age_ms`
+//! checks. The pose is the vehicle body's (FLU in the mocap's z-up world, taken as emtrack's
+//! ENU world; `frame = "body"`, composed with `camera_to_body`) or the camera's optical frame
+//! (`frame = "sensor"`).
+//!
+//! Zenoh delivers samples on its own threads: they are queued (bounded, a full queue drops and
+//! counts) and the event loop is woken through a [`Doorbell`]. The planner's commands are read
+//! and judged by the gate, never flown: a motion-capture source has no autopilot to fly them.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver as Queue, SyncSender, TrySendError, sync_channel};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use emtrack_bus::event_loop::{Doorbell, EventLoop, Flow, Wake};
+use emtrack_bus::monotonic_ns;
+use emtrack_core::frames::CameraMount;
+use emtrack_core::geometry::{Vec3, quaternion_to_wxyz};
+use emtrack_msgs::SensorPose;
+use emtrack_remote::ZenohSession;
+use emtrack_ros2::graph::{self, Attachment, Qos};
+use emtrack_ros2::msgs::{Message, PoseStamped};
+use emtrack_ros2::types::{self, HUMBLE_TYPE_HASH};
+use nalgebra::{Quaternion, UnitQuaternion};
+use serde::Deserialize;
+use zenoh::Wait;
+
+use crate::gate::CommandGate;
+use crate::replay::RecordedFrame;
+use crate::{Ports, VehicleConfig, base_counters, sensor_pose};
+
+/// Settings of the `ros2` source (the `[ros2]` table).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Ros2PoseConfig {
+    /// The Zenoh session to the ROS 2 system: usually `connect` to its rmw_zenohd router
+    /// (`tcp/<host>:7447`).
+    #[serde(default)]
+    pub zenoh: ZenohSession,
+    /// ROS domain id, 0–232.
+    #[serde(default)]
+    pub domain_id: u32,
+    /// The `PoseStamped` topic, e.g. `/vrpn_mocap/uav1/pose`.
+    pub topic: String,
+    /// Which frame the poses are of.
+    #[serde(default = "body")]
+    pub frame: RecordedFrame,
+    /// The `header.frame_id` the poses must have (any when absent).
+    #[serde(default)]
+    pub frame_id: Option<String>,
+    /// A pose stamped further than this from now is refused (unsynchronised clocks), ms.
+    #[serde(default = "default_max_age")]
+    pub max_age_ms: u64,
+    /// No accepted pose for this long: the process reports DEGRADED, ms.
+    #[serde(default = "default_timeout")]
+    pub timeout_ms: u64,
+    /// The node (namespace and name) whose subscription token ROS 2 tools list.
+    #[serde(default = "default_namespace")]
+    pub namespace: String,
+    /// Its name.
+    #[serde(default = "default_node")]
+    pub node: String,
+}
+
+fn body() -> RecordedFrame {
+    RecordedFrame::Body
+}
+fn default_max_age() -> u64 {
+    500
+}
+fn default_timeout() -> u64 {
+    250
+}
+fn default_namespace() -> String {
+    "/emtrack".into()
+}
+fn default_node() -> String {
+    "vehicle".into()
+}
+
+impl Ros2PoseConfig {
+    /// Checks the names, the limits and that the Zenoh config loads (paths relative to `dir`).
+    pub fn validated(&self, dir: &std::path::Path) -> Result<()> {
+        anyhow::ensure!(
+            self.domain_id <= 232,
+            "`ros2.domain_id` must be 0–232, got {}",
+            self.domain_id
+        );
+        graph::topic("/", &self.topic).context("`ros2.topic`")?;
+        anyhow::ensure!(
+            self.topic.starts_with('/'),
+            "`ros2.topic` must be absolute (`/…`), got `{}`",
+            self.topic
+        );
+        graph::namespace(&self.namespace).context("`ros2.namespace`")?;
+        graph::node_name(&self.node).context("`ros2.node`")?;
+        anyhow::ensure!(self.max_age_ms > 0, "`ros2.max_age_ms` must be > 0");
+        anyhow::ensure!(self.timeout_ms > 0, "`ros2.timeout_ms` must be > 0");
+        self.zenoh.config(dir).context("[ros2.zenoh]")?;
+        Ok(())
+    }
+}
+
+/// Why a sample was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// Another type on the topic's key, or another version of `PoseStamped` (its hash).
+    TypeHash,
+    /// No attachment, or not rmw_zenoh's.
+    Attachment,
+    /// Not one `PoseStamped` in CDR.
+    Cdr,
+    /// Another `header.frame_id` than the configured one.
+    FrameId,
+    /// A position or quaternion not finite, or a quaternion not of unit length.
+    Invalid,
+    /// Stamped further than `max_age_ms` from now.
+    Stale,
+    /// Stamped at or before the previous accepted pose.
+    Backwards,
+}
+
+/// What the source counts.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Counts {
+    /// Samples received.
+    pub samples: u64,
+    /// Refused, by cause.
+    pub type_hash: u64,
+    /// See [`Refusal::Attachment`].
+    pub attachment: u64,
+    /// See [`Refusal::Cdr`].
+    pub cdr: u64,
+    /// See [`Refusal::FrameId`].
+    pub frame_id: u64,
+    /// See [`Refusal::Invalid`].
+    pub invalid: u64,
+    /// See [`Refusal::Stale`].
+    pub stale: u64,
+    /// See [`Refusal::Backwards`].
+    pub backwards: u64,
+    /// Samples dropped because the queue to the loop was full.
+    pub queue_full: u64,
+}
+
+impl Counts {
+    fn refuse(&mut self, r: Refusal) {
+        *match r {
+            Refusal::TypeHash => &mut self.type_hash,
+            Refusal::Attachment => &mut self.attachment,
+            Refusal::Cdr => &mut self.cdr,
+            Refusal::FrameId => &mut self.frame_id,
+            Refusal::Invalid => &mut self.invalid,
+            Refusal::Stale => &mut self.stale,
+            Refusal::Backwards => &mut self.backwards,
+        } += 1;
+    }
+}
+
+/// A pose the source accepted: stamp (CLOCK_MONOTONIC), position and attitude in the world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Accepted {
+    /// Stamp, ns, this computer's CLOCK_MONOTONIC.
+    pub stamp_ns: u64,
+    /// Position, m.
+    pub position: Vec3,
+    /// Attitude (`q_world←frame`).
+    pub attitude: UnitQuaternion<f64>,
+}
+
+/// The checks of one topic, independent of the transport.
+#[derive(Debug)]
+pub struct PoseFilter {
+    /// The keys a sample may arrive on (Jazzy's hash, Humble's placeholder).
+    keys: [String; 2],
+    frame_id: Option<String>,
+    max_age_ns: i64,
+    last_stamp: Option<u64>,
+}
+
+impl PoseFilter {
+    /// For `config`'s topic and limits.
+    pub fn new(config: &Ros2PoseConfig) -> Self {
+        let dds = types::dds_name(PoseStamped::TYPE);
+        let hash = types::type_hash(PoseStamped::TYPE).unwrap_or_default();
+        let base = format!(
+            "{}/{}/{dds}",
+            config.domain_id,
+            config.topic.trim_start_matches('/')
+        );
+        Self {
+            keys: [
+                format!("{base}/{hash}"),
+                format!("{base}/{HUMBLE_TYPE_HASH}"),
+            ],
+            frame_id: config.frame_id.clone(),
+            max_age_ns: i64::try_from(config.max_age_ms)
+                .unwrap_or(i64::MAX / 1_000_000)
+                .saturating_mul(1_000_000),
+            last_stamp: None,
+        }
+    }
+
+    /// The key expression to subscribe to: the topic with any type and hash (so a wrong one is
+    /// seen and counted rather than silently missed).
+    pub fn subscription_key(&self) -> String {
+        let base = self.keys[0].rsplitn(3, '/').nth(2).unwrap_or_default();
+        format!("{base}/*/*")
+    }
+
+    /// Checks one sample; `realtime_minus_monotonic_ns` maps its ROS stamp to CLOCK_MONOTONIC
+    /// and `now_ns` (CLOCK_MONOTONIC) judges its age.
+    pub fn check(
+        &mut self,
+        key: &str,
+        payload: &[u8],
+        attachment: Option<&[u8]>,
+        realtime_minus_monotonic_ns: i64,
+        now_ns: u64,
+    ) -> Result<Accepted, Refusal> {
+        if !self.keys.iter().any(|k| k == key) {
+            return Err(Refusal::TypeHash);
+        }
+        attachment
+            .ok_or(Refusal::Attachment)
+            .and_then(|a| Attachment::parse(a).map_err(|_| Refusal::Attachment))?;
+        let msg = PoseStamped::from_cdr(payload).map_err(|_| Refusal::Cdr)?;
+        if self
+            .frame_id
+            .as_ref()
+            .is_some_and(|f| *f != msg.header.frame_id)
+        {
+            return Err(Refusal::FrameId);
+        }
+        let p = msg.pose.position;
+        let [x, y, z, w] = msg.pose.orientation_xyzw;
+        let q = Quaternion::new(w, x, y, z);
+        if !p
+            .iter()
+            .chain(msg.pose.orientation_xyzw.iter())
+            .all(|v| v.is_finite())
+            || (q.norm() - 1.0).abs() > 1e-3
+        {
+            return Err(Refusal::Invalid);
+        }
+        let mono = msg
+            .header
+            .stamp
+            .as_ns()
+            .saturating_sub(realtime_minus_monotonic_ns);
+        let now = i64::try_from(now_ns).unwrap_or(i64::MAX);
+        if mono <= 0 || (mono - now).abs() > self.max_age_ns {
+            return Err(Refusal::Stale);
+        }
+        let stamp_ns = mono as u64;
+        if self.last_stamp.is_some_and(|l| stamp_ns <= l) {
+            return Err(Refusal::Backwards);
+        }
+        self.last_stamp = Some(stamp_ns);
+        Ok(Accepted {
+            stamp_ns,
+            position: Vec3::new(p[0], p[1], p[2]),
+            attitude: UnitQuaternion::from_quaternion(q),
+        })
+    }
+}
+
+/// A sample as Zenoh delivered it: key, payload, attachment.
+type Sample = (String, Vec<u8>, Option<Vec<u8>>);
+
+/// How many samples may wait for the loop (a second of a 250 Hz mocap stream, ×4).
+const QUEUE: usize = 1024;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Key {
+    Poses,
+    Commands,
+    Status,
+}
+
+/// Publishes the poses of the ROS 2 topic until SIGINT/SIGTERM.
+pub(crate) fn fly(
+    config: &VehicleConfig,
+    ros2: &Ros2PoseConfig,
+    ports: &Ports,
+    mount: &CameraMount,
+) -> Result<()> {
+    let session = ros2
+        .zenoh
+        .open()
+        .context("opening the Zenoh session of the ROS 2 pose source")?;
+    let mut filter = PoseFilter::new(ros2);
+    let (node, _node_token) =
+        emtrack_remote::ros2_node(&session, ros2.domain_id, &ros2.namespace, &ros2.node)?;
+    let subscription = node.subscription(1, &ros2.topic, PoseStamped::TYPE, Qos::SENSOR_DATA)?;
+    let _sub_token = emtrack_remote::declare_token(&session, &subscription.token)?;
+    let doorbell = Doorbell::new()?;
+    let (tx, queue): (SyncSender<Sample>, Queue<Sample>) = sync_channel(QUEUE);
+    let dropped = Arc::new(AtomicU64::new(0));
+    let (ring, lost) = (doorbell.clone(), dropped.clone());
+    let key = filter.subscription_key();
+    let _subscriber = session
+        .declare_subscriber(key.clone())
+        .callback(move |s: zenoh::sample::Sample| {
+            let item = (
+                s.key_expr().as_str().to_owned(),
+                s.payload().to_bytes().into_owned(),
+                s.attachment().map(|a| a.to_bytes().into_owned()),
+            );
+            match tx.try_send(item) {
+                Ok(()) => ring.ring(),
+                Err(TrySendError::Full(_)) => {
+                    lost.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(TrySendError::Disconnected(_)) => {}
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+    tracing::info!(topic = %ros2.topic, key = %key, "ROS 2 pose source");
+
+    let mut gate = CommandGate::new(config.gate, monotonic_ns());
+    let mut counts = Counts::default();
+    let (mut poses, mut commands) = (0u64, 0u64);
+    let mut last_accepted: Option<u64> = None;
+    let timeout_ns = ros2.timeout_ms * 1_000_000;
+    let board = |poses: u64, commands: u64, gate: &CommandGate, c: &Counts| {
+        let mut b = base_counters(poses, commands, gate);
+        b.extend([
+            ("ros2_samples", c.samples),
+            ("ros2_refused_type_hash", c.type_hash),
+            ("ros2_refused_attachment", c.attachment),
+            ("ros2_refused_cdr", c.cdr),
+            ("ros2_refused_frame_id", c.frame_id),
+            ("ros2_refused_invalid", c.invalid),
+            ("ros2_refused_stale", c.stale),
+            ("ros2_refused_backwards", c.backwards),
+            ("ros2_queue_full", c.queue_full),
+        ]);
+        b
+    };
+    let status = &ports.status;
+    status.ready(&board(poses, commands, &gate, &counts))?;
+    let mut failure: Option<anyhow::Error> = None;
+    let mut logged_refusal = false;
+    let mut events = EventLoop::new();
+    events
+        .doorbell(Key::Poses, &doorbell)
+        .input(Key::Commands, ports.commands.listener())
+        .tick(Key::Status, Duration::from_secs(1))?;
+    events.run(|wake| {
+        let now = monotonic_ns();
+        match wake {
+            Wake::Input(Key::Poses) => {
+                counts.queue_full = dropped.load(Ordering::Relaxed);
+                for (key, payload, attachment) in queue.try_iter() {
+                    counts.samples += 1;
+                    let offset = emtrack_bus::realtime_minus_monotonic_ns();
+                    match filter.check(&key, &payload, attachment.as_deref(), offset, now) {
+                        Ok(a) => {
+                            let pose = match ros2.frame {
+                                RecordedFrame::Body => {
+                                    sensor_pose(mount, poses, a.stamp_ns, &a.position, &a.attitude)
+                                }
+                                RecordedFrame::Sensor => SensorPose {
+                                    seq: poses,
+                                    ..SensorPose::new(
+                                        a.stamp_ns,
+                                        a.position.into(),
+                                        quaternion_to_wxyz(&a.attitude),
+                                    )
+                                },
+                            };
+                            match ports.poses.send(pose) {
+                                Ok(_) => {
+                                    poses += 1;
+                                    last_accepted = Some(now);
+                                }
+                                Err(e) => failure = Some(e.into()),
+                            }
+                        }
+                        Err(r) => {
+                            if !logged_refusal {
+                                tracing::warn!(key = %key, "ROS 2 pose refused: {r:?}; further refusals are counted");
+                                logged_refusal = true;
+                            }
+                            counts.refuse(r);
+                        }
+                    }
+                }
+                status.record(&board(poses, commands, &gate, &counts));
+            }
+            Wake::Input(_) => {
+                if let Err(e) = ports.offer_commands(&mut gate, now, &mut commands) {
+                    failure = Some(e.into());
+                }
+            }
+            Wake::Tick(_) | Wake::Silent(_) | Wake::ChildExited(_) => {
+                counts.queue_full = dropped.load(Ordering::Relaxed);
+                let fresh = last_accepted.is_some_and(|t| now.saturating_sub(t) <= timeout_ns);
+                let state = if fresh {
+                    emtrack_msgs::process_state::READY
+                } else {
+                    emtrack_msgs::process_state::DEGRADED
+                };
+                status.heartbeat(state, &board(poses, commands, &gate, &counts));
+            }
+        }
+        Flow::stop_if(failure.is_some())
+    })?;
+    status.stopped(&board(poses, commands, &gate, &counts))?;
+    failure.map_or(Ok(()), Err)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use emtrack_ros2::msgs::{Header, Pose, Time};
+
+    fn config() -> Ros2PoseConfig {
+        toml::from_str("topic = \"/mocap/uav1/pose\"\nframe_id = \"world\"").expect("valid")
+    }
+
+    const OFFSET: i64 = 1_766_000_000_000_000_000;
+    const NOW: u64 = 100_000_000_000;
+
+    fn sample(stamp_mono: u64, frame: &str, q: [f64; 4]) -> Vec<u8> {
+        PoseStamped {
+            header: Header {
+                stamp: Time::from_ns(stamp_mono as i64 + OFFSET),
+                frame_id: frame.into(),
+            },
+            pose: Pose {
+                position: [1.0, 2.0, 3.0],
+                orientation_xyzw: q,
+            },
+        }
+        .to_cdr()
+    }
+
+    #[test]
+    fn a_good_sample_is_accepted_and_each_bad_one_refused_for_its_reason() {
+        let mut f = PoseFilter::new(&config());
+        let key = f.keys[0].clone();
+        assert_eq!(f.subscription_key(), "0/mocap/uav1/pose/*/*");
+        assert!(key.ends_with(&types::type_hash(PoseStamped::TYPE).expect("known")));
+        let att = Attachment {
+            sequence: 1,
+            source_time_ns: 0,
+            gid: [1; 16],
+        }
+        .to_bytes();
+        let unit = [0.0, 0.0, 0.6, 0.8];
+        let good = sample(NOW - 1_000_000, "world", unit);
+        let a = f
+            .check(&key, &good, Some(&att), OFFSET, NOW)
+            .expect("accepted");
+        assert_eq!(a.stamp_ns, NOW - 1_000_000);
+        assert_eq!(a.position, Vec3::new(1.0, 2.0, 3.0));
+        let check = |f: &mut PoseFilter, key: &str, payload: &[u8], att: Option<&[u8]>| {
+            f.check(key, payload, att, OFFSET, NOW)
+        };
+        let next = sample(NOW, "world", unit);
+        let wrong_hash = key.replace("RIHS01_1", "RIHS01_2");
+        assert_eq!(
+            check(&mut f, &wrong_hash, &next, Some(&att)),
+            Err(Refusal::TypeHash)
+        );
+        let other_type = key.replace("PoseStamped_", "PointStamped_");
+        assert_eq!(
+            check(&mut f, &other_type, &next, Some(&att)),
+            Err(Refusal::TypeHash)
+        );
+        assert_eq!(check(&mut f, &key, &next, None), Err(Refusal::Attachment));
+        assert_eq!(
+            check(&mut f, &key, &next, Some(&att[..20])),
+            Err(Refusal::Attachment)
+        );
+        assert_eq!(
+            check(&mut f, &key, &next[..40], Some(&att)),
+            Err(Refusal::Cdr)
+        );
+        assert_eq!(
+            check(&mut f, &key, &[0, 1, 0, 0], Some(&att)),
+            Err(Refusal::Cdr)
+        );
+        let mocap = sample(NOW, "mocap", unit);
+        assert_eq!(
+            check(&mut f, &key, &mocap, Some(&att)),
+            Err(Refusal::FrameId)
+        );
+        let not_unit = sample(NOW, "world", [0.0, 0.0, 0.6, 0.9]);
+        assert_eq!(
+            check(&mut f, &key, &not_unit, Some(&att)),
+            Err(Refusal::Invalid)
+        );
+        let nan = sample(NOW, "world", [f64::NAN, 0.0, 0.0, 1.0]);
+        assert_eq!(check(&mut f, &key, &nan, Some(&att)), Err(Refusal::Invalid));
+        let old = sample(NOW - 600_000_000, "world", unit);
+        assert_eq!(check(&mut f, &key, &old, Some(&att)), Err(Refusal::Stale));
+        let future = sample(NOW + 600_000_000, "world", unit);
+        assert_eq!(
+            check(&mut f, &key, &future, Some(&att)),
+            Err(Refusal::Stale)
+        );
+        assert_eq!(
+            check(&mut f, &key, &good, Some(&att)),
+            Err(Refusal::Backwards)
+        );
+        // Humble's publisher has no hash; the CDR is then the only check.
+        let humble = f.keys[1].clone();
+        assert!(humble.ends_with("TypeHashNotSupported"));
+        assert!(check(&mut f, &humble, &next, Some(&att)).is_ok());
+    }
+
+    #[test]
+    fn a_config_names_what_is_wrong() {
+        let dir = std::path::Path::new(".");
+        assert!(config().validated(dir).is_ok());
+        for (text, says) in [
+            ("topic = \"mocap/pose\"", "absolute"),
+            ("topic = \"/mocap/uav-1\"", "ros2.topic"),
+            ("topic = \"/p\"\ndomain_id = 300", "0–232"),
+            ("topic = \"/p\"\nmax_age_ms = 0", "max_age_ms"),
+            ("topic = \"/p\"\nnode = \"a b\"", "ros2.node"),
+        ] {
+            let c: Ros2PoseConfig = toml::from_str(text).expect(text);
+            let e = format!("{:#}", c.validated(dir).expect_err(text));
+            assert!(e.contains(says), "{text}: {e}");
+        }
+    }
+}
