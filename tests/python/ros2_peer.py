@@ -32,6 +32,7 @@ TYPES = {
     "odom": "nav_msgs/msg/Odometry",
     "cmd_vel": "geometry_msgs/msg/TwistStamped",
     "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "tf": "tf2_msgs/msg/TFMessage",
 }
 
 
@@ -91,6 +92,7 @@ def main():
     ap.add_argument("--namespace", default="/emtrack")
     ap.add_argument("--target", default="target0")
     ap.add_argument("--planner-vehicle", default="vehicle0")
+    ap.add_argument("--sensor", default="cam0")
     ap.add_argument("--seconds", type=float, default=5.0)
     args = ap.parse_args()
 
@@ -101,6 +103,7 @@ def main():
         "odom": f"{ns}/{args.target}/odom",
         "cmd_vel": f"{ns}/{args.planner_vehicle}/cmd_vel",
         "diagnostics": "/diagnostics",
+        "tf": "/tf",
     }
     keys = {
         name: f"{args.domain}/{topics[name].lstrip('/')}/{dds_name(t)}/{store.hash_rihs01(t)}"
@@ -111,6 +114,7 @@ def main():
     samples = {name: [] for name in TYPES}
     unexpected = []
     estimates = []
+    sensor_poses = []
 
     def on_ros(sample):
         key = str(sample.key_expr)
@@ -133,10 +137,15 @@ def main():
         with lock:
             estimates.append(json.loads(sample.payload.to_bytes()))
 
+    def on_sensor_pose(sample):
+        with lock:
+            sensor_poses.append(json.loads(sample.payload.to_bytes()))
+
     session = zenoh_peer.client(args.connect)
     subs = [
         session.declare_subscriber(f"{args.domain}/**", on_ros),
         session.declare_subscriber(f"emtrack/{args.vehicle}/{args.target}/estimate", on_estimate),
+        session.declare_subscriber(f"emtrack/{args.vehicle}/{args.sensor}/pose", on_sensor_pose),
     ]
     time.sleep(args.seconds)  # collecting: the callbacks run on Zenoh's threads
     for s in subs:
@@ -188,7 +197,7 @@ def main():
         figures["topics"][name] = {"samples": len(msgs), "last_sequence": last_seq}
     if len(set(gids.values())) != len(gids):
         fail("two publishers share a GID", figures)
-    for name in ("pose", "odom", "diagnostics"):
+    for name in ("pose", "odom", "diagnostics", "tf"):
         if not decoded[name]:
             fail(f"no {name} samples", figures)
     if unexpected:
@@ -241,6 +250,29 @@ def main():
     figures["odom_matched"] = odom_matched
     if odom_matched == 0:
         fail("no odometry matched an estimate", figures)
+
+    # /tf: the camera's optical frame in map, against the JSON pose of the same stamp.
+    by_pose_position = {tuple(p["position"]): p for p in sensor_poses}
+    tf_matched = 0
+    for msg, offset in decoded["tf"]:
+        for t in msg.transforms:
+            if t.header.frame_id != "map" or t.child_frame_id != f"{args.sensor}_optical_frame":
+                fail(f"/tf frames {t.header.frame_id!r} -> {t.child_frame_id!r}", figures)
+            v = t.transform.translation
+            p = by_pose_position.get((v.x, v.y, v.z))
+            if p is None:
+                continue
+            r = t.transform.rotation
+            w, x, y, z = p["orientation_wxyz"]
+            if (r.x, r.y, r.z, r.w) != (x, y, z, w):
+                fail(f"/tf rotation {(r.x, r.y, r.z, r.w)} vs pose wxyz {p['orientation_wxyz']}", figures)
+            ros_ns = t.header.stamp.sec * 1_000_000_000 + t.header.stamp.nanosec
+            if abs(ros_ns - p["stamp_ns"] - offset) > 50e6:
+                fail("/tf stamp is not the pose's", figures)
+            tf_matched += 1
+    figures["tf_matched"] = tf_matched
+    if tf_matched == 0:
+        fail("no /tf transform matched a JSON sensor pose", figures)
 
     diag = decoded["diagnostics"][-1][0]
     figures["diagnostics"] = {s.name: int(s.level) for s in diag.status}

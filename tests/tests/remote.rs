@@ -898,6 +898,8 @@ fn ros_2_decodes_the_estimates_from_the_rmw_zenoh_topics() {
             >= 3,
         "{r}"
     );
+    // The sensor pose goes to /tf at the gateway's pose rate (20 Hz).
+    assert!(r["tf_matched"].as_u64().expect("tf") >= 50, "{r}");
     assert_eq!(r["tokens"]["nodes"][0], "/emtrack/gateway", "{r}");
     let s = demo.finish();
     let counter = |c: &str| {
@@ -913,6 +915,7 @@ fn ros_2_decodes_the_estimates_from_the_rmw_zenoh_topics() {
         s["counters"]["gateway"]
     );
     assert!(counter("ros2_estimates") > 0);
+    assert!(counter("ros2_transforms") > 0);
     assert_eq!(counter("puts_failed"), 0);
 }
 

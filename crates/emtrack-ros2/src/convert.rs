@@ -7,12 +7,36 @@
 //! covariance ignores it (REP-145's convention for an unmeasured quantity that is still sent).
 
 use emtrack_msgs::remote::{Health, ProcessState};
-use emtrack_msgs::{Estimate, VelocityCommand, estimate_flags};
+use emtrack_msgs::{Estimate, SensorPose, VelocityCommand, estimate_flags};
 
 use crate::msgs::{
     DiagnosticArray, DiagnosticStatus, Header, Odometry, Pose, PoseWithCovariance,
-    PoseWithCovarianceStamped, Time, Twist, TwistStamped, TwistWithCovariance, level,
+    PoseWithCovarianceStamped, TfMessage, Time, TransformStamped, Twist, TwistStamped,
+    TwistWithCovariance, level,
 };
+
+/// The name of a sensor's optical frame (REP-103's `_optical` suffix: x right, y down, z
+/// forward, as emtrack's camera frame is).
+pub fn optical_frame(sensor: &str) -> String {
+    format!("{sensor}_optical_frame")
+}
+
+/// The camera's optical frame in `map`, for `/tf` (emtrack stores quaternions `[w, x, y, z]`,
+/// ROS `[x, y, z, w]`).
+pub fn sensor_transform(p: &SensorPose, stamp: Time, sensor: &str) -> TfMessage {
+    let [w, x, y, z] = p.orientation_wxyz;
+    TfMessage {
+        transforms: vec![TransformStamped {
+            header: Header {
+                stamp,
+                frame_id: MAP_FRAME.into(),
+            },
+            child_frame_id: optical_frame(sensor),
+            translation: p.position,
+            rotation_xyzw: [x, y, z, w],
+        }],
+    }
+}
 
 /// The variance (rad², or (rad/s)²) of what is not estimated.
 pub const UNKNOWN_VARIANCE: f64 = 1e6;
@@ -183,6 +207,19 @@ mod tests {
         assert_eq!(odom.twist.twist.linear, e.velocity);
         let no_state = Estimate { flags: 0, ..e };
         assert!(target_pose(&no_state, Time::default()).is_none());
+    }
+
+    #[test]
+    fn the_optical_frame_goes_to_tf_with_the_quaternion_reordered() {
+        let p = SensorPose::new(7, [1.0, 2.0, 3.0], [0.5, -0.5, 0.5, -0.5]);
+        let tf = sensor_transform(&p, Time::default(), "cam0");
+        let t = &tf.transforms[0];
+        assert_eq!(
+            (t.header.frame_id.as_str(), t.child_frame_id.as_str()),
+            ("map", "cam0_optical_frame")
+        );
+        assert_eq!(t.rotation_xyzw, [-0.5, 0.5, -0.5, 0.5]);
+        assert_eq!(t.translation, [1.0, 2.0, 3.0]);
     }
 
     #[test]

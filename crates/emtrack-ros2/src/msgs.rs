@@ -262,6 +262,39 @@ impl Message for DiagnosticArray {
     }
 }
 
+/// `geometry_msgs/msg/TransformStamped`: where `child_frame_id` is in `header.frame_id`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransformStamped {
+    /// Stamp and the parent frame.
+    pub header: Header,
+    /// The frame placed.
+    pub child_frame_id: String,
+    /// Its origin in the parent, m.
+    pub translation: [f64; 3],
+    /// Its rotation into the parent, `[x, y, z, w]`.
+    pub rotation_xyzw: [f64; 4],
+}
+
+/// `tf2_msgs/msg/TFMessage`: what `/tf` carries.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TfMessage {
+    /// The transforms.
+    pub transforms: Vec<TransformStamped>,
+}
+
+impl Message for TfMessage {
+    const TYPE: &'static str = "tf2_msgs/msg/TFMessage";
+    fn write(&self, w: &mut CdrWriter) {
+        w.count(self.transforms.len());
+        for t in &self.transforms {
+            t.header.write(w);
+            w.string(&t.child_frame_id);
+            w.f64s(&t.translation);
+            w.f64s(&t.rotation_xyzw);
+        }
+    }
+}
+
 /// `geometry_msgs/msg/PoseStamped`: what a motion-capture system publishes.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct PoseStamped {

@@ -159,6 +159,28 @@ pub const TYPES: &[MessageType] = &[
         ],
     },
     MessageType {
+        name: "geometry_msgs/msg/Transform",
+        fields: &[
+            ("translation", Field::Nested("geometry_msgs/msg/Vector3")),
+            ("rotation", Field::Nested("geometry_msgs/msg/Quaternion")),
+        ],
+    },
+    MessageType {
+        name: "geometry_msgs/msg/TransformStamped",
+        fields: &[
+            ("header", Field::Nested("std_msgs/msg/Header")),
+            ("child_frame_id", Field::String),
+            ("transform", Field::Nested("geometry_msgs/msg/Transform")),
+        ],
+    },
+    MessageType {
+        name: "tf2_msgs/msg/TFMessage",
+        fields: &[(
+            "transforms",
+            Field::Sequence(&Field::Nested("geometry_msgs/msg/TransformStamped")),
+        )],
+    },
+    MessageType {
         name: "nav_msgs/msg/Odometry",
         fields: &[
             ("header", Field::Nested("std_msgs/msg/Header")),

@@ -13,7 +13,7 @@
 //! | `emtrack/<vehicle>/config` | queryable: the running configuration |
 //! | `emtrack/<vehicle>/<target>/command` | queryable for operator commands: see below |
 //! | `emtrack/<vehicle>/<sensor>/truth` (`/bincode`) | a simulated run's truth, one per frame, just before the estimate of that frame (a real flight has none) |
-//! | `<domain>/<namespace>/<target>/pose/…`, `…/odom/…`, `<namespace>/<vehicle>/cmd_vel/…`, `diagnostics/…` | with a `[ros2]` table: ROS 2 topics in rmw_zenoh's layout, CDR, with their liveliness tokens under `@ros2_lv/<domain>/…` ([`ros2`], docs/ros2.md) |
+//! | `<domain>/<namespace>/<target>/pose/…`, `…/odom/…`, `<namespace>/<vehicle>/cmd_vel/…`, `tf/…`, `diagnostics/…` | with a `[ros2]` table: ROS 2 topics in rmw_zenoh's layout, CDR, with their liveliness tokens under `@ros2_lv/<domain>/…` ([`ros2`], docs/ros2.md) |
 //! | `emtrack/<vehicle>/<sensor>/patch` | the detector's low-rate image patches (crop or thumbnail), bincode (`…;emtrack.ImagePatch.v1`); full frames never leave the vehicle |
 //!
 //! Estimates go out express, at real-time priority, dropped under congestion: a slow or lost
@@ -225,6 +225,8 @@ struct Counters {
     ros2_commands: u64,
     /// ROS 2 diagnostics published.
     ros2_diagnostics: u64,
+    /// Sensor poses published on ROS 2 `/tf`.
+    ros2_transforms: u64,
     puts_failed: Failures,
     tokens_failed: Failures,
     forward_failed: Failures,
@@ -293,7 +295,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("publisher on {patch_key}: {e}"))?;
     let mut ros2_out = match &config.ros2 {
         Some(r) if r.enabled => Some(
-            ros2::Ros2Out::declare(&public, r, &config.target)
+            ros2::Ros2Out::declare(&public, r, &config.target, &config.sensor)
                 .context("declaring the ROS 2 topics")?,
         ),
         _ => None,
@@ -491,6 +493,7 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
             ("ros2_no_state", c.ros2_no_state),
             ("ros2_commands", c.ros2_commands),
             ("ros2_diagnostics", c.ros2_diagnostics),
+            ("ros2_transforms", c.ros2_transforms),
             ("replies_failed", failures.replies.load(Ordering::Relaxed)),
             ("puts_failed", c.puts_failed.count),
             ("tokens_failed", c.tokens_failed.count),
@@ -534,6 +537,14 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                     counters
                         .puts_failed
                         .check("pose not published", pose_out.put(&pose));
+                    if let Some(out) = ros2_out.as_mut()
+                        && counters
+                            .puts_failed
+                            .check("ROS 2 transform not published", out.sensor_pose(&p))
+                            .is_some()
+                    {
+                        counters.ros2_transforms += 1;
+                    }
                 }
                 // Truth first: a frame's truth goes out before the estimate answering it, on
                 // the same session and priority, so a remote scorer has it when the estimate

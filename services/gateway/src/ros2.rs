@@ -9,11 +9,11 @@
 
 use anyhow::{Context, Result};
 use emtrack_msgs::remote::Health;
-use emtrack_msgs::{Estimate, VelocityCommand};
+use emtrack_msgs::{Estimate, SensorPose, VelocityCommand};
 use emtrack_ros2::convert;
 use emtrack_ros2::graph::{self, Attachment, Endpoint, Qos};
 use emtrack_ros2::msgs::{
-    DiagnosticArray, Message, Odometry, PoseWithCovarianceStamped, Time, TwistStamped,
+    DiagnosticArray, Message, Odometry, PoseWithCovarianceStamped, TfMessage, Time, TwistStamped,
 };
 use serde::Deserialize;
 use zenoh::Wait;
@@ -71,13 +71,15 @@ impl Ros2Config {
 }
 
 /// The topics, relative to the namespace unless absolute.
-pub fn topics(target: &str, vehicle: &str) -> [(String, &'static str); 4] {
+pub fn topics(target: &str, vehicle: &str) -> [(String, &'static str); 5] {
     [
         (format!("{target}/pose"), PoseWithCovarianceStamped::TYPE),
         (format!("{target}/odom"), Odometry::TYPE),
         (format!("{vehicle}/cmd_vel"), TwistStamped::TYPE),
         // The diagnostics aggregator's standard topic.
         ("/diagnostics".into(), DiagnosticArray::TYPE),
+        // The camera's optical frame in `map` (decimated as the Zenoh pose is: `pose_rate_hz`).
+        ("/tf".into(), TfMessage::TYPE),
     ]
 }
 
@@ -127,13 +129,20 @@ pub struct Ros2Out {
     odom: Topic,
     cmd_vel: Topic,
     diagnostics: Topic,
+    tf: Topic,
     child_frame: String,
+    sensor: String,
     _node_token: zenoh::liveliness::LivelinessToken,
 }
 
 impl Ros2Out {
-    /// Declares the node, its four publishers and their tokens on `session`.
-    pub fn declare(session: &zenoh::Session, config: &Ros2Config, target: &str) -> Result<Self> {
+    /// Declares the node, its publishers and their tokens on `session`.
+    pub fn declare(
+        session: &zenoh::Session,
+        config: &Ros2Config,
+        target: &str,
+        sensor: &str,
+    ) -> Result<Self> {
         config.check()?;
         let (node, node_token) =
             emtrack_remote::ros2_node(session, config.domain_id, &config.namespace, &config.node)?;
@@ -157,15 +166,17 @@ impl Ros2Out {
                 _token: t,
             });
         }
-        let [pose, odom, cmd_vel, diagnostics]: [Topic; 4] = declared
+        let [pose, odom, cmd_vel, diagnostics, tf]: [Topic; 5] = declared
             .try_into()
-            .map_err(|_| anyhow::anyhow!("four ROS 2 topics"))?;
+            .map_err(|_| anyhow::anyhow!("five ROS 2 topics"))?;
         Ok(Self {
             pose,
             odom,
             cmd_vel,
             diagnostics,
+            tf,
             child_frame: target.to_owned(),
+            sensor: sensor.to_owned(),
             _node_token: node_token,
         })
     }
@@ -189,6 +200,12 @@ impl Ros2Out {
     pub fn command(&mut self, c: &VelocityCommand) -> zenoh::Result<()> {
         self.cmd_vel
             .put(convert::command_twist(c, ros_time(c.stamp_ns)).to_cdr())
+    }
+
+    /// Publishes the camera's optical frame on `/tf`.
+    pub fn sensor_pose(&mut self, p: &SensorPose) -> zenoh::Result<()> {
+        self.tf
+            .put(convert::sensor_transform(p, ros_time(p.stamp_ns), &self.sensor).to_cdr())
     }
 
     /// Publishes the processes' diagnostics, stamped now.
