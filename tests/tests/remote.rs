@@ -1001,6 +1001,7 @@ mode = '"peer"'
     }
     assert_eq!(counter("ros2_queue_full"), 0);
     let error = s["final_position_error_m"].as_f64().expect("error");
+    eprintln!("final error {error} m tracking from the ROS 2 poses");
     assert!(
         error < 0.2,
         "final error {error} m tracking from the ROS 2 poses"

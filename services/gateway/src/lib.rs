@@ -138,7 +138,7 @@ impl GatewayConfig {
             );
         }
         if let Some(r) = &self.ros2 {
-            r.check().context("[ros2]")?;
+            r.check(&self.target).context("[ros2]")?;
         }
         anyhow::ensure!(
             self.pose_rate_hz.is_finite() && self.pose_rate_hz > 0.0,

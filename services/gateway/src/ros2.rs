@@ -55,8 +55,8 @@ fn default_node() -> String {
 pub const MAX_DOMAIN_ID: u32 = 232;
 
 impl Ros2Config {
-    /// Checks the names and the domain id.
-    pub fn check(&self) -> Result<()> {
+    /// Checks the domain id and every name, the topics of `target` included.
+    pub fn check(&self, target: &str) -> Result<()> {
         anyhow::ensure!(
             self.domain_id <= MAX_DOMAIN_ID,
             "`ros2.domain_id` must be 0–{MAX_DOMAIN_ID}, got {}",
@@ -64,8 +64,11 @@ impl Ros2Config {
         );
         graph::namespace(&self.namespace).context("`ros2.namespace`")?;
         graph::node_name(&self.node).context("`ros2.node`")?;
-        graph::topic(&self.namespace, &format!("{}/cmd_vel", self.vehicle))
-            .context("`ros2.vehicle`")?;
+        for (name, _) in topics(target, &self.vehicle) {
+            graph::topic(&self.namespace, &name).with_context(|| {
+                format!("`ros2.vehicle` `{}` or target `{target}`", self.vehicle)
+            })?;
+        }
         Ok(())
     }
 }
@@ -143,7 +146,7 @@ impl Ros2Out {
         target: &str,
         sensor: &str,
     ) -> Result<Self> {
-        config.check()?;
+        config.check(target)?;
         let (node, node_token) =
             emtrack_remote::ros2_node(session, config.domain_id, &config.namespace, &config.node)?;
         let mut declared = Vec::new();
@@ -225,14 +228,16 @@ mod tests {
 
     #[test]
     fn a_config_names_what_is_wrong() {
-        assert!(config("").check().is_ok());
+        assert!(config("").check("target0").is_ok());
+        let bad_target = format!("{:#}", config("").check("target-0").expect_err("a dash"));
+        assert!(bad_target.contains("target-0"), "{bad_target}");
         for (text, says) in [
             ("domain_id = 233", "0–232"),
             ("namespace = \"emtrack\"", "ros2.namespace"),
             ("node = \"my node\"", "ros2.node"),
             ("vehicle = \"uav-1\"", "ros2.vehicle"),
         ] {
-            let e = format!("{:#}", config(text).check().expect_err(text));
+            let e = format!("{:#}", config(text).check("target0").expect_err(text));
             assert!(e.contains(says), "{text}: {e}");
         }
     }
