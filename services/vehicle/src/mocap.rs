@@ -149,8 +149,6 @@ pub struct Counts {
     pub stale: u64,
     /// See [`Refusal::Backwards`].
     pub backwards: u64,
-    /// Samples dropped because the queue to the loop was full.
-    pub queue_full: u64,
 }
 
 impl Counts {
@@ -181,6 +179,8 @@ pub struct Accepted {
 /// The checks of one topic, independent of the transport.
 #[derive(Debug)]
 pub struct PoseFilter {
+    /// `<domain>/<topic>`: the key's part before the type.
+    topic_key: String,
     /// The keys a sample may arrive on (Jazzy's hash, Humble's placeholder).
     keys: [String; 2],
     frame_id: Option<String>,
@@ -193,12 +193,14 @@ impl PoseFilter {
     pub fn new(config: &Ros2PoseConfig) -> Self {
         let dds = types::dds_name(PoseStamped::TYPE);
         let hash = types::type_hash(PoseStamped::TYPE).unwrap_or_default();
-        let base = format!(
-            "{}/{}/{dds}",
+        let topic_key = format!(
+            "{}/{}",
             config.domain_id,
             config.topic.trim_start_matches('/')
         );
+        let base = format!("{topic_key}/{dds}");
         Self {
+            topic_key,
             keys: [
                 format!("{base}/{hash}"),
                 format!("{base}/{HUMBLE_TYPE_HASH}"),
@@ -214,8 +216,7 @@ impl PoseFilter {
     /// The key expression to subscribe to: the topic with any type and hash (so a wrong one is
     /// seen and counted rather than silently missed).
     pub fn subscription_key(&self) -> String {
-        let base = self.keys[0].rsplitn(3, '/').nth(2).unwrap_or_default();
-        format!("{base}/*/*")
+        format!("{}/*/*", self.topic_key)
     }
 
     /// Checks one sample; `realtime_minus_monotonic_ns` maps its ROS stamp to CLOCK_MONOTONIC
@@ -345,7 +346,8 @@ pub(crate) fn fly(
             ("ros2_refused_invalid", c.invalid),
             ("ros2_refused_stale", c.stale),
             ("ros2_refused_backwards", c.backwards),
-            ("ros2_queue_full", c.queue_full),
+            // Counted by the Zenoh callback that could not queue them.
+            ("ros2_queue_full", dropped.load(Ordering::Relaxed)),
         ]);
         b
     };
@@ -362,7 +364,6 @@ pub(crate) fn fly(
         let now = monotonic_ns();
         match wake {
             Wake::Input(Key::Poses) => {
-                counts.queue_full = dropped.load(Ordering::Relaxed);
                 for (key, payload, attachment) in queue.try_iter() {
                     counts.samples += 1;
                     let offset = emtrack_bus::realtime_minus_monotonic_ns();
@@ -406,7 +407,6 @@ pub(crate) fn fly(
                 }
             }
             Wake::Tick(_) | Wake::Silent(_) | Wake::ChildExited(_) => {
-                counts.queue_full = dropped.load(Ordering::Relaxed);
                 let fresh = last_accepted.is_some_and(|t| now.saturating_sub(t) <= timeout_ns);
                 let state = if fresh {
                     emtrack_msgs::process_state::READY
