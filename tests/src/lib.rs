@@ -165,8 +165,21 @@ impl Pipeline {
         duration_s: f64,
         args: &[std::ffi::OsString],
     ) -> Self {
+        Self::start_wrapped(&[], config, isolation, duration_s, args)
+    }
+
+    /// [`Pipeline::start_with_args`] with the launcher started through `wrapper` (see
+    /// [`harness::Run::start_wrapped`]).
+    pub fn start_wrapped(
+        wrapper: &[std::ffi::OsString],
+        config: &toml::Table,
+        isolation: &Isolation,
+        duration_s: f64,
+        args: &[std::ffi::OsString],
+    ) -> Self {
         let dir = TempDir::new("pipeline");
-        let run = harness::Run::start_with_args(
+        let run = harness::Run::start_wrapped(
+            wrapper,
             &binary("emtrack"),
             config,
             &isolation.bus,

@@ -23,7 +23,7 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
     let dir = TempDir::new("bench");
     let json = dir.path().join("bench.json");
     let child = Command::new(binary("emtrack"))
-        .args(["bench", "--quick", "--json"])
+        .args(["bench", "--quick", "--load", "2", "--json"])
         .arg(&json)
         .arg("--config")
         .arg(config_dir().join("demo.toml"))
@@ -90,6 +90,28 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
     for r in p["rates"].as_array().expect("rates") {
         assert_eq!(r["accounting"]["reconciled"], true, "{r}");
     }
+    // Under load (`--load 2`): the same figures with the demo's real-time settings and without
+    // them, each measured while two busy loops of the bench's own ran (their CPU time is the
+    // loops' own account); every run accounted for its frames. Speeds are not asserted.
+    let load = &report["load"];
+    assert_eq!(load["loops"], 2, "{load}");
+    for label in ["rt", "default"] {
+        let l = &load[label];
+        let p99 = number(l, "pipeline.latency_us.p99");
+        assert!(p99.is_finite() && p99 > 0.0, "{label}: {l}");
+        let fps = number(l, "pipeline.max_fps");
+        assert!(fps == 0.0 || fps >= 1000.0, "{label}: {fps}");
+        assert_eq!(
+            l["pipeline"]["accounting"]["reconciled"], true,
+            "{label}: {l}"
+        );
+        assert!(number(l, "busy_loops.cores_used") > 0.5, "{label}: {l}");
+        assert_eq!(l["busy_loops"]["loops"], 2, "{label}: {l}");
+    }
+    assert!(
+        number(load, "targets.rt_p99_over_idle_hop_floor_p99.measured") > 0.0,
+        "{load}"
+    );
     // The command flood: both links were flooded, the gateway counted every refusal, and no
     // more commands reached the estimator than its rate limit lets through (5 a second, with a
     // burst of 5), while estimates kept their rate.

@@ -9,6 +9,7 @@
 
 use std::time::Duration;
 
+use emtrack_supervisor::scheduling::{CAP_IPC_LOCK, CAP_SYS_NICE, InEffect, has_capability};
 use emtrack_tests::summary::{count as u, counter, number as f, reconciled};
 use emtrack_tests::{
     Event, Pipeline, alive, binary, config_dir, demo_config, one_at_a_time, process, signal,
@@ -56,6 +57,33 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
     };
     assert_eq!(nice(run.pid("gateway").expect("gateway")), 10);
     assert_eq!(nice(run.pid("estimator").expect("estimator")), 0);
+    // The hot path runs SCHED_FIFO, upstream higher, with its memory locked (where this
+    // machine lets the launcher: see `without_permission_...` for where it does not).
+    if has_capability(CAP_SYS_NICE) && has_capability(CAP_IPC_LOCK) {
+        for (name, priority) in [
+            ("vehicle", 48),
+            ("camera", 46),
+            ("detector", 44),
+            ("estimator", 42),
+        ] {
+            let seen = InEffect::of(run.pid(name).expect("started")).expect("/proc");
+            assert_eq!(
+                (seen.policy.as_str(), seen.priority),
+                ("fifo", priority),
+                "{name}"
+            );
+            assert!(seen.memory_locked_kb > 1000, "{name}: {seen:?}");
+        }
+        for name in ["gateway", "planner"] {
+            let seen = InEffect::of(run.pid(name).expect("started")).expect("/proc");
+            assert_eq!(seen.policy, "other", "{name}");
+            assert_eq!(seen.memory_locked_kb, 0, "{name}");
+        }
+    } else {
+        eprintln!(
+            "no CAP_SYS_NICE or CAP_IPC_LOCK: the demo's real-time settings are refused here"
+        );
+    }
     let live = run.leftovers();
     assert!(live.len() >= 20, "the run's iceoryx2 files: {live:?}");
     for path in &live {
@@ -87,6 +115,13 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
         let p = process_report(&s, name);
         assert_eq!(p["restarts"], 0, "{name}");
         assert_eq!(p["exit"], "exit code 0", "{name}");
+    }
+    if has_capability(CAP_SYS_NICE) && has_capability(CAP_IPC_LOCK) {
+        assert_eq!(
+            s["scheduling"]["without_policy"],
+            serde_json::json!({}),
+            "{s:#}"
+        );
     }
     // The vehicle owns the pose and the camera rendered every frame from it.
     assert_eq!(counter(&s, "camera", "poses"), 0);
@@ -789,4 +824,227 @@ fn a_stopped_and_continued_process_carries_on_without_a_restart() {
     reconciled(&s);
     assert!(f(&s, "final_position_error_m") < 0.5);
     assert!(run.leftovers().is_empty());
+}
+
+/// The launcher's limits for the tests of refused scheduling: RLIMIT_RTPRIO 0 and an 8 MiB
+/// RLIMIT_MEMLOCK (what an unprivileged user has), and, where this test runs with the
+/// capabilities that would override them, CAP_SYS_NICE and CAP_IPC_LOCK taken out of the
+/// bounding set, so that `emtrack run` (and everything it starts) has neither.
+fn unprivileged() -> Vec<std::ffi::OsString> {
+    let mut wrapper: Vec<std::ffi::OsString> =
+        ["prlimit", "--rtprio=0:0", "--memlock=8388608:8388608", "--"]
+            .map(Into::into)
+            .into();
+    if has_capability(CAP_SYS_NICE) || has_capability(CAP_IPC_LOCK) {
+        wrapper.extend(
+            [
+                "setpriv",
+                "--bounding-set=-sys_nice,-ipc_lock",
+                "--inh-caps=-sys_nice,-ipc_lock",
+                "--",
+            ]
+            .map(Into::into),
+        );
+    }
+    wrapper
+}
+
+/// Without permission for real-time scheduling or locked memory (RLIMIT_RTPRIO 0, no
+/// CAP_SYS_NICE, no CAP_IPC_LOCK), the demo's hot path is refused both: each refusal is a
+/// warning naming what the launcher lacks and the fix, the run goes on with those processes on
+/// the fair scheduler and completes healthy, and the summary says which processes did not get
+/// their policy, in the kernel's own account of them. With `run.require_scheduling` the same
+/// refusal stops the run before it starts.
+#[test]
+fn without_permission_for_real_time_the_run_goes_on_at_normal_priority_and_says_so() {
+    let _one = one_at_a_time();
+    let (config, iso) = demo_config();
+    let mut run = Pipeline::start_wrapped(&unprivileged(), &config, &iso, 6.0, &[]);
+    run.ready();
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    assert!(u(&s, "estimates") >= 200, "{s:#}");
+    let hot = ["camera", "detector", "estimator", "vehicle"];
+    let refusals: Vec<(String, String, String, String)> = run
+        .seen
+        .iter()
+        .filter_map(|e| match e {
+            Event::SchedulingRefused {
+                process,
+                setting,
+                reason,
+                fix,
+                ..
+            } => Some((
+                process.clone(),
+                setting.clone(),
+                reason.clone(),
+                fix.clone(),
+            )),
+            _ => None,
+        })
+        .collect();
+    for name in hot {
+        let of = |what: &str| {
+            refusals
+                .iter()
+                .find(|(p, setting, ..)| p == name && setting.starts_with(what))
+                .unwrap_or_else(|| panic!("no `{what}` refusal for {name}: {refusals:?}"))
+        };
+        let (_, _, reason, fix) = of("sched fifo");
+        assert!(
+            reason.contains("Operation not permitted")
+                && reason.contains("no CAP_SYS_NICE")
+                && reason.contains("RLIMIT_RTPRIO is 0"),
+            "{reason}"
+        );
+        assert!(fix.contains("LimitRTPRIO"), "{fix}");
+        let (_, _, reason, fix) = of("lock_memory");
+        assert!(reason.contains("no CAP_IPC_LOCK"), "{reason}");
+        assert!(fix.contains("LimitMEMLOCK=infinity"), "{fix}");
+        // Run on, under the fair scheduler, unlocked: the kernel's account.
+        let p = process_report(&s, name);
+        assert_eq!(p["scheduling"]["in_effect"]["policy"], "other", "{p:#}");
+        assert_eq!(p["scheduling"]["in_effect"]["memory_locked_kb"], 0, "{p:#}");
+    }
+    // Refused once each, not once per restart or per second.
+    assert_eq!(refusals.len(), 2 * hot.len(), "{refusals:?}");
+    let without = s["scheduling"]["without_policy"]
+        .as_object()
+        .expect("without_policy");
+    assert_eq!(
+        without.keys().map(String::as_str).collect::<Vec<_>>(),
+        ["camera", "detector", "estimator", "vehicle"],
+        "{without:?}"
+    );
+    assert!(
+        without["camera"]
+            .to_string()
+            .contains("asked fifo 46, runs other nice 0"),
+        "{without:?}"
+    );
+    // The gateway's niceness needs no permission and is applied.
+    assert_eq!(
+        process_report(&s, "gateway")["scheduling"]["in_effect"]["nice"],
+        10
+    );
+
+    // Asked to be an error, the same refusal starts nothing.
+    let (mut strict, iso) = demo_config();
+    strict["run"]
+        .as_table_mut()
+        .expect("[run]")
+        .insert("require_scheduling".into(), true.into());
+    let dir = emtrack_tests::TempDir::new("strict");
+    let path = dir.path().join("run.toml");
+    std::fs::write(&path, toml::to_string(&strict).expect("toml")).expect("written");
+    let out = std::process::Command::new(&unprivileged()[0])
+        .args(&unprivileged()[1..])
+        .arg(binary("emtrack"))
+        .arg("run")
+        .arg(&path)
+        .args(["--duration", "3"])
+        .output()
+        .expect("emtrack run");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("`run.require_scheduling` is set") && stderr.contains("CAP_IPC_LOCK"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("started "), "nothing may start: {stderr}");
+    drop(iso);
+}
+
+/// A real-time process stuck in a loop on every core (`emtrack spin`, SCHED_FIFO 40, two
+/// threads on two cores, below the hot path) cannot take the machine: the kernel's RT
+/// throttling leaves the fair scheduler its share of every second, so the launcher keeps
+/// reporting progress, its watchdog kills the spinner, and the hot path above it keeps
+/// tracking. The restarted spinner only heartbeats.
+#[test]
+fn a_real_time_process_spinning_on_every_core_is_throttled_and_killed_by_the_watchdog() {
+    let _one = one_at_a_time();
+    let (runtime, _) = emtrack_supervisor::scheduling::rt_throttling().expect("RT throttling");
+    assert!(
+        runtime >= 0,
+        "this test needs the kernel's RT throttling on"
+    );
+    if !has_capability(CAP_SYS_NICE) {
+        eprintln!("no CAP_SYS_NICE: nothing can spin at real-time priority here");
+        return;
+    }
+    let (mut config, iso) = demo_config();
+    config["run"]
+        .as_table_mut()
+        .expect("[run]")
+        .insert("hang_timeout_s".into(), 2.0.into());
+    let spinner: toml::Table = toml::from_str(
+        r#"
+        name = "spinner"
+        executable = "emtrack"
+        args = ["spin", "--after-s", "3", "--threads", "2", "--bound-s", "30"]
+        sched = "fifo"
+        priority = 40
+        "#,
+    )
+    .expect("toml");
+    config["process"]
+        .as_array_mut()
+        .expect("[[process]]")
+        .insert(0, spinner.into());
+    let mut run = Pipeline::start(&config, &iso, 16.0);
+    run.ready();
+    let pid = run.pid("spinner").expect("started");
+    let seen = InEffect::of(pid).expect("/proc");
+    assert_eq!((seen.policy.as_str(), seen.priority), ("fifo", 40));
+    let before = run.progress(Duration::from_secs(5)).expect("progress");
+    let hung = run
+        .wait(
+            Duration::from_secs(15),
+            |e| matches!(e, Event::Hung { process, .. } if process == "spinner"),
+        )
+        .unwrap_or_else(|| panic!("the watchdog did not act:\n{}", run.output()));
+    let Event::Hung { silent_s, t_s, .. } = hung else {
+        unreachable!()
+    };
+    assert!(silent_s > 2.0, "{silent_s}");
+    // The launcher, on the fair scheduler, kept its one-second progress through the spin.
+    let progress: Vec<(f64, u64)> = run
+        .seen
+        .iter()
+        .filter_map(|e| match e {
+            Event::Progress { t_s, estimates, .. } => Some((*t_s, *estimates)),
+            _ => None,
+        })
+        .collect();
+    let spin_start = t_s - silent_s;
+    let during = progress
+        .iter()
+        .filter(|(t, _)| *t >= before.0 && *t <= t_s)
+        .count();
+    assert!(during >= 2, "progress during the spin: {progress:?}");
+    let second = run
+        .wait_restart("spinner", Duration::from_secs(10))
+        .expect("restarted");
+    assert_ne!(pid, second);
+    // Its policy is given again to the restarted process.
+    let again = InEffect::of(second).expect("/proc");
+    assert_eq!((again.policy.as_str(), again.priority), ("fifo", 40));
+    let after = run.progress(Duration::from_secs(5)).expect("progress");
+    let (status, s) = run.finish(Duration::from_secs(60));
+    assert!(!status.success(), "a hang makes the run unhealthy");
+    let spinner = process_report(&s, "spinner");
+    assert_eq!(spinner["hangs"], 1, "{spinner}");
+    for name in DEMO_PROCESSES {
+        assert_eq!(process_report(&s, name)["hangs"], 0, "{name}: {s:#}");
+        assert_eq!(process_report(&s, name)["restarts"], 0, "{name}");
+    }
+    // The hot path, above the spinner, went on estimating through it (50 Hz).
+    let rate = (after.2 - before.2) as f64 / (after.0 - before.0);
+    assert!(
+        rate >= 40.0,
+        "{rate} estimates/s across the spin from t={spin_start:.1} s"
+    );
+    assert!(f(&s, "final_position_error_m") < 0.5, "{s:#}");
+    assert!(!alive(pid) && !alive(second));
 }

@@ -22,6 +22,7 @@ pub mod counters;
 pub mod csv;
 mod error;
 pub mod event_loop;
+mod memory_lock;
 pub mod names;
 mod node;
 mod sequence;
@@ -34,6 +35,7 @@ pub use config::{
     realtime_minus_monotonic_ns, run_epoch_ns,
 };
 pub use error::{Error, Result};
+pub use memory_lock::{LOCK_MEMORY_ENV, lock_memory_if_asked};
 pub use names::Names;
 pub use node::{create_node, remove_dead_nodes, remove_run_files};
 pub use sequence::SequenceGaps;

@@ -108,8 +108,10 @@ impl StatusReporter {
         }
     }
 
-    /// Ports open, entering the loop.
+    /// Ports open, entering the loop: the memory locked first if the launcher asks for it
+    /// (see [`crate::lock_memory_if_asked`]).
     pub fn ready(&self, counters: &[(&str, u64)]) -> Result<()> {
+        crate::lock_memory_if_asked()?;
         tracing::info!("ready");
         self.report(process_state::READY, counters)
     }

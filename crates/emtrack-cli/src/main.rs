@@ -22,6 +22,7 @@ mod replay;
 mod report;
 mod run;
 mod sim;
+mod spin;
 
 use std::io::IsTerminal;
 use std::process::ExitCode;
@@ -67,6 +68,10 @@ enum Command {
     /// `emtrack bench` runs it against its own gateway).
     #[command(hide = true)]
     Flood(bench::flood::FloodArgs),
+    /// A process that reports ready and then spins without blocking (the real-time safety
+    /// test's stuck process).
+    #[command(hide = true)]
+    Spin(spin::SpinArgs),
 }
 
 fn main() -> ExitCode {
@@ -91,6 +96,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench::run(&args),
         Command::Soak(args) => bench::soak::run(&args),
         Command::Flood(args) => bench::flood::run(&args),
+        Command::Spin(args) => spin::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

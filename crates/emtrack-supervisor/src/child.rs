@@ -12,6 +12,7 @@ use nix::unistd::Pid;
 use serde::Serialize;
 
 use super::config::{ProcessSpec, Readiness, RunConfig};
+use super::scheduling::{self, InEffect, Refusal, Scheduling};
 
 /// One supervised process.
 pub struct Supervised {
@@ -45,6 +46,10 @@ pub struct Supervised {
     degraded_spells: u32,
     /// Their length, of the spells that ended, s.
     degraded_past_s: f64,
+    /// Scheduling settings the system refused it, over its incarnations (each once).
+    refused: Vec<Refusal>,
+    /// What the kernel said its latest incarnation runs with, read when it became ready.
+    in_effect: Option<InEffect>,
 }
 
 /// An edge into or out of DEGRADED that a status made.
@@ -76,6 +81,21 @@ pub struct ProcessReport {
     pub degraded_spells: u32,
     /// See `degraded_spells`.
     pub degraded_s: f64,
+    /// What it asked of the scheduler, what the kernel says it got, what was refused.
+    pub scheduling: SchedulingReport,
+}
+
+/// A process's scheduling in the summary.
+#[derive(Debug, Clone, Serialize)]
+pub struct SchedulingReport {
+    /// Its `sched`, `priority`, `nice`, `cpu_affinity`, `lock_memory`.
+    pub asked: Scheduling,
+    /// The kernel's view of its latest incarnation when it became ready (`/proc`).
+    pub in_effect: Option<InEffect>,
+    /// Settings the system refused, with the reason and the fix.
+    pub refused: Vec<Refusal>,
+    /// How `in_effect` falls short of `asked` (empty: it got its policy).
+    pub shortfall: Vec<String>,
 }
 
 /// `utime + stime` of a live process, seconds (USER_HZ is 100 in the Linux ABI for /proc).
@@ -144,6 +164,8 @@ impl Supervised {
             degraded_since: None,
             degraded_spells: 0,
             degraded_past_s: 0.0,
+            refused: Vec::new(),
+            in_effect: None,
         }
     }
 
@@ -152,19 +174,39 @@ impl Supervised {
     }
 
     /// Starts the process in its own process group (a terminal's Ctrl-C reaches only the
-    /// launcher, which stops the children in order), in the run config's directory.
-    pub fn spawn(&mut self, dir: &Path, run_config: &Path, epoch_ns: u64) -> Result<u32> {
-        // `nice -n N exe` execs exe: the pid the launcher supervises is the process's own.
-        let mut command = if self.spec.nice > 0 {
-            let mut c = Command::new("nice");
-            c.arg("-n")
-                .arg(self.spec.nice.to_string())
-                .arg(&self.executable);
-            c
-        } else {
-            Command::new(&self.executable)
-        };
-        let child = command
+    /// launcher, which stops the children in order), in the run config's directory, with its
+    /// scheduling settings (see [`scheduling`]); returns its pid and what the system refused
+    /// it that it had not refused an earlier incarnation (an error instead when `required`).
+    pub fn spawn(
+        &mut self,
+        dir: &Path,
+        run_config: &Path,
+        epoch_ns: u64,
+        required: bool,
+    ) -> Result<(u32, Vec<Refusal>)> {
+        let asked = self.spec.scheduling();
+        let mut refused = Vec::new();
+        let mut command = Command::new(&self.executable);
+        if asked.lock_memory {
+            // Locked by the process itself once ready: `mlockall` does not survive an exec.
+            match scheduling::why_no_memory_lock() {
+                Some(refusal) if required => anyhow::bail!(
+                    "starting {}: {}: {} (fix: {}); `run.require_scheduling` is set",
+                    self.spec.name,
+                    refusal.setting,
+                    refusal.reason,
+                    refusal.fix
+                ),
+                Some(refusal) => refused.push(refusal),
+                None => {
+                    command.env(
+                        emtrack_bus::LOCK_MEMORY_ENV,
+                        if required { "required" } else { "1" },
+                    );
+                }
+            }
+        }
+        command
             .args(&self.spec.args)
             .arg("--config")
             .arg(&self.config_file)
@@ -174,15 +216,19 @@ impl Supervised {
             .env(emtrack_bus::EPOCH_ENV, epoch_ns.to_string())
             .env("EMTRACK_RUN_CONFIG", run_config)
             .env(emtrack_bus::RESTART_ENV, self.restarts.to_string())
-            .process_group(0)
-            .spawn()
-            .with_context(|| {
+            .process_group(0);
+        let (child, more) =
+            scheduling::spawn_with(&asked, required, &mut command).with_context(|| {
                 format!(
                     "starting {} ({})",
                     self.spec.name,
                     self.executable.display()
                 )
             })?;
+        refused.extend(more);
+        // Each refusal is said once per run, at the first incarnation it happens to.
+        refused.retain(|r| !self.refused.contains(r));
+        self.refused.extend(refused.iter().cloned());
         let pid = child.id();
         self.child = Some(child);
         self.pid = Some(pid);
@@ -192,7 +238,24 @@ impl Supervised {
         self.last_heard = Some(Instant::now());
         self.hang_killed = false;
         self.stopping = false;
-        Ok(pid)
+        self.in_effect = None;
+        Ok((pid, refused))
+    }
+
+    /// Whether the system refused it a scheduling setting in this run.
+    pub fn was_refused(&self) -> bool {
+        !self.refused.is_empty()
+    }
+
+    /// Reads what the kernel says the current incarnation runs with (at its ready: a process
+    /// locks its memory just before it reports ready); returns how that falls short of what
+    /// it asked.
+    pub fn read_scheduling(&mut self) -> Vec<String> {
+        self.in_effect = self.pid.filter(|_| self.running()).and_then(InEffect::of);
+        self.in_effect
+            .as_ref()
+            .map(|seen| seen.shortfall(&self.spec.scheduling()))
+            .unwrap_or_default()
     }
 
     /// Reaps the process if it exited; returns its exit status then.
@@ -342,6 +405,16 @@ impl Supervised {
                 100.0 * self.cpu_past_s / self.wall_past_s
             } else {
                 0.0
+            },
+            scheduling: SchedulingReport {
+                asked: self.spec.scheduling(),
+                in_effect: self.in_effect.clone(),
+                refused: self.refused.clone(),
+                shortfall: self
+                    .in_effect
+                    .as_ref()
+                    .map(|seen| seen.shortfall(&self.spec.scheduling()))
+                    .unwrap_or_default(),
             },
             degraded_spells: self.degraded_spells,
             degraded_s: self.degraded_past_s

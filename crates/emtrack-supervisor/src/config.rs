@@ -5,6 +5,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 
+use crate::scheduling::{Policy, Scheduling};
+
 /// `[run]`: how the launcher runs the pipeline.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -49,6 +51,10 @@ pub struct RunSection {
     /// A process restarted more often than this in one run makes the run unhealthy (`emtrack
     /// run` then exits non-zero); it is still restarted.
     pub max_restarts: u32,
+    /// A scheduling setting of a process (`sched`, `priority`, `cpu_affinity`, `lock_memory`)
+    /// that the system refuses stops the run from starting, instead of a warning and the
+    /// process at normal priority.
+    pub require_scheduling: bool,
 }
 
 impl Default for RunSection {
@@ -71,6 +77,7 @@ impl Default for RunSection {
             working_dir: None,
             hang_timeout_s: 5.0,
             max_restarts: 3,
+            require_scheduling: false,
         }
     }
 }
@@ -114,9 +121,26 @@ pub struct ProcessSpec {
     pub ends_run: bool,
     /// Scheduling niceness, 0 (default) to 19: a process that serves the outside (the gateway)
     /// runs nicer than the hot path, so a flood of remote queries it has to refuse takes CPU
-    /// from nothing but itself when the cores are contended. Applied with `nice(1)`.
+    /// from nothing but itself when the cores are contended.
     #[serde(default)]
     pub nice: u8,
+    /// Scheduling policy: `other` (default, the fair scheduler), `fifo` or `rr` (real-time:
+    /// ahead of every `other` thread whatever its load; needs `priority`, and CAP_SYS_NICE or
+    /// RLIMIT_RTPRIO, docs/deployment.md). Given before the process runs, again at each
+    /// restart; a refusal is a warning and the process runs under `other` (see
+    /// `run.require_scheduling`).
+    #[serde(default)]
+    pub sched: Policy,
+    /// Real-time priority 1 (lowest) to 99 of `fifo` and `rr`; not for `other`.
+    #[serde(default)]
+    pub priority: Option<u8>,
+    /// Cores the process may run on (e.g. `[1]`); empty (default): any.
+    #[serde(default)]
+    pub cpu_affinity: Vec<usize>,
+    /// Lock every page of the process in RAM once it is ready (`mlockall`), so that no page
+    /// fault or swap-in stalls a frame; needs CAP_IPC_LOCK or an unlimited RLIMIT_MEMLOCK.
+    #[serde(default)]
+    pub lock_memory: bool,
     /// The process's own configuration; the launcher adds the `[bus]` table and hands it over
     /// as a file.
     #[serde(default)]
@@ -125,6 +149,58 @@ pub struct ProcessSpec {
 
 fn yes() -> bool {
     true
+}
+
+impl ProcessSpec {
+    /// What the process asks of the scheduler.
+    pub fn scheduling(&self) -> Scheduling {
+        Scheduling {
+            policy: self.sched,
+            priority: self.priority.unwrap_or(0),
+            nice: self.nice,
+            cpus: self.cpu_affinity.clone(),
+            lock_memory: self.lock_memory,
+        }
+    }
+
+    /// Checks the scheduling settings against each other and this machine's cores.
+    fn check_scheduling(&self) -> std::result::Result<(), String> {
+        match (self.sched.realtime(), self.priority) {
+            (true, None) => {
+                return Err(format!(
+                    "`sched = \"{}\"` needs a `priority` (1 to 99)",
+                    self.sched.name()
+                ));
+            }
+            (true, Some(p)) if !(1..=99).contains(&p) => {
+                return Err(format!("`priority` must be 1 to 99, got {p}"));
+            }
+            (false, Some(_)) => {
+                return Err(
+                    "`priority` is for `sched = \"fifo\"` or `\"rr\"`; under `other` use `nice`"
+                        .into(),
+                );
+            }
+            _ => {}
+        }
+        let online = online_cpus();
+        if let Some(cpu) = self.cpu_affinity.iter().find(|c| !online.contains(c)) {
+            return Err(format!(
+                "`cpu_affinity` names core {cpu}; this machine's online cores are {online:?}"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The online cores (`/sys/devices/system/cpu/online`, e.g. `0-1`).
+fn online_cpus() -> Vec<usize> {
+    std::fs::read_to_string("/sys/devices/system/cpu/online")
+        .ok()
+        .and_then(|l| crate::scheduling::parse_cpu_list(l.trim()))
+        .unwrap_or_else(|| {
+            (0..std::thread::available_parallelism().map_or(1, |n| n.get())).collect()
+        })
 }
 
 /// The whole run configuration.
@@ -210,6 +286,9 @@ impl RunConfig {
                     p.nice
                 );
             }
+            if let Err(why) = p.check_scheduling() {
+                bail!("{}: process `{}`: {why}", path.display(), p.name);
+            }
             if !seen.insert(p.name.clone()) {
                 bail!("{}: process `{}` is listed twice", path.display(), p.name);
             }
@@ -273,5 +352,49 @@ impl RunConfig {
             return beside;
         }
         PathBuf::from(&spec.executable)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(process: &str) -> Result<RunConfig> {
+        let text =
+            format!("[[process]]\nname = \"camera\"\nexecutable = \"emtrack-camera\"\n{process}");
+        RunConfig::parse(text, &std::env::temp_dir().join("run.toml"))
+    }
+
+    fn refused(process: &str) -> String {
+        format!("{:#}", parse(process).expect_err("refused"))
+    }
+
+    #[test]
+    fn scheduling_settings_are_checked_against_each_other_and_the_machine() {
+        let ok = parse("sched = \"fifo\"\npriority = 46\nlock_memory = true\ncpu_affinity = [0]\n")
+            .expect("valid");
+        let s = ok.processes[0].scheduling();
+        assert_eq!(
+            (s.policy, s.priority, s.lock_memory, s.cpus),
+            (Policy::Fifo, 46, true, vec![0])
+        );
+        assert_eq!(
+            parse("").expect("valid").processes[0].scheduling(),
+            Scheduling::default()
+        );
+        let e = refused("sched = \"fifo\"\n");
+        assert!(
+            e.contains("process `camera`: `sched = \"fifo\"` needs a `priority`"),
+            "{e}"
+        );
+        assert!(refused("sched = \"rr\"\npriority = 0\n").contains("1 to 99, got 0"));
+        assert!(refused("sched = \"fifo\"\npriority = 100\n").contains("1 to 99, got 100"));
+        assert!(refused("priority = 10\n").contains("under `other` use `nice`"));
+        assert!(refused("cpu_affinity = [4096]\n").contains("names core 4096"));
+        let e = refused("sched = \"deadline\"\n");
+        assert!(
+            e.contains("unknown variant `deadline`") && e.contains("fifo"),
+            "{e}"
+        );
     }
 }

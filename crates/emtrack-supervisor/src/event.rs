@@ -106,6 +106,31 @@ pub enum Event {
         /// From its restart to the first estimate answering a measurement published after it, s.
         after_s: f64,
     },
+    /// The system refused a process a scheduling setting (`sched`, `priority`, `nice`,
+    /// `cpu_affinity`, `lock_memory`): it runs without it (a refused real-time policy: under
+    /// `other`, at its `nice`).
+    SchedulingRefused {
+        /// Seconds since the launcher started.
+        t_s: f64,
+        /// Process name.
+        process: String,
+        /// The setting refused.
+        setting: String,
+        /// Why, with the kernel's error and what the launcher lacks.
+        reason: String,
+        /// What grants it.
+        fix: String,
+    },
+    /// A ready process does not run with what it asked for, in the kernel's own words
+    /// (`/proc/<pid>/stat` and `status`, read at its ready).
+    SchedulingShort {
+        /// Seconds since the launcher started.
+        t_s: f64,
+        /// Process name.
+        process: String,
+        /// How it falls short, one line per setting.
+        shortfall: Vec<String>,
+    },
     /// Once a second: what the run has done so far (from the scoring).
     Progress {
         /// Seconds since every process was ready.
@@ -140,7 +165,9 @@ impl Event {
             | Event::Degraded { process, .. }
             | Event::Recovered { process, .. }
             | Event::Exited { process, .. }
-            | Event::Resumed { process, .. } => Some(process),
+            | Event::Resumed { process, .. }
+            | Event::SchedulingRefused { process, .. }
+            | Event::SchedulingShort { process, .. } => Some(process),
             _ => None,
         }
     }
@@ -170,6 +197,19 @@ impl Event {
                 (false, None) => format!("{process} exited ({status}), not restarted"),
             },
             Event::Stopping { reason, .. } => format!("stopping ({reason})"),
+            Event::SchedulingRefused {
+                process,
+                setting,
+                reason,
+                fix,
+                ..
+            } => format!("warning: {process}: `{setting}` refused: {reason}. Fix: {fix}"),
+            Event::SchedulingShort {
+                process, shortfall, ..
+            } => format!(
+                "warning: {process} runs without its scheduling: {}",
+                shortfall.join("; ")
+            ),
             Event::Resumed {
                 process, after_s, ..
             } => format!(

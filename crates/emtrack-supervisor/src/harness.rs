@@ -172,10 +172,34 @@ impl Run {
         stderr: Stdio,
         args: &[std::ffi::OsString],
     ) -> Result<Self> {
+        Self::start_wrapped(&[], emtrack, config, bus, duration_s, dir, stderr, args)
+    }
+
+    /// [`Run::start_with_args`] with the launcher started through `wrapper` (a command that
+    /// execs the rest of its command line, such as `prlimit --rtprio=0 --`), so that it runs
+    /// with the limits or capabilities the wrapper sets.
+    #[allow(clippy::too_many_arguments)]
+    pub fn start_wrapped(
+        wrapper: &[std::ffi::OsString],
+        emtrack: &Path,
+        config: &toml::Table,
+        bus: &BusConfig,
+        duration_s: Option<f64>,
+        dir: &Path,
+        stderr: Stdio,
+        args: &[std::ffi::OsString],
+    ) -> Result<Self> {
         let config_path = dir.join("run.toml");
         std::fs::write(&config_path, toml::to_string(config)?)
             .with_context(|| format!("writing {}", config_path.display()))?;
-        let mut command = Command::new(emtrack);
+        let mut command = match wrapper.split_first() {
+            Some((program, rest)) => {
+                let mut c = Command::new(program);
+                c.args(rest).arg(emtrack);
+                c
+            }
+            None => Command::new(emtrack),
+        };
         command
             .arg("run")
             .arg(&config_path)

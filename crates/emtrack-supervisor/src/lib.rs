@@ -18,6 +18,7 @@ mod child;
 mod config;
 mod event;
 pub mod harness;
+pub mod scheduling;
 mod supervisor;
 
 pub use child::{ProcessReport, cpu_seconds, cpu_seconds_precise};

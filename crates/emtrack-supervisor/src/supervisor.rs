@@ -182,14 +182,29 @@ impl Supervisor {
                 incarnation,
             )?;
         }
-        let pid = self.children[i].spawn(&self.config.dir, &self.config.path, self.epoch_ns)?;
+        let (pid, refused) = self.children[i].spawn(
+            &self.config.dir,
+            &self.config.path,
+            self.epoch_ns,
+            self.config.run.require_scheduling,
+        )?;
         self.latest[i] = None;
+        let process = self.children[i].spec.name.clone();
         self.events.push(Event::Started {
             t_s: self.t_s(),
-            process: self.children[i].spec.name.clone(),
+            process: process.clone(),
             pid,
             incarnation: self.children[i].restarts,
         });
+        for r in refused {
+            self.events.push(Event::SchedulingRefused {
+                t_s: self.t_s(),
+                process: process.clone(),
+                setting: r.setting,
+                reason: r.reason,
+                fix: r.fix,
+            });
+        }
         Ok(())
     }
 
@@ -211,6 +226,15 @@ impl Supervisor {
                 process: child.spec.name.clone(),
                 pid: s.pid,
             });
+            let shortfall = child.read_scheduling();
+            // A shortfall the refusals at its start already explained is not said twice.
+            if !shortfall.is_empty() && !child.was_refused() {
+                self.events.push(Event::SchedulingShort {
+                    t_s,
+                    process: child.spec.name.clone(),
+                    shortfall,
+                });
+            }
         }
         match child.reported(s.state) {
             Some(DegradedEdge::Entered) => self.events.push(Event::Degraded {

@@ -21,6 +21,7 @@
 
 pub mod flood;
 mod hop;
+pub mod load;
 mod micro;
 mod pipeline;
 mod record;
@@ -50,6 +51,11 @@ pub struct BenchArgs {
     /// and zenoh/ beside it).
     #[arg(long, default_value = "config/demo.toml")]
     config: PathBuf,
+    /// Also measure the 50 Hz latency and the highest sustained rate while N busy loops of the
+    /// bench's own load the cores (one per core without N), with the config's real-time
+    /// settings (`load.rt`) and without them (`load.default`), side by side.
+    #[arg(long, value_name = "N", num_args = 0..=1, default_missing_value = "0")]
+    load: Option<usize>,
 }
 
 /// Targets of the speed figures on a 2-core companion computer (BENCHMARKS.md).
@@ -68,6 +74,9 @@ mod target {
     pub const RECORDER_CPU_PERCENT: f64 = 1.0;
     /// A recorded 50 Hz flight replayed at speed max, times real time.
     pub const REPLAY_SPEEDUP: f64 = 20.0;
+    /// Under a busy loop per core, with the real-time settings: the 50 Hz latency's p99 at
+    /// most this many times the same run's idle hop floor p99.
+    pub const LOADED_P99_OVER_FLOOR: f64 = 3.5;
 }
 
 struct Durations {
@@ -325,47 +334,26 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     );
     let pipeline_cpu: f64 = local.processes.values().map(|p| p.cpu_percent).sum();
 
-    let mut max_fps = 0.0;
-    let mut rates = Vec::new();
-    for (k, rate) in d.rates.iter().enumerate() {
-        let (r, _) = pipeline::measure(
-            &plan(PIPELINE, *rate, d.warmup / 2, d.fps_window),
-            &format!("{id}_f{k}"),
-            None,
-        )?;
-        // Sustained: the camera kept its rate, at most 1 frame in 200 of the window went
-        // unmeasured, and the whole run's accounting reconciled with at most 1 frame in 200
-        // lost (every loss counted by the process that saw it).
-        let sustained = r.accounted()
-            && r.window_drop_fraction() <= 5e-3
-            && r.window_frame_rate() >= 0.97 * rate
-            && r.estimates_missed == 0;
-        println!(
-            "rate {rate:>5.0} Hz   window: {:.0} frames/s, {:.3} % unmeasured   run: {}   p50 {:.0} µs p99 {:.0} µs   {}",
-            r.window_frame_rate(),
-            100.0 * r.window_drop_fraction(),
-            r.accounting_line(),
-            r.latency_us.p50,
-            r.latency_us.p99,
-            if sustained {
-                "sustained"
-            } else {
-                "NOT sustained"
-            }
-        );
-        let mut entry = r.report();
-        entry["sustained"] = json!(sustained);
-        rates.push(entry);
-        if !sustained {
-            break;
-        }
-        max_fps = *rate;
-    }
+    let (max_fps, rates) = max_sustained(
+        |rate| plan(PIPELINE, rate, d.warmup / 2, d.fps_window),
+        d.rates,
+        &format!("{id}_f"),
+    )?;
     println!(
         "max sustained rate {max_fps:.0} frames/s (target ≥ {}: {})",
         target::MAX_FPS,
         verdict(max_fps >= target::MAX_FPS)
     );
+    let load = match args.load {
+        Some(asked) => Some(under_load(
+            load::loops_for(asked),
+            &d,
+            &plan,
+            &floor,
+            &format!("{id}_l"),
+        )?),
+        None => None,
+    };
     let elapsed = started.elapsed().as_secs_f64();
     println!("bench took {elapsed:.1} s");
 
@@ -383,6 +371,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "recorder": recorder,
         "replay": replay,
         "restart_resume_s": resumed,
+        "load": load,
         "remote": {
             "latency_us": remote["latency_us"],
             "rate_hz": remote["rate_hz"],
@@ -419,6 +408,126 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// The highest rate of `rates` (ascending) the pipeline sustains, stopping at the first it does
+/// not; every rate's figures.
+fn max_sustained<'a>(
+    plan: impl Fn(f64) -> Plan<'a>,
+    rates: &[f64],
+    id: &str,
+) -> Result<(f64, Vec<Value>)> {
+    let mut max_fps = 0.0;
+    let mut figures = Vec::new();
+    for (k, rate) in rates.iter().enumerate() {
+        let (r, _) = pipeline::measure(&plan(*rate), &format!("{id}{k}"), None)?;
+        // Sustained: the camera kept its rate, at most 1 frame in 200 of the window went
+        // unmeasured, and the whole run's accounting reconciled with at most 1 frame in 200
+        // lost (every loss counted by the process that saw it).
+        let sustained = r.accounted()
+            && r.window_drop_fraction() <= 5e-3
+            && r.window_frame_rate() >= 0.97 * rate
+            && r.estimates_missed == 0;
+        println!(
+            "rate {rate:>5.0} Hz   window: {:.0} frames/s, {:.3} % unmeasured   run: {}   p50 {:.0} µs p99 {:.0} µs   {}",
+            r.window_frame_rate(),
+            100.0 * r.window_drop_fraction(),
+            r.accounting_line(),
+            r.latency_us.p50,
+            r.latency_us.p99,
+            if sustained {
+                "sustained"
+            } else {
+                "NOT sustained"
+            }
+        );
+        let mut entry = r.report();
+        entry["sustained"] = json!(sustained);
+        figures.push(entry);
+        if !sustained {
+            break;
+        }
+        max_fps = *rate;
+    }
+    Ok((max_fps, figures))
+}
+
+/// `--load`: the 50 Hz latency and the highest sustained rate while `loops` busy loops run,
+/// with the config's real-time settings and without them; beside the idle hop floor.
+fn under_load<'a>(
+    loops: usize,
+    d: &Durations,
+    plan: &dyn Fn(&'a [&'a str], f64, Duration, Duration) -> Plan<'a>,
+    floor: &crate::measure::Spread,
+    id: &str,
+) -> Result<Value> {
+    let strip: &dyn Fn(&mut toml::Table) = &load::without_realtime;
+    let mut out = serde_json::Map::new();
+    for (label, edit) in [("rt", None), ("default", Some(strip))] {
+        let with = |mut p: Plan<'a>| {
+            p.edit = edit;
+            p
+        };
+        // Bounded: the longest these measurements can take, and a margin.
+        let bound = Duration::from_secs(300);
+        let busy = load::BusyLoops::start(loops, bound)?;
+        let (latency, _) = pipeline::measure(
+            &with(plan(PIPELINE, 50.0, d.warmup, d.pipeline)),
+            &format!("{id}{label}"),
+            None,
+        )?;
+        println!("under load ({loops} busy loops), {label} scheduling:");
+        print_run("  pipeline @50 Hz", &latency);
+        let (max_fps, rates) = max_sustained(
+            |rate| with(plan(PIPELINE, rate, d.warmup / 2, d.fps_window)),
+            d.rates,
+            &format!("{id}{label}f"),
+        )?;
+        let figures = busy.stop();
+        println!(
+            "  {label}: p99 {:.0} µs ({:.2} × the idle hop floor's p99 {:.0} µs), max sustained {max_fps:.0} frames/s; the busy loops used {:.2} cores over {:.0} s",
+            latency.latency_us.p99,
+            latency.latency_us.p99 / floor.p99,
+            floor.p99,
+            figures.cores_used,
+            figures.wall_s
+        );
+        let mut pipeline = latency.report();
+        pipeline["max_fps"] = json!(max_fps);
+        pipeline["rates"] = json!(rates);
+        out.insert(
+            label.to_owned(),
+            json!({ "pipeline": pipeline, "busy_loops": figures }),
+        );
+    }
+    let rt_p99 = out["rt"]["pipeline"]["latency_us"]["p99"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    let rt_fps = out["rt"]["pipeline"]["max_fps"].as_f64().unwrap_or(0.0);
+    let ratio = rt_p99 / floor.p99;
+    println!(
+        "under load, real-time: p99 / idle hop floor p99 {ratio:.2} (target ≤ {}: {}), max sustained {rt_fps:.0} frames/s (target ≥ {}: {}); without real-time: p99 {:.0} µs, max {:.0} frames/s",
+        target::LOADED_P99_OVER_FLOOR,
+        verdict(ratio <= target::LOADED_P99_OVER_FLOOR),
+        target::MAX_FPS,
+        verdict(rt_fps >= target::MAX_FPS),
+        out["default"]["pipeline"]["latency_us"]["p99"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
+        out["default"]["pipeline"]["max_fps"]
+            .as_f64()
+            .unwrap_or(0.0),
+    );
+    out.insert("loops".into(), json!(loops));
+    out.insert("idle_hop_floor_us".into(), json!(floor));
+    out.insert(
+        "targets".into(),
+        json!({
+            "rt_p99_over_idle_hop_floor_p99": {"target": target::LOADED_P99_OVER_FLOOR, "measured": ratio, "met": ratio <= target::LOADED_P99_OVER_FLOOR},
+            "rt_max_fps": {"target": target::MAX_FPS, "measured": rt_fps, "met": rt_fps >= target::MAX_FPS},
+        }),
+    );
+    Ok(Value::Object(out))
 }
 
 fn print_run(label: &str, r: &RunFigures) {

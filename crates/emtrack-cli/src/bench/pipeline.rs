@@ -14,6 +14,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{BusConfig, Names, Qos, Receiver, create_node, monotonic_ns, remove_run_files};
 use emtrack_msgs::Estimate;
+use emtrack_supervisor::scheduling::{self, Policy, Scheduling};
 use emtrack_supervisor::{cpu_seconds, cpu_seconds_precise, harness};
 use serde::Serialize;
 
@@ -409,6 +410,7 @@ pub fn measure(
     during: Option<&During<'_>>,
 ) -> Result<(RunFigures, Option<serde_json::Value>)> {
     let mut launch = Launch::start(plan, id)?;
+    let _priority = ConsumerPriority::take_on(&launch.derived.config);
     let names = Names::new(&launch.derived.bus.namespace);
     let node = create_node(&launch.derived.bus, "bench")?;
     let estimates: Receiver<Estimate> =
@@ -546,6 +548,65 @@ pub fn measure(
         },
         remote,
     ))
+}
+
+/// The bench's subscriber stands in for a consumer of the estimates on the hot path (a pursuit
+/// planner): where the run's estimator is real-time, it runs real-time too, just below it, as
+/// such a consumer would be deployed; otherwise its latency figure would measure its own wait
+/// for the fair scheduler, not the pipeline. Back on the fair scheduler when dropped.
+struct ConsumerPriority(bool);
+
+impl ConsumerPriority {
+    fn take_on(config: &toml::Table) -> Self {
+        let estimator = config
+            .get("run")
+            .and_then(|r| r.get("estimator"))
+            .and_then(|e| e.as_str())
+            .unwrap_or("estimator");
+        let Some(p) = config
+            .get("process")
+            .and_then(|p| p.as_array())
+            .into_iter()
+            .flatten()
+            .filter_map(|p| p.as_table())
+            .find(|p| p.get("name").and_then(|n| n.as_str()) == Some(estimator))
+        else {
+            return Self(false);
+        };
+        let policy = match p.get("sched").and_then(|s| s.as_str()) {
+            Some("fifo") => Policy::Fifo,
+            Some("rr") => Policy::Rr,
+            _ => return Self(false),
+        };
+        let priority = p
+            .get("priority")
+            .and_then(|v| v.as_integer())
+            .unwrap_or(2)
+            .clamp(2, 99) as u8
+            - 1;
+        let refused = scheduling::take_on(&Scheduling {
+            policy,
+            priority,
+            ..Scheduling::default()
+        });
+        for r in &refused {
+            tracing::warn!(
+                "the bench's subscriber stays on the fair scheduler: `{}` refused: {}",
+                r.setting,
+                r.reason
+            );
+        }
+        Self(refused.is_empty())
+    }
+}
+
+impl Drop for ConsumerPriority {
+    fn drop(&mut self) {
+        if self.0 {
+            // Back to `other`: always allowed.
+            let _ = scheduling::take_on(&Scheduling::default());
+        }
+    }
 }
 
 /// A process's CPU time for a window's figure: the scheduler's exact account where the kernel

@@ -9,7 +9,7 @@ use clap::Args;
 use serde_json::json;
 
 use super::pipeline::{self, Derived, Plan};
-use super::{PIPELINE, REMOTE, machine, print_run, remote_watch};
+use super::{PIPELINE, REMOTE, load, machine, print_run, remote_watch};
 
 /// Largest private-memory growth allowed per process after warm-up, kB.
 const MAX_GROWTH_KB: i64 = 1024;
@@ -37,6 +37,10 @@ pub struct SoakArgs {
     /// The run config the soak is derived from.
     #[arg(long, default_value = "config/demo.toml")]
     config: PathBuf,
+    /// Run N busy loops of the soak's own beside the pipeline the whole time (one per core
+    /// without N), as other work on the companion computer would (`emtrack bench --load`).
+    #[arg(long, value_name = "N", num_args = 0..=1, default_missing_value = "0")]
+    load: Option<usize>,
 }
 
 /// Runs the soak; fails (non-zero exit) if the run's accounting does not reconcile, more than
@@ -81,9 +85,26 @@ pub fn run(args: &SoakArgs) -> Result<()> {
     let started = Instant::now();
     let watch = |derived: &Derived| remote_watch(derived, window);
     let id = format!("soak{}", std::process::id());
+    let loops = args.load.map(load::loops_for);
+    let busy = match loops {
+        Some(n) => {
+            println!("soak: {n} busy loops beside the pipeline");
+            // Bounded by the soak's own length and a margin for start-up and stop.
+            let bound = warmup + window + Duration::from_secs(120);
+            Some(load::BusyLoops::start(n, bound)?)
+        }
+        None => None,
+    };
     let (figures, remote) =
         pipeline::measure(&plan, &id, if args.remote { Some(&watch) } else { None })?;
+    let busy = busy.map(load::BusyLoops::stop);
     print_run("soak", &figures);
+    if let Some(b) = &busy {
+        println!(
+            "soak: the {} busy loops used {:.2} cores over {:.0} s",
+            b.loops, b.cores_used, b.wall_s
+        );
+    }
     let frames = figures.summary["accounting"]["sent"].as_u64().unwrap_or(0);
     let grown: Vec<String> = figures
         .processes
@@ -115,6 +136,7 @@ pub fn run(args: &SoakArgs) -> Result<()> {
             "max_growth_kb": MAX_GROWTH_KB,
             "run": figures.report(),
             "remote": remote,
+            "load": busy,
         });
         std::fs::write(path, format!("{report:#}\n"))?;
     }

@@ -29,7 +29,9 @@ use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sampler, create_node, monotonic_ns, remove_run_files,
 };
 use emtrack_msgs::{Estimate, Measurement, Status, Truth};
-use emtrack_supervisor::{Event, ProcessReport, ProcessSpec, RunConfig, Supervisor, cpu_seconds};
+use emtrack_supervisor::{
+    Event, ProcessReport, ProcessSpec, RunConfig, Supervisor, cpu_seconds, scheduling,
+};
 use serde::Serialize;
 
 use accounting::{Accounting, Kill, Peers, Role};
@@ -113,6 +115,23 @@ pub struct Summary {
     /// How the pursuit went, in a run with a vehicle process and a planner.
     #[serde(skip_serializing_if = "Option::is_none")]
     pursuit: Option<PursuitSummary>,
+    /// Whether every process runs with the scheduling it asked for (each process's
+    /// `scheduling` has the details).
+    scheduling: SchedulingSummary,
+}
+
+/// The run's scheduling, in the summary.
+#[derive(Debug, Serialize)]
+struct SchedulingSummary {
+    /// Processes that did not get what they asked for (a refusal, or the kernel's view of
+    /// them at their ready falls short), with how.
+    without_policy: BTreeMap<String, Vec<String>>,
+    /// `run.require_scheduling`.
+    required: bool,
+    /// The kernel's RT throttling, µs of real-time run time per period (−1: off).
+    rt_runtime_us: Option<i64>,
+    /// Its period, µs.
+    rt_period_us: Option<i64>,
 }
 
 /// A process in the summary: the supervisor's report and the scoring's resumption figure.
@@ -512,6 +531,10 @@ pub fn add_recorder(config: &mut RunConfig, file: &Path, settings: toml::Table) 
             restart: true,
             ends_run: false,
             nice: 10,
+            sched: scheduling::Policy::Other,
+            priority: None,
+            cpu_affinity: Vec::new(),
+            lock_memory: false,
             config: table,
         },
     );
@@ -562,6 +585,7 @@ fn supervise(
     };
     let statuses: Vec<Receiver<Status>> = Supervisor::status_receivers(&config, bus, &node)?;
     let pursuit = pursuit_of(&config);
+    warn_if_rt_unthrottled(&config);
     let mut sup = Supervisor::new(config, bus, files, duration)?;
     let mut events = EventLoop::new();
     // Before anything could start a thread: SIGCHLD is blocked for the signalfd.
@@ -594,6 +618,21 @@ fn supervise(
     }
     obs.drain(&samplers, &mut sup);
     Ok(summarize(&sup, &obs, started, bus))
+}
+
+/// The kernel's RT throttling is what keeps a real-time process stuck in a loop from owning a
+/// core: a run with real-time processes says so when it is off (emtrack never turns it off).
+fn warn_if_rt_unthrottled(config: &RunConfig) {
+    if config.processes.iter().any(|p| p.sched.realtime())
+        && let Some((runtime, _)) = scheduling::rt_throttling()
+        && runtime < 0
+    {
+        tracing::warn!(
+            "the kernel's RT throttling is off (kernel.sched_rt_runtime_us = -1): a real-time \
+             process stuck in a loop would hold its core until the watchdog kills it; turn it \
+             back on with `sysctl kernel.sched_rt_runtime_us=950000`"
+        );
+    }
 }
 
 /// One wake of the launcher: statuses to the supervisor, a supervision step, the observers.
@@ -682,6 +721,25 @@ fn summarize(sup: &Supervisor, obs: &Observer, started: Instant, bus: &BusConfig
         .map(|p| (p.name.clone(), count(&p.name).counters))
         .collect();
     let reports = sup.reports();
+    let throttling = scheduling::rt_throttling();
+    let scheduling = SchedulingSummary {
+        without_policy: reports
+            .iter()
+            .filter_map(|r| {
+                let s = &r.scheduling;
+                let mut why: Vec<String> = s
+                    .refused
+                    .iter()
+                    .map(|f| format!("`{}` refused: {}", f.setting, f.reason))
+                    .collect();
+                why.extend(s.shortfall.iter().cloned());
+                (!why.is_empty()).then(|| (r.name.clone(), why))
+            })
+            .collect(),
+        required: run.require_scheduling,
+        rt_runtime_us: throttling.map(|t| t.0),
+        rt_period_us: throttling.map(|t| t.1),
+    };
     let launcher_cpu = cpu_seconds(std::process::id()).unwrap_or(0.0);
     let total_wall = started.elapsed().as_secs_f64().max(1e-9);
     let b = &obs.board;
@@ -722,5 +780,6 @@ fn summarize(sup: &Supervisor, obs: &Observer, started: Instant, bus: &BusConfig
         iceoryx2_files_removed: 0,
         counters,
         pursuit,
+        scheduling,
     }
 }
