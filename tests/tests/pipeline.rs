@@ -953,6 +953,24 @@ fn without_permission_for_real_time_the_run_goes_on_at_normal_priority_and_says_
         "{stderr}"
     );
     assert!(!stderr.contains("started "), "nothing may start: {stderr}");
+    // `--check` says so before a flight, from the launcher's own permissions.
+    let check = std::process::Command::new(&unprivileged()[0])
+        .args(&unprivileged()[1..])
+        .arg(binary("emtrack"))
+        .args(["run", "--check"])
+        .arg(&path)
+        .output()
+        .expect("emtrack run --check");
+    let said = String::from_utf8_lossy(&check.stdout);
+    assert!(!check.status.success(), "{said}");
+    assert_eq!(said.matches("warning: ").count(), 8, "{said}");
+    assert!(
+        said.contains(
+            "warning: camera: `sched fifo 46` would be refused: the launcher has no \
+             CAP_SYS_NICE and its RLIMIT_RTPRIO is 0, below 46"
+        ),
+        "{said}"
+    );
     drop(iso);
 }
 

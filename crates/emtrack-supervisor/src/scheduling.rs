@@ -225,7 +225,7 @@ fn set_policy(policy: Policy, priority: u8, nice: u8) -> std::result::Result<(),
             |n| std::io::Error::from_raw_os_error(n).to_string(),
         );
         let (reason, fix) = if policy.realtime() {
-            why_no_realtime(priority, &error)
+            why_no_realtime(priority, Some(&error))
         } else {
             (
                 format!("setpriority: {error}: below the launcher's own niceness"),
@@ -240,13 +240,37 @@ fn set_policy(policy: Policy, priority: u8, nice: u8) -> std::result::Result<(),
     })
 }
 
-/// Why the kernel refused a real-time policy, and what grants it.
-fn why_no_realtime(priority: u8, error: &str) -> (String, String) {
+/// What the system would refuse a process asking for `s`, judged from this process's own
+/// capabilities and limits (for `emtrack run --check`, before anything runs). A kernel that
+/// refuses for another reason (a cgroup without real-time budget) shows only at the start.
+pub fn preflight(s: &Scheduling) -> Vec<Refusal> {
+    let mut refused = Vec::new();
+    if s.policy.realtime() {
+        let limit = getrlimit(Resource::RLIMIT_RTPRIO).map_or(0, |(soft, _)| soft);
+        if !has_capability(CAP_SYS_NICE) && limit < u64::from(s.priority) {
+            let (reason, fix) = why_no_realtime(s.priority, None);
+            refused.push(Refusal {
+                setting: format!("sched {} {}", s.policy.name(), s.priority),
+                reason,
+                fix,
+            });
+        }
+    }
+    if s.lock_memory {
+        refused.extend(why_no_memory_lock());
+    }
+    refused
+}
+
+/// Why the kernel refused (or, without its `error`, would refuse) a real-time policy, and what
+/// grants it.
+fn why_no_realtime(priority: u8, error: Option<&str>) -> (String, String) {
     let cap = has_capability(CAP_SYS_NICE);
     let limit = getrlimit(Resource::RLIMIT_RTPRIO).map_or(0, |(soft, _)| soft);
+    let call = error.map_or(String::new(), |e| format!("sched_setscheduler: {e}: "));
     let reason = if cap || limit >= u64::from(priority) {
         format!(
-            "sched_setscheduler: {error}, although the launcher has {}: its cgroup has no \
+            "{call}although the launcher has {}, the kernel refuses: its cgroup has no \
              real-time budget (cgroup v1 `cpu.rt_runtime_us` 0 with CONFIG_RT_GROUP_SCHED)",
             if cap {
                 "CAP_SYS_NICE".to_owned()
@@ -256,8 +280,8 @@ fn why_no_realtime(priority: u8, error: &str) -> (String, String) {
         )
     } else {
         format!(
-            "sched_setscheduler: {error}: the launcher has no CAP_SYS_NICE and its RLIMIT_RTPRIO \
-             is {limit}, below {priority}"
+            "{call}the launcher has no CAP_SYS_NICE and its RLIMIT_RTPRIO is {limit}, below \
+             {priority}"
         )
     };
     let fix = if cap || limit >= u64::from(priority) {

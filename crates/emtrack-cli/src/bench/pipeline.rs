@@ -447,7 +447,12 @@ pub fn measure(
             if !started && now >= warm_end {
                 started = true;
                 if let Some(f) = during {
-                    remote = Some(scope.spawn(move || f(derived)));
+                    remote = Some(scope.spawn(move || {
+                        // The remote client or flooder it starts is not on the hot path: it
+                        // must not inherit the subscriber's real-time policy.
+                        let _ = scheduling::take_on(&Scheduling::default());
+                        f(derived)
+                    }));
                 }
             }
             if baseline_instant.is_none() && now >= baseline_at {

@@ -349,7 +349,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
             args.config.display(),
             config.processes.len()
         );
-        return Ok(());
+        return check_scheduling(&config);
     }
     let duration = if args.forever {
         None
@@ -618,6 +618,29 @@ fn supervise(
     }
     obs.drain(&samplers, &mut sup);
     Ok(summarize(&sup, &obs, started, bus))
+}
+
+/// `--check`: what this launcher, with its capabilities and limits, would be refused of each
+/// process's scheduling; an error if `run.require_scheduling` is set and something would be.
+fn check_scheduling(config: &RunConfig) -> Result<()> {
+    let mut refused = 0;
+    for p in &config.processes {
+        for r in scheduling::preflight(&p.scheduling()) {
+            refused += 1;
+            println!(
+                "warning: {}: `{}` would be refused: {}. Fix: {}",
+                p.name, r.setting, r.reason, r.fix
+            );
+        }
+    }
+    if refused == 0 {
+        println!("scheduling: every process's settings are within this launcher's permissions");
+    } else if config.run.require_scheduling {
+        anyhow::bail!(
+            "{refused} scheduling setting(s) would be refused and `run.require_scheduling` is set"
+        );
+    }
+    Ok(())
 }
 
 /// The kernel's RT throttling is what keeps a real-time process stuck in a loop from owning a
