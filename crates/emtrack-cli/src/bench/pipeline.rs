@@ -97,10 +97,15 @@ impl RunFigures {
     /// loss with a cause, from the processes' own counts), and it lost at most
     /// [`MAX_LOSS_RATE`] of them.
     pub fn accounted(&self) -> bool {
+        self.accounted_within(MAX_LOSS_RATE)
+    }
+
+    /// [`RunFigures::accounted`] with another bound on the share of frames lost.
+    pub fn accounted_within(&self, max_loss_rate: f64) -> bool {
         let a = &self.summary["accounting"];
         a["reconciled"] == true
             && a["sent"].as_u64().unwrap_or(0) > 0
-            && a["loss_rate"].as_f64().is_some_and(|r| r <= MAX_LOSS_RATE)
+            && a["loss_rate"].as_f64().is_some_and(|r| r <= max_loss_rate)
     }
 
     /// `sent`, `estimated` and the losses, for a line of output.

@@ -37,6 +37,11 @@ pub struct SoakArgs {
     /// The run config the soak is derived from.
     #[arg(long, default_value = "config/demo.toml")]
     config: PathBuf,
+    /// The largest share of the frames the run may lose (each counted by the process that
+    /// lost it) and still pass; the accounting must reconcile whatever it is. A test of the
+    /// accounting on a shared machine sets 1: what it loses is speed, not honesty.
+    #[arg(long, default_value_t = pipeline::MAX_LOSS_RATE)]
+    max_loss_rate: f64,
     /// Run N busy loops of the soak's own beside the pipeline the whole time (one per core
     /// without N), as other work on the companion computer would (`emtrack bench --load`).
     #[arg(long, value_name = "N", num_args = 0..=1, default_missing_value = "0")]
@@ -44,11 +49,14 @@ pub struct SoakArgs {
 }
 
 /// Runs the soak; fails (non-zero exit) if the run's accounting does not reconcile, more than
-/// `MAX_LOSS_RATE` of the frames were lost, or a process grew more than [`MAX_GROWTH_KB`]
+/// `--max-loss-rate` of the frames were lost, or a process grew more than [`MAX_GROWTH_KB`]
 /// after warm-up.
 pub fn run(args: &SoakArgs) -> Result<()> {
     if !(args.rate.is_finite() && args.rate > 0.0 && args.warmup >= 0.0) || args.frames == 0 {
         bail!("--rate must be > 0, --warmup >= 0 and --frames > 0");
+    }
+    if !(0.0..=1.0).contains(&args.max_loss_rate) {
+        bail!("--max-loss-rate must be 0 to 1, got {}", args.max_loss_rate);
     }
     let total_s = args.frames as f64 / args.rate;
     if total_s <= args.warmup + 1.0 {
@@ -112,10 +120,10 @@ pub fn run(args: &SoakArgs) -> Result<()> {
         .filter(|(_, p)| p.private_growth_kb > MAX_GROWTH_KB)
         .map(|(name, p)| format!("{name} +{} kB", p.private_growth_kb))
         .collect();
-    let accounted = figures.accounted();
+    let accounted = figures.accounted_within(args.max_loss_rate);
     println!(
         "soak: {frames} frames, every frame accounted for and at most {} lost: {} ({}); private growth after warm-up ≤ {MAX_GROWTH_KB} kB per process: {}; {:.0} s",
-        pipeline::MAX_LOSS_RATE,
+        args.max_loss_rate,
         if accounted { "yes" } else { "NO" },
         figures.accounting_line(),
         if grown.is_empty() {
@@ -132,7 +140,7 @@ pub fn run(args: &SoakArgs) -> Result<()> {
             "rate_hz": args.rate,
             "warmup_s": args.warmup,
             "accounted": accounted,
-            "max_loss_rate": pipeline::MAX_LOSS_RATE,
+            "max_loss_rate": args.max_loss_rate,
             "max_growth_kb": MAX_GROWTH_KB,
             "run": figures.report(),
             "remote": remote,
@@ -143,7 +151,7 @@ pub fn run(args: &SoakArgs) -> Result<()> {
     if !accounted {
         bail!(
             "frames unaccounted for, or more than {} of them lost: {}",
-            pipeline::MAX_LOSS_RATE,
+            args.max_loss_rate,
             figures.summary["accounting"]
         );
     }
