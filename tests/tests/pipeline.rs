@@ -34,6 +34,14 @@ fn process_report<'a>(summary: &'a Value, name: &str) -> &'a Value {
         .unwrap_or_else(|| panic!("no process `{name}` in {summary:#}"))
 }
 
+/// Sets `[run] key = value` in a run config.
+fn set_run(config: &mut toml::Table, key: &str, value: impl Into<toml::Value>) {
+    config["run"]
+        .as_table_mut()
+        .expect("[run]")
+        .insert(key.into(), value.into());
+}
+
 fn cause(lost: &serde_json::Map<String, Value>, cause: &str) -> u64 {
     lost.get(cause).and_then(Value::as_u64).unwrap_or(0)
 }
@@ -50,11 +58,7 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
     // writable by its owner only: another user on the vehicle can neither read the frames nor
     // publish into the pipeline.
     // The gateway, which serves the outside, runs nicer than the hot path (`nice = 10`).
-    let nice = |pid: u32| {
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("stat");
-        let fields: Vec<&str> = stat[stat.rfind(')').expect(")") + 2..].split(' ').collect();
-        fields[16].parse::<i32>().expect("niceness")
-    };
+    let nice = |pid: u32| InEffect::of(pid).expect("/proc").nice;
     assert_eq!(nice(run.pid("gateway").expect("gateway")), 10);
     assert_eq!(nice(run.pid("estimator").expect("estimator")), 0);
     // The hot path runs SCHED_FIFO, upstream higher, with its memory locked (where this
@@ -397,10 +401,7 @@ fn the_camera_and_then_the_gateway_killed_mid_run_are_restarted_and_tracking_res
 fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
     let _one = one_at_a_time();
     let (mut config, iso) = demo_config();
-    config["run"]
-        .as_table_mut()
-        .expect("[run]")
-        .insert("hang_timeout_s".into(), 2.0.into());
+    set_run(&mut config, "hang_timeout_s", 2.0);
     let mut run = Pipeline::start(&config, &iso, 16.0);
     run.ready();
     run.seconds(3);
@@ -449,10 +450,7 @@ fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
 fn a_process_that_keeps_crashing_makes_the_run_unhealthy() {
     let _one = one_at_a_time();
     let (mut config, iso) = demo_config();
-    config["run"]
-        .as_table_mut()
-        .expect("[run]")
-        .insert("max_restarts".into(), 2.into());
+    set_run(&mut config, "max_restarts", 2);
     let crasher: toml::Table = toml::from_str(
         r#"
         name = "crasher"
@@ -931,10 +929,7 @@ fn without_permission_for_real_time_the_run_goes_on_at_normal_priority_and_says_
 
     // Asked to be an error, the same refusal starts nothing.
     let (mut strict, iso) = demo_config();
-    strict["run"]
-        .as_table_mut()
-        .expect("[run]")
-        .insert("require_scheduling".into(), true.into());
+    set_run(&mut strict, "require_scheduling", true);
     let dir = emtrack_tests::TempDir::new("strict");
     let path = dir.path().join("run.toml");
     std::fs::write(&path, toml::to_string(&strict).expect("toml")).expect("written");
@@ -992,10 +987,7 @@ fn a_real_time_process_spinning_on_every_core_is_throttled_and_killed_by_the_wat
         return;
     }
     let (mut config, iso) = demo_config();
-    config["run"]
-        .as_table_mut()
-        .expect("[run]")
-        .insert("hang_timeout_s".into(), 2.0.into());
+    set_run(&mut config, "hang_timeout_s", 2.0);
     let spinner: toml::Table = toml::from_str(
         r#"
         name = "spinner"

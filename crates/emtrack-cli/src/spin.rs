@@ -16,13 +16,15 @@ use emtrack_bus::{BusConfig, Names, StatusReporter, create_node, load_config};
 use emtrack_msgs::process_state;
 use serde::Deserialize;
 
+use crate::bench::load::BusyLoops;
+
 /// Arguments of `emtrack spin`.
 #[derive(Debug, Args)]
 pub struct SpinArgs {
     /// Heartbeat this long after ready before spinning, s.
     #[arg(long, default_value_t = 2.0)]
     after_s: f64,
-    /// Threads that spin (the first is the main thread; the others start with its policy).
+    /// Threads that spin (each started with the main thread's policy).
     #[arg(long, default_value_t = 1)]
     threads: usize,
     /// Spin at most this long, s, then exit with an error.
@@ -62,14 +64,10 @@ pub fn run(args: &SpinArgs) -> Result<()> {
         }
         if spins && Instant::now() >= spin_at {
             tracing::warn!("spinning now, without blocking or reporting");
-            let bound = Duration::from_secs_f64(args.bound_s);
-            std::thread::scope(|scope| {
-                for _ in 1..args.threads {
-                    scope.spawn(|| spin(bound));
-                }
-                spin(bound);
-            });
-            spun = true;
+            // The loops inherit this thread's policy; it waits on them without reporting.
+            spun = BusyLoops::start(args.threads, Duration::from_secs_f64(args.bound_s))
+                .map(BusyLoops::wait)
+                .is_ok();
             return Flow::Stop;
         }
         Flow::Continue
@@ -81,15 +79,4 @@ pub fn run(args: &SpinArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// Busy work on this thread for `bound`, reading the clock only every few million steps.
-fn spin(bound: Duration) {
-    let end = Instant::now() + bound;
-    let mut x = 0u64;
-    while Instant::now() < end {
-        for _ in 0..4_000_000 {
-            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
-        }
-    }
 }

@@ -12,6 +12,7 @@ use nix::unistd::Pid;
 use serde::Serialize;
 
 use super::config::{ProcessSpec, Readiness, RunConfig};
+use super::procfs;
 use super::scheduling::{self, InEffect, Refusal, Scheduling};
 
 /// One supervised process.
@@ -100,13 +101,9 @@ pub struct SchedulingReport {
 
 /// `utime + stime` of a live process, seconds (USER_HZ is 100 in the Linux ABI for /proc).
 pub fn cpu_seconds(pid: u32) -> Option<f64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // Fields after the parenthesized command name, which may contain spaces.
-    let rest = &stat[stat.rfind(')')? + 2..];
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let utime: f64 = fields.get(11)?.parse().ok()?;
-    let stime: f64 = fields.get(12)?.parse().ok()?;
-    Some((utime + stime) / 100.0)
+    let stat = procfs::Stat::of(pid)?;
+    // Fields 14 and 15: utime and stime, in clock ticks.
+    Some((stat.number(14)? + stat.number(15)?) as f64 / 100.0)
 }
 
 /// The CPU time of a live process's threads, seconds, to the nanosecond: the sum of each
@@ -252,6 +249,11 @@ impl Supervised {
     /// it asked.
     pub fn read_scheduling(&mut self) -> Vec<String> {
         self.in_effect = self.pid.filter(|_| self.running()).and_then(InEffect::of);
+        self.shortfall()
+    }
+
+    /// How what the kernel said at its ready falls short of what it asked.
+    fn shortfall(&self) -> Vec<String> {
         self.in_effect
             .as_ref()
             .map(|seen| seen.shortfall(&self.spec.scheduling()))
@@ -410,11 +412,7 @@ impl Supervised {
                 asked: self.spec.scheduling(),
                 in_effect: self.in_effect.clone(),
                 refused: self.refused.clone(),
-                shortfall: self
-                    .in_effect
-                    .as_ref()
-                    .map(|seen| seen.shortfall(&self.spec.scheduling()))
-                    .unwrap_or_default(),
+                shortfall: self.shortfall(),
             },
             degraded_spells: self.degraded_spells,
             degraded_s: self.degraded_past_s

@@ -18,6 +18,7 @@ mod child;
 mod config;
 mod event;
 pub mod harness;
+pub mod procfs;
 pub mod scheduling;
 mod supervisor;
 

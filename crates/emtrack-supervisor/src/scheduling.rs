@@ -29,6 +29,8 @@ use thread_priority::{
     ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
 };
 
+use crate::procfs;
+
 /// A process's scheduling policy (`sched` in a `[[process]]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -246,8 +248,8 @@ fn set_policy(policy: Policy, priority: u8, nice: u8) -> std::result::Result<(),
 pub fn preflight(s: &Scheduling) -> Vec<Refusal> {
     let mut refused = Vec::new();
     if s.policy.realtime() {
-        let limit = getrlimit(Resource::RLIMIT_RTPRIO).map_or(0, |(soft, _)| soft);
-        if !has_capability(CAP_SYS_NICE) && limit < u64::from(s.priority) {
+        let (cap, limit) = realtime_permission();
+        if !cap && limit < u64::from(s.priority) {
             let (reason, fix) = why_no_realtime(s.priority, None);
             refused.push(Refusal {
                 setting: format!("sched {} {}", s.policy.name(), s.priority),
@@ -265,8 +267,7 @@ pub fn preflight(s: &Scheduling) -> Vec<Refusal> {
 /// Why the kernel refused (or, without its `error`, would refuse) a real-time policy, and what
 /// grants it.
 fn why_no_realtime(priority: u8, error: Option<&str>) -> (String, String) {
-    let cap = has_capability(CAP_SYS_NICE);
-    let limit = getrlimit(Resource::RLIMIT_RTPRIO).map_or(0, |(soft, _)| soft);
+    let (cap, limit) = realtime_permission();
     let call = error.map_or(String::new(), |e| format!("sched_setscheduler: {e}: "));
     let reason = if cap || limit >= u64::from(priority) {
         format!(
@@ -294,6 +295,15 @@ fn why_no_realtime(priority: u8, error: Option<&str>) -> (String, String) {
         )
     };
     (reason, fix)
+}
+
+/// What lets this process give a real-time policy: CAP_SYS_NICE, and its RLIMIT_RTPRIO (the
+/// highest priority it may give without the capability).
+fn realtime_permission() -> (bool, u64) {
+    (
+        has_capability(CAP_SYS_NICE),
+        getrlimit(Resource::RLIMIT_RTPRIO).map_or(0, |(soft, _)| soft),
+    )
 }
 
 /// `CAP_SYS_NICE`'s bit in the capability sets.
@@ -346,14 +356,7 @@ pub fn rt_throttling() -> Option<(i64, i64)> {
 }
 
 fn own_cpus() -> String {
-    status_field(std::process::id(), "Cpus_allowed_list:").unwrap_or_default()
-}
-
-fn status_field(pid: u32, name: &str) -> Option<String> {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()?
-        .lines()
-        .find_map(|l| l.strip_prefix(name).map(|v| v.trim().to_owned()))
+    procfs::status_field(std::process::id(), "Cpus_allowed_list:").unwrap_or_default()
 }
 
 /// What the kernel says a process runs with: its main thread's policy, priority and niceness
@@ -375,18 +378,13 @@ pub struct InEffect {
 impl InEffect {
     /// Reads it for `pid`.
     pub fn of(pid: u32) -> Option<Self> {
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-        // Fields after the parenthesized command name; field N of proc(5) is at N − 3.
-        let fields: Vec<&str> = stat[stat.rfind(')')? + 2..].split_whitespace().collect();
-        let number = |n: usize| fields.get(n - 3)?.parse::<i64>().ok();
+        let stat = procfs::Stat::of(pid)?;
         Some(Self {
-            policy: Policy::from_kernel(number(41)? as u32).to_owned(),
-            priority: number(40)? as u32,
-            nice: number(19)? as i32,
-            cpus: status_field(pid, "Cpus_allowed_list:")?,
-            memory_locked_kb: status_field(pid, "VmLck:")
-                .and_then(|v| v.split_whitespace().next()?.parse().ok())
-                .unwrap_or(0),
+            policy: Policy::from_kernel(stat.number(41)? as u32).to_owned(),
+            priority: stat.number(40)? as u32,
+            nice: stat.number(19)? as i32,
+            cpus: procfs::status_field(pid, "Cpus_allowed_list:")?,
+            memory_locked_kb: procfs::status_kb(pid, "VmLck:").unwrap_or(0),
         })
     }
 

@@ -50,8 +50,9 @@ fn thread_cpu_s() -> f64 {
 }
 
 impl BusyLoops {
-    /// Starts `n` loops, each ending by itself after `bound` at the latest. Call from a thread
-    /// on the fair scheduler: the loops take on its policy.
+    /// Starts `n` loops, each ending by itself after `bound` at the latest. They take on the
+    /// calling thread's policy: call from a thread on the fair scheduler for a load (`emtrack
+    /// spin` calls it from a real-time one, to be a stuck real-time process).
     pub fn start(n: usize, bound: Duration) -> Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let end = Instant::now() + bound;
@@ -83,11 +84,16 @@ impl BusyLoops {
 
     /// Stops the loops; what they did.
     pub fn stop(mut self) -> LoadFigures {
-        self.finish()
+        self.stop.store(true, Ordering::Relaxed);
+        self.join()
     }
 
-    fn finish(&mut self) -> LoadFigures {
-        self.stop.store(true, Ordering::Relaxed);
+    /// Waits for the loops to reach their bound; what they did.
+    pub fn wait(mut self) -> LoadFigures {
+        self.join()
+    }
+
+    fn join(&mut self) -> LoadFigures {
         let loops = self.threads.len();
         let cpu: f64 = self
             .threads
@@ -106,7 +112,8 @@ impl BusyLoops {
 impl Drop for BusyLoops {
     fn drop(&mut self) {
         if !self.threads.is_empty() {
-            self.finish();
+            self.stop.store(true, Ordering::Relaxed);
+            self.join();
         }
     }
 }

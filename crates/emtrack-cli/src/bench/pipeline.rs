@@ -15,7 +15,7 @@ use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{BusConfig, Names, Qos, Receiver, create_node, monotonic_ns, remove_run_files};
 use emtrack_msgs::Estimate;
 use emtrack_supervisor::scheduling::{self, Policy, Scheduling};
-use emtrack_supervisor::{cpu_seconds, cpu_seconds_precise, harness};
+use emtrack_supervisor::{cpu_seconds, cpu_seconds_precise, harness, procfs};
 use serde::Serialize;
 
 use crate::measure::Spread;
@@ -386,15 +386,10 @@ pub fn restarts(
 
 /// `VmRSS` and `RssShmem` of a live process, kB.
 pub fn rss_kb(pid: u32) -> Option<(u64, u64)> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let field = |name: &str| {
-        status
-            .lines()
-            .find_map(|l| l.strip_prefix(name))
-            .and_then(|v| v.split_whitespace().next())
-            .and_then(|v| v.parse::<u64>().ok())
-    };
-    Some((field("VmRSS:")?, field("RssShmem:").unwrap_or(0)))
+    Some((
+        procfs::status_kb(pid, "VmRSS:")?,
+        procfs::status_kb(pid, "RssShmem:").unwrap_or(0),
+    ))
 }
 
 /// The bench subscriber's input and tick.
