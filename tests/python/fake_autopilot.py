@@ -24,9 +24,9 @@ sent:
 
 Started by emtrack's launcher as a `[[process]]` with `ready = "started"`:
 `python fake_autopilot.py --config FILE --name NAME`; FILE holds its table (see `Config`).
-The vehicle's start is read from the run config (`$EMTRACK_RUN_CONFIG`), from the table of the
-process named `vehicle_process`, so it is written once. On SIGTERM/SIGINT it writes a JSON
-report to `report` (relative to its working directory) and exits.
+The airframe starts at its table's `start_enu`, facing `start_yaw_deg` (degrees
+counter-clockwise from east). On SIGTERM/SIGINT it writes a JSON report to `report` (relative to
+its working directory) and exits.
 """
 
 import argparse
@@ -97,7 +97,7 @@ class Multirotor:
 
 
 class Autopilot:
-    def __init__(self, cfg, run_config):
+    def __init__(self, cfg):
         self.cfg = cfg
         self.style = cfg.get("style", "px4")
         if self.style not in ("px4", "ardupilot"):
@@ -112,7 +112,9 @@ class Autopilot:
         # is sent while the vehicle listens (not into its shutdown).
         self.fault_window = (faults.get("from_s", 0.0), faults.get("until_s", math.inf))
         self.silence = faults.get("heartbeat_silence_s")  # [from, to] after start, or None
-        start_enu, start_yaw_deg = vehicle_start(run_config, cfg.get("vehicle_process", "vehicle"))
+        if "start_enu" not in cfg:
+            raise SystemExit("fake autopilot: its config has no `start_enu` (where the airframe starts)")
+        start_enu, start_yaw_deg = cfg["start_enu"], cfg.get("start_yaw_deg", 0.0)
         e, n, u = start_enu
         self.body = Multirotor([n, e, -u], wrap(math.pi / 2 - math.radians(start_yaw_deg)), cfg)
         self.target_velocity = [0.0, 0.0, 0.0]
@@ -399,17 +401,6 @@ class Autopilot:
         os.replace(tmp, path)
 
 
-def vehicle_start(run_config, process):
-    """`start_enu` and `start_yaw_deg` of the `[[process]]` named `process`."""
-    for p in run_config.get("process", []):
-        if p.get("name") == process:
-            c = p.get("config", {})
-            if "start_enu" not in c:
-                raise SystemExit(f"fake autopilot: process {process!r} has no `start_enu`")
-            return c["start_enu"], c.get("start_yaw_deg", 0.0)
-    raise SystemExit(f"fake autopilot: the run config has no process {process!r}")
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True)
@@ -417,12 +408,7 @@ def main():
     args = parser.parse_args()
     with open(args.config, "rb") as f:
         cfg = tomllib.load(f)
-    run_path = os.environ.get("EMTRACK_RUN_CONFIG")
-    if not run_path:
-        raise SystemExit("fake autopilot: $EMTRACK_RUN_CONFIG is not set (start it with `emtrack run`)")
-    with open(run_path, "rb") as f:
-        run_config = tomllib.load(f)
-    autopilot = Autopilot(cfg, run_config)
+    autopilot = Autopilot(cfg)
     stop = {"now": False}
 
     def on_signal(*_):

@@ -132,6 +132,17 @@ pub fn process<'a>(config: &'a mut toml::Table, name: &str) -> &'a mut toml::Tab
         .unwrap_or_else(|| panic!("no process `{name}` in the config"))
 }
 
+/// Bound on the final position error of a clean live run (the Rust or the Python detector,
+/// poses from the simulator or from ROS 2): one suite run's "run figures" lines gave
+/// 0.002–0.02 m, the Monte Carlo's final RMSE on the same sweep is 0.014 m. A filter that
+/// never leaves its prior is metres off, a 5-pixel centroid bias about 0.1 m.
+pub const CLEAN_RUN_ERROR_M: f64 = 0.1;
+
+/// Bound on the final position error of a run through a fault (a process killed, hung or
+/// stopped and resumed, bad frames refused) or with the paper's simpler peak detector: the same
+/// suite run gave 0.007–0.043 m; the track has had less time since its restart.
+pub const DEGRADED_RUN_ERROR_M: f64 = 0.2;
+
 /// A running `emtrack run`, through the one harness of `emtrack-supervisor`, with its own
 /// temp directory; dropping it stops the launcher and kills everything it started.
 pub struct Pipeline {
@@ -212,7 +223,17 @@ impl Pipeline {
 
     /// Waits (bounded) for the launcher to exit; its status and the summary.
     pub fn finish(&mut self, timeout: Duration) -> (ExitStatus, serde_json::Value) {
-        self.run.finish(timeout).unwrap_or_else(|e| panic!("{e:#}"))
+        let (status, summary) = self.run.finish(timeout).unwrap_or_else(|e| panic!("{e:#}"));
+        // Beside a failed assertion (the harness shows a test's stderr then), what the run
+        // measured.
+        eprintln!(
+            "run figures ({}): final_position_error_m {} rmse_last_half_m {} final_status {}",
+            std::thread::current().name().unwrap_or("?"),
+            summary["final_position_error_m"],
+            summary["rmse_last_half_m"],
+            summary["final_status"]
+        );
+        (status, summary)
     }
 }
 
@@ -291,6 +312,71 @@ pub fn python() -> PathBuf {
         python
     })
     .clone()
+}
+
+/// The environment variable that makes a missing system program a failure instead of a
+/// skipped test (`.ci/run` sets it: CI has every program, so a skip there would hide a test).
+pub const REQUIRE_ALL_ENV: &str = "EMTRACK_REQUIRE_ALL";
+
+/// Whether `program` is on PATH, for a test that needs it (`why`). Without it the test is
+/// skipped, and says so on the terminal (written past the test harness's capture, once per
+/// program); with [`REQUIRE_ALL_ENV`] set it panics instead. The build script of this crate
+/// already said, before any test ran, which programs are missing and what they skip.
+pub fn program(program: &str, why: &str) -> bool {
+    let found = std::env::var_os("PATH")
+        .is_some_and(|path| std::env::split_paths(&path).any(|dir| dir.join(program).is_file()));
+    found
+        || skipped(&format!(
+            "`{program}` is not on PATH (it {why}); install it to run this test"
+        ))
+}
+
+/// Whether this machine gives the test what it checks (`has`: a capability, a device); else
+/// the test is skipped, saying `missing` once, or, with [`REQUIRE_ALL_ENV`] set (CI, which runs
+/// as root and has every device), fails: there a skip would hide the test.
+pub fn capable(has: bool, missing: &str) -> bool {
+    has || skipped(missing)
+}
+
+/// Says `why` once on the terminal (past the harness's capture) and returns false; panics
+/// under [`REQUIRE_ALL_ENV`].
+fn skipped(why: &str) -> bool {
+    use std::io::Write;
+    static SAID: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    assert!(
+        std::env::var_os(REQUIRE_ALL_ENV).is_none(),
+        "{why}, and {REQUIRE_ALL_ENV} is set"
+    );
+    let mut said = SAID.lock().unwrap_or_else(|e| e.into_inner());
+    if !said.iter().any(|s| s == why) {
+        said.push(why.to_owned());
+        let _ = writeln!(std::io::stderr(), "skipped: {why}");
+    }
+    false
+}
+
+/// Every document a newcomer reads: the top-level pages, services/README.md and docs/*.md,
+/// which the docs tests hold against the code (paths, configs, command lines).
+pub fn documents() -> Vec<PathBuf> {
+    let root = repo_dir();
+    let mut docs: Vec<PathBuf> = [
+        "README.md",
+        "CONTRIBUTING.md",
+        "BENCHMARKS.md",
+        "RELIABILITY.md",
+        "services/README.md",
+    ]
+    .iter()
+    .map(|f| root.join(f))
+    .collect();
+    let mut in_docs: Vec<PathBuf> = std::fs::read_dir(root.join("docs"))
+        .expect("docs/")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "md"))
+        .collect();
+    in_docs.sort();
+    docs.extend(in_docs);
+    docs
 }
 
 /// The repository's root.
@@ -382,6 +468,26 @@ pub fn read_mcap(file: &Path, stream: bool) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).expect("one JSON object")
 }
 
+/// Adds a recorder `[[process]]` first in the demo's start order (as a deployment would list
+/// it), with `extra` keys in its table.
+pub fn with_recorder(config: &mut toml::Table, path: &Path, extra: &[(&str, toml::Value)]) {
+    let mut table = toml::Table::new();
+    table.insert("path".into(), path.to_string_lossy().into_owned().into());
+    table.insert("camera_info".into(), "camera.yaml".into());
+    for (k, v) in extra {
+        table.insert((*k).into(), v.clone());
+    }
+    let mut process = toml::Table::new();
+    process.insert("name".into(), "recorder".into());
+    process.insert("executable".into(), "emtrack-recorder".into());
+    process.insert("config".into(), table.into());
+    config
+        .get_mut("process")
+        .and_then(|p| p.as_array_mut())
+        .expect("[[process]]")
+        .insert(0, process.into());
+}
+
 /// Messages [`read_mcap`] read on `topic`.
 pub fn read_count(r: &serde_json::Value, topic: &str) -> u64 {
     r["channels"][topic]["count"].as_u64().unwrap_or(0)
@@ -413,15 +519,13 @@ pub mod summary {
             .unwrap_or_else(|| panic!("no counter {process}.{name}"))
     }
 
-    /// The frame accounting reconciled, `sent` is the camera's own count, and every frame sent
-    /// is an estimate or a loss with a cause. Returns the losses.
+    /// The frame accounting reconciled (the launcher's check that every frame sent is an
+    /// estimate or a loss with a cause: `emtrack_launch::accounting`) and its `sent` is the
+    /// camera's own count. Returns the losses.
     pub fn reconciled(s: &Value) -> serde_json::Map<String, Value> {
         let a = &s["accounting"];
         assert_eq!(a["reconciled"], true, "{a:#}");
         assert_eq!(a["sent"], s["counters"]["camera"]["frames"], "{a:#}");
-        let lost = a["lost"].as_object().expect("lost").clone();
-        let total: u64 = lost.values().map(|v| v.as_u64().expect("a count")).sum();
-        assert_eq!(count(a, "sent"), count(a, "estimated") + total, "{a:#}");
-        lost
+        a["lost"].as_object().expect("lost").clone()
     }
 }

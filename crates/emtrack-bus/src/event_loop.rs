@@ -217,7 +217,7 @@ struct InputSource<'a, K> {
 /// on all of them in one WaitSet.
 pub struct EventLoop<'a, K> {
     inputs: Vec<InputSource<'a, K>>,
-    doorbells: Vec<(K, &'a Doorbell)>,
+    doorbells: Vec<(K, Doorbell)>,
     ticks: Vec<(K, Ticker)>,
     children: Option<(K, ChildExits)>,
 }
@@ -266,8 +266,8 @@ impl<'a, K: Copy> EventLoop<'a, K> {
         self
     }
 
-    /// Wakes with [`Wake::Input`] when `doorbell` is rung.
-    pub fn doorbell(&mut self, key: K, doorbell: &'a Doorbell) -> &mut Self {
+    /// Wakes with [`Wake::Input`] when `doorbell` (or any clone of it) is rung.
+    pub fn doorbell(&mut self, key: K, doorbell: Doorbell) -> &mut Self {
         self.doorbells.push((key, doorbell));
         self
     }

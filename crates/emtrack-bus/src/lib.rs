@@ -4,7 +4,7 @@
 //!   files) and the namespace at the root of every service name. Every process builds its
 //!   iceoryx2 config from this explicitly, so a run never depends on an `iceoryx2.toml` lying in
 //!   the working directory, `~/.config` or `/etc`.
-//! - [`Names`]: the service names of DESIGN.md §3 under that namespace.
+//! - [`Names`]: the service names (docs/messages.md) under that namespace.
 //! - [`Sender`] / [`Receiver`]: a publish-subscribe service paired with an event service of the
 //!   same name; senders notify after every send so receivers sleep in a WaitSet. [`FrameSender`]
 //!   / [`FrameReceiver`] do the same for `[u8]` frames with a [`emtrack_msgs::FrameHeader`].
@@ -12,8 +12,9 @@
 //!   periodic ticks and (for a supervisor) child exits.
 //! - [`StatusReporter`]: readiness, health and counters on `<ns>/<process>/status`, and the
 //!   process's [`counters`] board, which outlives it.
-//! - [`service_main`], [`load_config`], [`init_logging`], [`monotonic_ns`]: what every service
-//!   `main` needs.
+//! - [`service::Service`] and [`service::serve`]: the one skeleton every service runs on
+//!   (arguments, logging, config, node, status, readiness, loop, heartbeat, final counters).
+//! - [`load_config`], [`init_logging`], [`monotonic_ns`]: what every process needs.
 
 #![forbid(unsafe_code)]
 
@@ -25,8 +26,7 @@ pub mod event_loop;
 mod memory_lock;
 pub mod names;
 mod node;
-mod sequence;
-mod service;
+pub mod service;
 mod status;
 mod topic;
 
@@ -38,9 +38,7 @@ pub use error::{Error, Result};
 pub use memory_lock::{LOCK_MEMORY_ENV, lock_memory_if_asked};
 pub use names::Names;
 pub use node::{create_node, remove_dead_nodes, remove_run_files};
-pub use sequence::SequenceGaps;
-pub use service::{ServiceArgs, service_main};
-pub use status::{RESTART_ENV, StatusReporter};
+pub use status::{RESTART_ENV, StatusReporter, restart};
 pub use topic::{FrameReceiver, FrameSender, Qos, Receiver, Sampler, Sender, frame_qos};
 
 /// The iceoryx2 service flavour every emtrack process uses (inter-process, single-threaded).

@@ -1,4 +1,4 @@
-//! Service names (DESIGN.md §3), rooted at the bus namespace.
+//! Service names (docs/messages.md), rooted at the bus namespace.
 
 use iceoryx2::prelude::ServiceName;
 

@@ -310,8 +310,8 @@ fn a_doorbell_rung_from_another_thread_wakes_the_loop() {
     };
     let mut events = EventLoop::new();
     events
-        .doorbell(Key::Link, &bell)
-        .doorbell(Key::Silent, &unrung)
+        .doorbell(Key::Link, bell.clone())
+        .doorbell(Key::Silent, unrung.clone())
         .tick(Key::Timeout, Duration::from_secs(10))
         .expect("a timerfd");
     let mut got = Vec::new();

@@ -12,10 +12,9 @@
 
 #![forbid(unsafe_code)]
 
-mod bench;
 mod camera_check;
-mod closed_loop;
-mod measure;
+#[cfg(test)]
+mod docs_check;
 mod plot;
 mod remote;
 mod replay;
@@ -60,30 +59,45 @@ enum Command {
     /// the recording's config, or with another one (`--config`); compares the estimates.
     Replay(replay::ReplayArgs),
     /// Measure speed: detector, estimators, the pipeline's latency and rate, remote latency.
-    Bench(bench::BenchArgs),
+    Bench(emtrack_bench::BenchArgs),
     /// Soak: a million frames at a sustained rate; every frame accounted for, few lost, no
     /// process growing.
-    Soak(bench::soak::SoakArgs),
+    Soak(emtrack_bench::soak::SoakArgs),
     /// Flood a vehicle's command key over its public and command links (a measuring tool:
     /// `emtrack bench` runs it against its own gateway).
     #[command(hide = true)]
-    Flood(bench::flood::FloodArgs),
+    Flood(emtrack_bench::flood::FloodArgs),
     /// A process that reports ready and then spins without blocking (the real-time safety
     /// test's stuck process).
     #[command(hide = true)]
     Spin(spin::SpinArgs),
 }
 
+/// The launcher's own log level when `RUST_LOG` does not say: the commands that run a pipeline
+/// print their progress themselves and log only what goes wrong (`--verbose`: more); the remote
+/// tools say what they do (waiting for a vehicle, say). Zenoh's warning that gossip is off,
+/// which every peer session without gossip routing prints, says nothing and is left out.
+fn default_log(command: &Command) -> &'static str {
+    match command {
+        Command::Run(a) if a.verbose() => emtrack_launch::execute::VERBOSE_LOG,
+        Command::Replay(a) if a.verbose() => emtrack_launch::execute::VERBOSE_LOG,
+        Command::Run(_) | Command::Replay(_) | Command::Bench(_) | Command::Soak(_) => {
+            emtrack_launch::execute::QUIET_LOG
+        }
+        _ => "info,zenoh=warn,zenoh::net::routing::hat::peer=error",
+    }
+}
+
 fn main() -> ExitCode {
+    let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_log(&cli.command))),
         )
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
         .init();
-    let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => run::run(&args),
         Command::Sim(args) => sim::run(&args),
@@ -93,9 +107,9 @@ fn main() -> ExitCode {
         Command::CameraCheck(args) => camera_check::run(&args),
         Command::Report(args) => report::run(&args),
         Command::Replay(args) => replay::run(&args),
-        Command::Bench(args) => bench::run(&args),
-        Command::Soak(args) => bench::soak::run(&args),
-        Command::Flood(args) => bench::flood::run(&args),
+        Command::Bench(args) => emtrack_bench::run(&args),
+        Command::Soak(args) => emtrack_bench::soak::run(&args),
+        Command::Flood(args) => emtrack_bench::flood::run(&args),
         Command::Spin(args) => spin::run(&args),
     };
     match result {

@@ -8,7 +8,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use emtrack_msgs::remote::RemoteEstimate;
 
-use crate::measure::Spread;
+use emtrack_core::stats::Spread;
+use emtrack_remote::client_config;
 use serde_json::{Value, json};
 use zenoh::sample::{Sample, SampleKind};
 
@@ -21,28 +22,41 @@ pub struct Link {
     /// Zenoh JSON5 config (e.g. config/zenoh/ground.json5 or operator.json5).
     #[arg(long)]
     config: Option<PathBuf>,
-}
-
-/// A Zenoh client config: `file` (if any), and when `endpoints` is not empty, client mode
-/// connecting to them with multicast scouting off.
-pub fn client_config(
-    file: Option<&std::path::Path>,
-    endpoints: &[String],
-) -> Result<zenoh::Config> {
-    let mut overrides = Vec::new();
-    if !endpoints.is_empty() {
-        overrides.push(("mode", "\"client\"".to_owned()));
-        overrides.push(("connect/endpoints", serde_json::to_string(endpoints)?));
-        overrides.push(("scouting/multicast/enabled", "false".to_owned()));
-    }
-    Ok(emtrack_remote::session_config(file, &overrides)?)
+    /// Wait at most this long for the vehicle, s (default: until it comes; a ground tool is
+    /// often started before the vehicle). Once connected it rides through the vehicle's
+    /// restarts whatever this says.
+    #[arg(long, value_name = "S")]
+    wait_s: Option<f64>,
 }
 
 impl Link {
-    async fn open(&self) -> Result<zenoh::Session> {
-        zenoh::open(self.config()?)
-            .await
-            .map_err(|e| anyhow::anyhow!("opening a Zenoh session: {e}"))
+    /// How long to wait for the vehicle.
+    fn wait(&self) -> Result<Option<Duration>> {
+        match self.wait_s {
+            Some(s) if s.is_finite() && s > 0.0 && s < 1e9 => Ok(Some(Duration::from_secs_f64(s))),
+            Some(s) => bail!("--wait-s must be > 0, got {s}"),
+            None => Ok(None),
+        }
+    }
+
+    /// The session to the vehicle, once it is up (see `emtrack_remote::open_waiting`), waiting
+    /// at most `--wait-s` and at most `within` (a command's own duration).
+    async fn open(&self, within: Option<Duration>) -> Result<zenoh::Session> {
+        let what = self.describe();
+        let wait = match (self.wait()?, within) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        };
+        Ok(emtrack_remote::open_waiting(self.config()?, &what, wait).await?)
+    }
+
+    /// What it connects to, in words.
+    fn describe(&self) -> String {
+        match (&self.config, self.connect.is_empty()) {
+            (_, false) => format!("the vehicle at {}", self.connect.join(", ")),
+            (Some(c), true) => format!("the vehicle of {}", c.display()),
+            (None, true) => "the vehicle at tcp/127.0.0.1:7447".into(),
+        }
     }
 
     /// The session's config: the `--config` file, and client mode to the `--connect`
@@ -56,7 +70,7 @@ impl Link {
         } else {
             &[]
         };
-        client_config(self.config.as_deref(), endpoints)
+        Ok(client_config(self.config.as_deref(), endpoints)?)
     }
 }
 
@@ -176,10 +190,11 @@ pub fn view(args: &ViewArgs) -> Result<()> {
         host: host.clone(),
         port,
         seconds: args.seconds,
+        wait: args.link.wait()?,
     };
     let counts = runtime()?.block_on(emtrack_view::serve(settings, |port| {
         // One line on stdout, for people and for scripts that asked for port 0.
-        println!("serving Foxglove on ws://{host}:{port} (foxglove.sdk.v1, the foxglove.websocket.v1 protocol)");
+        println!("serving Foxglove on ws://{host}:{port} (subprotocol foxglove.sdk.v1)");
         use std::io::Write;
         let _ = std::io::stdout().flush();
     }))?;
@@ -201,9 +216,19 @@ pub fn view(args: &ViewArgs) -> Result<()> {
 
 /// Runs `emtrack watch`.
 pub fn watch(args: &WatchArgs) -> Result<()> {
+    if args
+        .seconds
+        .is_some_and(|s| !(s.is_finite() && s > 0.0 && s < 1e9))
+    {
+        bail!("--seconds must be > 0");
+    }
     runtime()?.block_on(async {
-        let session = args.link.open().await?;
         let started = Instant::now();
+        // `--seconds` bounds the whole watch, the wait for the vehicle included.
+        let session = args
+            .link
+            .open(args.seconds.map(Duration::from_secs_f64))
+            .await?;
         let deadline = args.seconds.map(|s| started + Duration::from_secs_f64(s));
         let until = async {
             match deadline {
@@ -309,7 +334,7 @@ pub fn query(args: &QueryArgs) -> Result<()> {
         bail!("--timeout must be > 0");
     }
     runtime()?.block_on(async {
-        let session = args.link.open().await?;
+        let session = args.link.open(None).await?;
         let mut get = session
             .get(args.selector.as_str())
             .timeout(Duration::from_secs_f64(args.timeout));

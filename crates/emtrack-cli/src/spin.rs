@@ -16,7 +16,7 @@ use emtrack_bus::{BusConfig, Names, StatusReporter, create_node, load_config};
 use emtrack_msgs::process_state;
 use serde::Deserialize;
 
-use crate::bench::load::BusyLoops;
+use emtrack_bench::load::BusyLoops;
 
 /// Arguments of `emtrack spin`.
 #[derive(Debug, Args)]
@@ -53,14 +53,14 @@ pub fn run(args: &SpinArgs) -> Result<()> {
     let node = create_node(&config.bus, &args.name)?;
     let status = StatusReporter::open(&node, &Names::new(&config.bus.namespace), &args.name)?;
     let spins = status.restart() == 0;
-    status.ready(&[("spins", u64::from(spins))])?;
+    status.ready([("spins", u64::from(spins))])?;
     let spin_at = Instant::now() + Duration::from_secs_f64(args.after_s);
     let mut spun = false;
     let mut events = EventLoop::new();
     events.tick(Heartbeat, Duration::from_secs(1))?;
     events.run(|wake| {
         if let Wake::Tick(Heartbeat) = wake {
-            status.heartbeat(process_state::READY, &[("spins", u64::from(spins))]);
+            status.heartbeat(process_state::READY, [("spins", u64::from(spins))]);
         }
         if spins && Instant::now() >= spin_at {
             tracing::warn!("spinning now, without blocking or reporting");

@@ -1,4 +1,4 @@
-//! Frame conventions at the vehicle edge, converted here and nowhere else (DESIGN.md §3a).
+//! Frame conventions at the vehicle edge, converted here and nowhere else (docs/design.md §3).
 //!
 //! emtrack's world frame is ENU and a vehicle's body frame FLU (REP-103); the camera's optical
 //! frame is x right, y down, z forward. Autopilots speak NED and FRD (MAVLink `LOCAL_NED`,
@@ -13,6 +13,8 @@
 //! is the vehicle pose composed with that mounting.
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use serde::Deserialize;
 
 use crate::error::{Result, ensure_finite};
 use crate::geometry::Vec3;
@@ -88,6 +90,28 @@ impl Default for CameraMount {
             translation: Vec3::zeros(),
             rotation: UnitQuaternion::identity(),
         }
+    }
+}
+
+/// The camera's place on the vehicle as a configuration writes it (`camera_to_body`): the
+/// optical centre in the body frame and the camera's roll, pitch and yaw in degrees.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MountConfig {
+    /// Optical centre in the body frame (FLU: forward, left, up), m.
+    pub translation_m: [f64; 3],
+    /// Roll, pitch, yaw of the camera in the body frame relative to one looking straight
+    /// forward, degrees (FLU: a positive pitch turns the camera down).
+    pub rotation_rpy_deg: [f64; 3],
+}
+
+impl MountConfig {
+    /// The mounting as a transform.
+    pub fn mount(&self) -> Result<CameraMount> {
+        CameraMount::new(
+            self.translation_m,
+            self.rotation_rpy_deg.map(f64::to_radians),
+        )
     }
 }
 

@@ -1,4 +1,7 @@
-//! Consistency statistics: NEES, NIS and their chi-square bands.
+//! Consistency statistics (NEES, NIS and their chi-square bands) and the few sample
+//! statistics every report of emtrack is made of: nearest-rank quantiles, the median, a
+//! least-squares line and the RMSE over the second half of a run. One definition each, so a
+//! figure means the same in `emtrack sim`, `emtrack run`, `emtrack report` and `emtrack bench`.
 //!
 //! Convention (stated because two are in use): NEES is *not* divided by the state dimension, so
 //! a consistent 7-state filter has mean NEES 7. The Monte Carlo band for the mean of `N` runs is
@@ -196,9 +199,127 @@ pub fn nees<const N: usize>(
     p.cholesky().map(|c| e.dot(&c.solve(&e)))
 }
 
+/// The `q`-quantile (0..=1) of `sorted` (ascending), nearest rank; NaN when empty.
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize]
+}
+
+/// The `q`-quantile of `samples` in any order (nearest rank, see [`quantile_sorted`]).
+pub fn quantile(samples: &[f64], q: f64) -> f64 {
+    let mut sorted = samples.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    quantile_sorted(&sorted, q)
+}
+
+/// The median of `samples` in any order (nearest rank); NaN when empty.
+pub fn median(samples: &[f64]) -> f64 {
+    quantile(samples, 0.5)
+}
+
+/// A least-squares line `y = offset + slope·x` and how well it explains the points.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct LineFit {
+    /// `dy/dx`.
+    pub slope: f64,
+    /// `y` at `x = 0`.
+    pub offset: f64,
+    /// Coefficient of determination, `1 − SS_res / SS_tot`.
+    pub r2: f64,
+    /// Points fitted.
+    pub points: usize,
+}
+
+/// The least-squares line through `points`; `None` for fewer than 3 points or when `x` or `y`
+/// does not vary (no line, or no spread for R² to explain).
+pub fn fit_line(points: &[(f64, f64)]) -> Option<LineFit> {
+    if points.len() < 3 {
+        return None;
+    }
+    let n = points.len() as f64;
+    let (sx, sy) = points
+        .iter()
+        .fold((0.0, 0.0), |(sx, sy), (x, y)| (sx + x, sy + y));
+    let (mx, my) = (sx / n, sy / n);
+    let (sxx, sxy, syy) = points.iter().fold((0.0, 0.0, 0.0), |(a, b, c), (x, y)| {
+        (
+            a + (x - mx).powi(2),
+            b + (x - mx) * (y - my),
+            c + (y - my).powi(2),
+        )
+    });
+    if sxx <= 0.0 || syy <= 0.0 {
+        return None;
+    }
+    let slope = sxy / sxx;
+    // For a least-squares line SS_res = SS_tot − sxy²/sxx, so R² = sxy² / (sxx·syy).
+    Some(LineFit {
+        slope,
+        offset: my - slope * mx,
+        r2: sxy * sxy / (sxx * syy),
+        points: points.len(),
+    })
+}
+
+/// The RMSE of the errors stamped in the second half of their span: `(stamp_ns, error)` in
+/// stamp order, the second half starting halfway between the first and the last stamp
+/// (`emtrack run`'s and `emtrack report`'s figure); `None` without errors.
+pub fn rmse_last_half(errors: &[(u64, f64)]) -> Option<f64> {
+    let (first, last) = (errors.first()?.0, errors.last()?.0);
+    let mid = first + last.saturating_sub(first) / 2;
+    let (sum, n) = errors
+        .iter()
+        .filter(|(t, _)| *t >= mid)
+        .fold((0.0, 0usize), |(s, n), (_, e)| (s + e * e, n + 1));
+    (n > 0).then(|| (sum / n as f64).sqrt())
+}
+
+/// The spread of measured samples (latencies, per-iteration times): what every figure of
+/// `emtrack bench` and `emtrack watch --latency` is made of.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Spread {
+    /// Median.
+    pub p50: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest sample.
+    pub max: f64,
+    /// Number of samples.
+    pub samples: usize,
+}
+
+impl Spread {
+    /// The spread of `samples` (any order).
+    pub fn of(samples: &[f64]) -> Self {
+        let mut sorted = samples.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        Self {
+            p50: quantile_sorted(&sorted, 0.5),
+            p90: quantile_sorted(&sorted, 0.9),
+            p99: quantile_sorted(&sorted, 0.99),
+            max: sorted.last().copied().unwrap_or(f64::NAN),
+            samples: sorted.len(),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_spread_of_a_known_sample() {
+        let v: Vec<f64> = (1..=101).rev().map(f64::from).collect();
+        let s = Spread::of(&v);
+        assert_eq!(
+            (s.p50, s.p90, s.p99, s.max, s.samples),
+            (51.0, 91.0, 100.0, 101.0, 101)
+        );
+    }
 
     #[test]
     fn quantiles_match_tables() {
@@ -252,5 +373,57 @@ mod tests {
         let e = SVector::<f64, 3>::new(2.0, 1.0, 3.0);
         assert!((nees(&e, &p, 3).expect("pd") - 3.0).abs() < 1e-12);
         assert!((nees(&e, &p, 2).expect("pd") - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn quantiles_and_the_median_of_a_known_sample() {
+        let v: Vec<f64> = (1..=101).rev().map(f64::from).collect();
+        assert_eq!(
+            (quantile(&v, 0.5), quantile(&v, 0.9), quantile(&v, 0.99)),
+            (51.0, 91.0, 100.0)
+        );
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert!(median(&[]).is_nan());
+    }
+
+    #[test]
+    fn a_line_through_points_on_a_line_and_through_noise() {
+        let exact: Vec<(f64, f64)> = (0..10)
+            .map(|i| (f64::from(i), 3.0 - 2.0 * f64::from(i)))
+            .collect();
+        let f = fit_line(&exact).expect("a line");
+        assert!((f.slope + 2.0).abs() < 1e-12 && (f.offset - 3.0).abs() < 1e-12);
+        assert!((f.r2 - 1.0).abs() < 1e-12 && f.points == 10);
+        // Alternating residuals of ±1 around y = x: R² = 1 − SS_res/SS_tot, computed directly.
+        let noisy: Vec<(f64, f64)> = (0..10)
+            .map(|i| {
+                (
+                    f64::from(i),
+                    f64::from(i) + if i % 2 == 0 { 1.0 } else { -1.0 },
+                )
+            })
+            .collect();
+        let f = fit_line(&noisy).expect("a line");
+        let residual: f64 = noisy
+            .iter()
+            .map(|(x, y)| (y - f.offset - f.slope * x).powi(2))
+            .sum();
+        let my = noisy.iter().map(|p| p.1).sum::<f64>() / 10.0;
+        let total: f64 = noisy.iter().map(|p| (p.1 - my).powi(2)).sum();
+        assert!((f.r2 - (1.0 - residual / total)).abs() < 1e-12, "{f:?}");
+        assert!(fit_line(&exact[..2]).is_none());
+        assert!(
+            fit_line(&[(1.0, 2.0), (1.0, 3.0), (1.0, 4.0)]).is_none(),
+            "x does not vary"
+        );
+    }
+
+    #[test]
+    fn the_rmse_of_the_second_half() {
+        // Stamps 0..=10 s; the second half starts at 5 s: errors 5..=10.
+        let errors: Vec<(u64, f64)> = (0..=10u64).map(|k| (k * 1_000_000_000, k as f64)).collect();
+        let want = ((5..=10).map(|k| (k * k) as f64).sum::<f64>() / 6.0).sqrt();
+        assert!((rmse_last_half(&errors).expect("errors") - want).abs() < 1e-12);
+        assert_eq!(rmse_last_half(&[]), None);
     }
 }

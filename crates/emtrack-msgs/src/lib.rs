@@ -6,6 +6,10 @@
 //! `tests/layout.rs` pins them. Each type has an explicit iceoryx2 type name
 //! (`emtrack::<Name>`): iceoryx2 matches services by that name, size and alignment.
 //!
+//! [`counters`] names what each process counts of its own work (the accounting's contract),
+//! [`SequenceGaps`] counts what a consumer of a numbered stream missed, and [`Failures`] counts
+//! a failure that can repeat at the data's rate every time and logs it once.
+//!
 //! [`remote`] holds what leaves the vehicle: the JSON and bincode encodings the gateway puts on
 //! Zenoh, and the commands it accepts.
 //!
@@ -19,7 +23,13 @@
 use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
+pub mod counters;
+mod failures;
 pub mod remote;
+mod sequence;
+
+pub use failures::{Failures, SharedFailures};
+pub use sequence::SequenceGaps;
 
 /// Version of every message layout in this crate; a reader refuses other versions.
 pub const VERSION: u32 = 3;

@@ -205,6 +205,63 @@ pub fn open(config: zenoh::Config) -> Result<zenoh::Session> {
         .map_err(|e| Error::zenoh("opening a session", e))
 }
 
+/// Opens a session to a vehicle that may not be up yet, as a ground tool must (a ground station
+/// is often started before the vehicle, and a vehicle reboots): one attempt first; if it cannot
+/// connect, says once that it waits for `what`, then keeps trying with Zenoh's own backoff
+/// (1, 2, 4, 4, … s) for at most `wait` (without: until it connects, or a signal). Once open, a
+/// client whose vehicle restarts reconnects by itself and declares its subscribers and
+/// queryables again (Zenoh's orchestrator does both), so the tool rides through it.
+pub async fn open_waiting(
+    config: zenoh::Config,
+    what: &str,
+    wait: Option<std::time::Duration>,
+) -> Result<zenoh::Session> {
+    let with_timeout = |ms: i64| {
+        let mut c = config.clone();
+        c.insert_json5("connect/timeout_ms", &ms.to_string())
+            .map_err(|e| Error::Config {
+                file: "<override connect/timeout_ms>".into(),
+                message: e.to_string(),
+            })
+            .map(|()| c)
+    };
+    match zenoh::open(with_timeout(0)?).await {
+        Ok(session) => return Ok(session),
+        Err(e) => tracing::info!(
+            "waiting for {what}: {e} (retrying every 1–4 s{})",
+            wait.map_or(String::new(), |w| format!(
+                ", for at most {:.0} s",
+                w.as_secs_f64()
+            ))
+        ),
+    }
+    let ms = wait.map_or(-1, |w| {
+        i64::try_from(w.as_millis()).unwrap_or(i64::MAX).max(1)
+    });
+    zenoh::open(with_timeout(ms)?)
+        .await
+        .map_err(|e| Error::zenoh(format!("connecting to {what}"), e))
+}
+
+/// A Zenoh client config: `file` (if any), and when `endpoints` is not empty, client mode
+/// connecting to them with multicast scouting off (a ground tool, a peer of the bench).
+pub fn client_config(
+    file: Option<&std::path::Path>,
+    endpoints: &[String],
+) -> Result<zenoh::Config> {
+    let mut overrides = Vec::new();
+    if !endpoints.is_empty() {
+        let endpoints = serde_json::to_string(endpoints).map_err(|e| Error::Config {
+            file: "<connect/endpoints>".into(),
+            message: e.to_string(),
+        })?;
+        overrides.push(("mode", "\"client\"".to_owned()));
+        overrides.push(("connect/endpoints", endpoints));
+        overrides.push(("scouting/multicast/enabled", "false".to_owned()));
+    }
+    session_config(file, &overrides)
+}
+
 /// Declares a liveliness token on `key`.
 pub fn declare_token(
     session: &zenoh::Session,

@@ -2,13 +2,18 @@
 //! or from the filters' own model, the paper's measurement noise, and a seeded Monte Carlo
 //! runner that scores every estimator against the truth and the posterior Cramér–Rao bound.
 //!
-//! It also renders the camera image of the scene ([`render`]) for the simulated camera.
+//! It also renders the camera image of the scene ([`render`]) for the simulated camera (its
+//! settings: [`camera`]), and runs the pursuit's closed loop as a Monte Carlo ([`closed_loop`]:
+//! the estimator's fusion stage, the planner's guidance and the vehicle's gate and multirotor,
+//! in one process).
 //!
 //! Like `emtrack-core` it does no I/O and reads no clock; `emtrack sim` prints and plots what it
 //! computes.
 
 #![forbid(unsafe_code)]
 
+pub mod camera;
+pub mod closed_loop;
 pub mod emitter;
 pub mod error;
 pub mod montecarlo;

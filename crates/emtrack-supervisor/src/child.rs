@@ -1,7 +1,7 @@
 //! One supervised child process: spawn, reap, restart with backoff, the watchdog, stop.
 
 use std::os::unix::process::{CommandExt, ExitStatusExt};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};
 
@@ -176,8 +176,7 @@ impl Supervised {
     /// it that it had not refused an earlier incarnation (an error instead when `required`).
     pub fn spawn(
         &mut self,
-        dir: &Path,
-        run_config: &Path,
+        run: &RunConfig,
         epoch_ns: u64,
         required: bool,
     ) -> Result<(u32, Vec<Refusal>)> {
@@ -209,9 +208,10 @@ impl Supervised {
             .arg(&self.config_file)
             .arg("--name")
             .arg(&self.spec.name)
-            .current_dir(dir)
+            .current_dir(&run.dir)
+            .envs(run.env.iter().map(|(k, v)| (k, v)))
             .env(emtrack_bus::EPOCH_ENV, epoch_ns.to_string())
-            .env("EMTRACK_RUN_CONFIG", run_config)
+            .env("EMTRACK_RUN_CONFIG", &run.path)
             .env(emtrack_bus::RESTART_ENV, self.restarts.to_string())
             .process_group(0);
         let (child, more) =

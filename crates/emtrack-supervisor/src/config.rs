@@ -224,6 +224,10 @@ pub struct RunConfig {
     /// Its text, as read (for checks that point at a line of it).
     #[serde(skip)]
     pub text: String,
+    /// Environment variables every process is started with, beside the launcher's own (the
+    /// launcher's choice of log level for them, say); not part of the file.
+    #[serde(skip)]
+    pub env: Vec<(String, String)>,
 }
 
 impl RunConfig {

@@ -190,8 +190,11 @@ impl Event {
                 status,
                 expected,
                 restart_in_ms,
+                signal,
                 ..
             } => match (expected, restart_in_ms) {
+                // A clean stop the launcher asked for is the normal end: the summary says it.
+                (true, _) if signal.is_none() && status == "exit code 0" => return None,
                 (true, _) => format!("{process} exited ({status})"),
                 (false, Some(ms)) => format!("{process} exited ({status}), restarting in {ms} ms"),
                 (false, None) => format!("{process} exited ({status}), not restarted"),
@@ -230,9 +233,9 @@ impl Event {
                 error_m.map_or("-".to_owned(), |e| format!("{e:.3} m")),
                 status.as_deref().unwrap_or("-"),
             ),
-            Event::Summary { summary } => {
-                serde_json::to_string_pretty(summary).unwrap_or_else(|e| format!("{e}"))
-            }
+            // The whole summary is for machines (`--events`, `--summary FILE`); people get the
+            // launcher's closing lines.
+            Event::Summary { .. } => return None,
         })
     }
 }

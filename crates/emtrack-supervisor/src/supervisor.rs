@@ -183,8 +183,7 @@ impl Supervisor {
             )?;
         }
         let (pid, refused) = self.children[i].spawn(
-            &self.config.dir,
-            &self.config.path,
+            &self.config,
             self.epoch_ns,
             self.config.run.require_scheduling,
         )?;

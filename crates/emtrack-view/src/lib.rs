@@ -1,8 +1,9 @@
 //! `emtrack view`: the live track of one or more vehicles, on a ground station, in the Foxglove
 //! app. It subscribes to what each vehicle's gateway publishes on Zenoh (the bincode estimates,
 //! the decimated sensor pose, the detector's image patches) and serves it over Foxglove's
-//! WebSocket protocol (`foxglove.websocket.v1`, the `foxglove` crate's server), so Foxglove
-//! connects to `ws://127.0.0.1:8765` and shows:
+//! WebSocket protocol (the `foxglove` crate's server, subprotocol `foxglove.sdk.v1`; it refuses
+//! the older name `foxglove.websocket.v1` with HTTP 400), so Foxglove connects to
+//! `ws://127.0.0.1:8765` and shows:
 //!
 //! | topic | schema | what |
 //! |---|---|---|
@@ -16,6 +17,10 @@
 //! frame, before the estimate of that frame; the view pairs them by stamp and shows the truth
 //! in the scene. A real flight has no truth, and the track then carries the ±3σ band alone.
 //!
+//! The view serves Foxglove as soon as it starts and waits for the vehicle (a ground station is
+//! often started first, and a vehicle reboots): once connected, it rides through a restart of
+//! the vehicle's gateway, Zenoh reconnecting and declaring its subscribers again.
+//!
 //! A sample that does not decode (another layout version, a hostile peer) is counted and
 //! dropped, never logged to Foxglove. Stamps are the vehicle's CLOCK_MONOTONIC, as in the
 //! recordings, so a live view and a recording of the same flight line up.
@@ -28,9 +33,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use emtrack_core::stats::chi2_quantile;
+use emtrack_foxglove::{self as view, FrameIds};
 use emtrack_msgs::remote::{RemoteEstimate, RemotePatch, RemotePose, RemoteTruth, from_bincode};
 use emtrack_msgs::{Estimate, SensorPose, Truth, VERSION};
-use emtrack_recorder::view::{self, FrameIds};
 use foxglove::messages::{FrameTransform, PoseInFrame, RawImage, SceneUpdate};
 use foxglove::{Channel, Context as FoxgloveContext, Encode, RawChannel, Schema};
 use serde::Serialize;
@@ -51,6 +56,8 @@ pub struct ViewSettings {
     pub port: u16,
     /// Stop after this many seconds (none: until SIGINT/SIGTERM).
     pub seconds: Option<f64>,
+    /// How long to wait for the vehicle at the start (none: until it comes).
+    pub wait: Option<Duration>,
 }
 
 /// What the view counted, by what it received.
@@ -331,7 +338,7 @@ enum Stream {
 }
 
 /// Serves the view until `settings.seconds` pass or SIGINT/SIGTERM; `serving(port)` is called
-/// once the WebSocket server listens and the Zenoh subscribers are declared.
+/// once the WebSocket server listens, before the vehicle is reached.
 pub async fn serve(settings: ViewSettings, serving: impl FnOnce(u16)) -> Result<ViewCounts> {
     let ctx = FoxgloveContext::new();
     let server = foxglove::WebSocketServer::new()
@@ -347,9 +354,32 @@ pub async fn serve(settings: ViewSettings, serving: impl FnOnce(u16)) -> Result<
                 settings.port
             )
         })?;
-    let session = zenoh::open(settings.zenoh)
-        .await
-        .map_err(|e| anyhow::anyhow!("opening a Zenoh session: {e}"))?;
+    let mut counts = ViewCounts {
+        port: server.port(),
+        ..ViewCounts::default()
+    };
+    serving(counts.port);
+    let until = async {
+        match settings.seconds {
+            Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
+            None => std::future::pending::<()>().await,
+        }
+    };
+    tokio::pin!(until);
+    let stop = emtrack_remote::stop_signal();
+    tokio::pin!(stop);
+    let what = format!("vehicle `{}`", settings.vehicle);
+    let session = tokio::select! {
+        s = emtrack_remote::open_waiting(settings.zenoh, &what, settings.wait) => s?,
+        _ = &mut until => {
+            server.stop().wait().await;
+            return Ok(counts);
+        }
+        _ = &mut stop => {
+            server.stop().wait().await;
+            return Ok(counts);
+        }
+    };
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(Stream, zenoh::sample::Sample)>();
     let v = &settings.vehicle;
     let mut subscribers = Vec::new();
@@ -372,21 +402,7 @@ pub async fn serve(settings: ViewSettings, serving: impl FnOnce(u16)) -> Result<
     }
     drop(tx);
     let mut channels = Channels::new(ctx);
-    let mut counts = ViewCounts {
-        port: server.port(),
-        ..ViewCounts::default()
-    };
-    serving(counts.port);
-
-    let until = async {
-        match settings.seconds {
-            Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
-            None => std::future::pending::<()>().await,
-        }
-    };
-    tokio::pin!(until);
-    let stop = emtrack_remote::stop_signal();
-    tokio::pin!(stop);
+    let mut malformed = emtrack_msgs::Failures::default();
     let mut clients = tokio::time::interval(Duration::from_secs(1));
     loop {
         tokio::select! {
@@ -395,12 +411,7 @@ pub async fn serve(settings: ViewSettings, serving: impl FnOnce(u16)) -> Result<
                 let key = sample.key_expr().as_str().to_owned();
                 let bytes = sample.payload().to_bytes();
                 let shown = show(&mut channels, &mut counts, stream, &key, &bytes);
-                if let Err(why) = shown {
-                    counts.malformed += 1;
-                    if counts.malformed == 1 {
-                        tracing::warn!(%key, "sample dropped: {why}; further ones are counted");
-                    }
-                }
+                malformed.check(&format!("sample on {key} dropped"), shown);
             }
             _ = clients.tick() => {
                 counts.clients_max = counts.clients_max.max(server.client_count());
@@ -409,6 +420,7 @@ pub async fn serve(settings: ViewSettings, serving: impl FnOnce(u16)) -> Result<
             _ = &mut stop => break,
         }
     }
+    counts.malformed = malformed.count;
     counts.topics = channels.topics();
     counts.clients_max = counts.clients_max.max(server.client_count());
     drop(subscribers);

@@ -5,26 +5,30 @@
 //! Frame sources sit behind [`FrameSource`]: [`sim::SimSource`] renders a scenario,
 //! [`files::FilesSource`] replays an EuRoC-style recording, [`recording::RecordingSource`] a
 //! flight recording (MCAP) in lock-step with the estimator; all are clock-driven, advanced by
-//! the WaitSet tick. The live sources ([`capture`]: a V4L2 camera, a command's raw output) are
+//! the WaitSet tick. The live sources ([`live::LiveSource`] over `emtrack-capture`: a V4L2
+//! camera, a command's raw output) are
 //! read by a capture thread that rings the loop's doorbell for each frame, so a frame is
 //! published the moment it is read.
 
 #![forbid(unsafe_code)]
 
-pub mod capture;
 pub mod files;
+pub mod live;
 pub mod recording;
 pub mod sim;
+#[cfg(test)]
+mod tests;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Result, bail};
-use emtrack_bus::event_loop::{Doorbell, EventLoop, Exit, Flow, Wake};
+use emtrack_bus::event_loop::{Doorbell, Flow, Wake};
+use emtrack_bus::service::{Context, Service, Sources};
 use emtrack_bus::{
-    BusConfig, FrameSender, Names, Qos, Receiver, Sender, StatusReporter, create_node,
-    load_camera_info, load_config, monotonic_ns,
+    BusConfig, FrameSender, Qos, Receiver, Sender, StatusReporter, load_camera_info, monotonic_ns,
 };
+use emtrack_msgs::counters::camera::Camera as CameraCounters;
 use emtrack_msgs::{
     EXPOSURE_AUTO, EstimatorInput, FrameHeader, SensorPose, Truth, VERSION, pixel_format,
 };
@@ -40,9 +44,9 @@ pub enum SourceKind {
     Files,
     /// Replay a flight recording (MCAP), frames and poses, lossless ([`recording`]).
     Recording,
-    /// A V4L2 camera ([`capture::v4l2`]).
+    /// A V4L2 camera ([`emtrack_capture::v4l2`]).
     V4l2,
-    /// Raw frames from a command's standard output ([`capture::pipe`]).
+    /// Raw frames from a command's standard output ([`emtrack_capture::pipe`]).
     Pipe,
 }
 
@@ -62,15 +66,15 @@ pub struct CameraConfig {
     pub source: SourceKind,
     /// Settings of the simulated source.
     #[serde(default)]
-    pub sim: sim::SimConfig,
+    pub sim: emtrack_sim::camera::SimConfig,
     /// Settings of the file source.
     pub files: Option<files::FilesConfig>,
     /// Settings of the flight-recording source.
     pub recording: Option<recording::RecordingConfig>,
     /// Settings of the V4L2 source.
-    pub v4l2: Option<capture::v4l2::V4l2Config>,
+    pub v4l2: Option<emtrack_capture::v4l2::V4l2Config>,
     /// Settings of the pipe source.
-    pub pipe: Option<capture::pipe::PipeConfig>,
+    pub pipe: Option<emtrack_capture::pipe::PipeConfig>,
 }
 
 /// Who owns `<ns>/<sensor>/pose` from the camera's point of view.
@@ -138,51 +142,58 @@ pub trait FrameSource {
     }
 }
 
-/// Publishes what a source emits, and counts it (`docs/accounting.md`).
-struct Publish {
+/// The camera's ports.
+pub struct Ports {
     frames: FrameSender,
     /// None when the vehicle process owns the pose.
     poses: Option<Sender<SensorPose>>,
     truth: Sender<Truth>,
-    status: StatusReporter,
-    /// Frames sent: the next frame's `seq`.
-    frame_seq: u64,
-    pose_seq: u64,
-    /// Frames sent while no detector was subscribed.
-    frames_unread: u64,
-    /// Frames that could not be sent for want of a shared-memory sample (never numbered).
-    loan_failures: u64,
-    /// The source's own counters, as of its last `advance`.
-    source_counters: Vec<(&'static str, u64)>,
+    /// The vehicle's poses, for a source that reads them.
+    vehicle_poses: Option<Receiver<SensorPose>>,
+    /// What the estimator consumed, for a source it paces.
+    consumed: Option<Receiver<EstimatorInput>>,
+    /// What a capture thread rings when a frame is ready.
+    doorbell: Option<Doorbell>,
+    /// The clock of a clock-driven source.
+    tick: Option<Duration>,
 }
 
-impl Publish {
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        let mut c = vec![
-            ("frames", self.frame_seq),
-            ("frames_unread", self.frames_unread),
-            ("loan_failures", self.loan_failures),
-            ("poses", self.pose_seq),
-        ];
-        c.extend(self.source_counters.iter().copied());
-        c
-    }
+/// Publishes what a source emits, and counts it (`docs/accounting.md`).
+struct Publish<'a> {
+    ports: &'a Ports,
+    status: &'a StatusReporter,
+    counters: &'a mut CameraCounters,
+    /// The source's own counters, as of its last `advance`.
+    source_counters: &'a [(&'static str, u64)],
+}
 
+/// Every counter of the camera: its own and its source's.
+fn all_counters(
+    counters: &CameraCounters,
+    source: &[(&'static str, u64)],
+) -> impl Iterator<Item = (&'static str, u64)> {
+    counters.list().into_iter().chain(source.iter().copied())
+}
+
+impl Publish<'_> {
     /// Writes the counters to the board with `frames` as given (the frame about to be sent is
     /// counted before it is sent).
     fn record(&self, frames: u64) {
-        let mut c = self.counters();
-        c[0].1 = frames;
-        self.status.record(&c);
+        let counted = CameraCounters {
+            frames,
+            ..*self.counters
+        };
+        self.status
+            .record(all_counters(&counted, self.source_counters));
     }
 }
 
-impl SourceOutput for Publish {
+impl SourceOutput for Publish<'_> {
     fn pose(&mut self, mut pose: SensorPose) -> Result<()> {
         pose.version = VERSION;
-        pose.seq = self.pose_seq;
-        self.pose_seq += 1;
-        if let Some(poses) = &self.poses {
+        pose.seq = self.counters.poses;
+        self.counters.poses += 1;
+        if let Some(poses) = &self.ports.poses {
             poses.send(pose)?;
         }
         Ok(())
@@ -197,31 +208,34 @@ impl SourceOutput for Publish {
         if header.version == 0 {
             header.version = VERSION;
         }
-        header.seq = self.frame_seq;
+        let seq = self.counters.frames;
+        header.seq = seq;
         if let Some(mut t) = truth {
             t.version = VERSION;
-            t.frame_seq = self.frame_seq;
-            self.truth.send(t)?;
+            t.frame_seq = seq;
+            self.ports.truth.send(t)?;
         }
         // Counted before it is sent: a kill in between is a loss the launcher attributes to
         // the kill, never a frame the detector received that the camera did not count.
-        self.record(self.frame_seq + 1);
-        match self.frames.send_with(header, draw) {
+        self.record(seq + 1);
+        match self.ports.frames.send_with(header, draw) {
             Ok(reached) => {
                 if reached == 0 {
-                    self.frames_unread += 1;
+                    self.counters.frames_unread += 1;
                 }
-                self.frame_seq += 1;
+                self.counters.frames += 1;
             }
             Err(emtrack_bus::Error::LoanFailed(why)) => {
-                self.loan_failures += 1;
-                if self.loan_failures.is_power_of_two() {
+                self.counters.loan_failures += 1;
+                // A loan failure repeats at the frame rate while the detector holds every
+                // sample: logged at powers of two, counted every time.
+                if self.counters.loan_failures.is_power_of_two() {
                     tracing::warn!(
-                        loan_failures = self.loan_failures,
+                        loan_failures = self.counters.loan_failures,
                         "frame not sent, no shared-memory sample free: {why}"
                     );
                 }
-                self.record(self.frame_seq);
+                self.record(seq);
             }
             Err(e) => return Err(e.into()),
         }
@@ -229,14 +243,17 @@ impl SourceOutput for Publish {
     }
 }
 
-/// The camera's clock ticks.
+/// The camera's loop sources.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Key {
+pub enum Key {
+    /// The clock of a clock-driven source.
     Clock,
+    /// The vehicle's poses.
     Poses,
+    /// The estimator's consumption, pacing a lossless replay.
     Consumed,
+    /// A capture thread's frame.
     Captured,
-    Status,
 }
 
 /// The configured source, its relative paths resolved against `dir` (the working directory).
@@ -258,17 +275,17 @@ fn open_source(config: &CameraConfig, dir: &Path) -> Result<Box<dyn FrameSource>
         )?)?),
         SourceKind::V4l2 => {
             let v4l2 = v4l2_config(config)?;
-            let opened = capture::v4l2::open(v4l2, camera.width, camera.height)?;
+            let opened = emtrack_capture::v4l2::open(v4l2, camera.width, camera.height)?;
             let exposure_us = match opened.mode {
-                capture::v4l2::ExposureMode::Fixed(us) => us,
-                capture::v4l2::ExposureMode::Automatic => EXPOSURE_AUTO,
+                emtrack_capture::v4l2::ExposureMode::Fixed(us) => us,
+                emtrack_capture::v4l2::ExposureMode::Automatic => EXPOSURE_AUTO,
             };
             let format = live_format(v4l2.format, camera.width, camera.height, exposure_us);
-            Box::new(capture::live::LiveSource::start(format, opened.capture)?)
+            Box::new(live::LiveSource::start(format, opened.capture)?)
         }
         SourceKind::Pipe => {
             let pipe = pipe_config(config)?;
-            let capture = capture::pipe::PipeCapture::new(
+            let capture = emtrack_capture::pipe::PipeCapture::new(
                 pipe.clone(),
                 camera.width as usize,
                 camera.height as usize,
@@ -280,7 +297,7 @@ fn open_source(config: &CameraConfig, dir: &Path) -> Result<Box<dyn FrameSource>
             }
             let exposure_us = pipe.exposure_us.unwrap_or(EXPOSURE_AUTO);
             let format = live_format(pipe.format, camera.width, camera.height, exposure_us);
-            Box::new(capture::live::LiveSource::start(format, capture)?)
+            Box::new(live::LiveSource::start(format, capture)?)
         }
     })
 }
@@ -305,14 +322,14 @@ fn recording_config(config: &CameraConfig, dir: &Path) -> Result<recording::Reco
     })
 }
 
-fn v4l2_config(config: &CameraConfig) -> Result<&capture::v4l2::V4l2Config> {
+fn v4l2_config(config: &CameraConfig) -> Result<&emtrack_capture::v4l2::V4l2Config> {
     config
         .v4l2
         .as_ref()
         .ok_or_else(|| anyhow::anyhow!("`source = \"v4l2\"` needs a [v4l2] table"))
 }
 
-fn pipe_config(config: &CameraConfig) -> Result<&capture::pipe::PipeConfig> {
+fn pipe_config(config: &CameraConfig) -> Result<&emtrack_capture::pipe::PipeConfig> {
     config
         .pipe
         .as_ref()
@@ -320,12 +337,12 @@ fn pipe_config(config: &CameraConfig) -> Result<&capture::pipe::PipeConfig> {
 }
 
 fn live_format(
-    format: capture::format::CaptureFormat,
+    format: emtrack_capture::format::CaptureFormat,
     width: u32,
     height: u32,
     exposure_us: u32,
-) -> capture::live::LiveFormat {
-    capture::live::LiveFormat {
+) -> live::LiveFormat {
+    live::LiveFormat {
         width,
         height,
         pixel_format: format.pixel_format(),
@@ -334,148 +351,149 @@ fn live_format(
     }
 }
 
-/// Checks a configuration as [`run`] would use it, with relative paths resolved against `dir`:
-/// the camera model loads and the source can be opened (for `emtrack run --check`). A live
-/// source is checked without starting it: its settings and geometry, and that the device
-/// exists.
-pub fn check(config: &CameraConfig, dir: &Path) -> Result<()> {
-    match config.source {
-        SourceKind::Sim | SourceKind::Files => open_source(config, dir).map(|_| ()),
-        SourceKind::Recording => recording::RecordingSource::check(&recording_config(config, dir)?),
-        SourceKind::V4l2 => {
-            let camera = load_camera_info(&dir.join(&config.camera_info))?;
-            let v4l2 = v4l2_config(config)?;
-            let (w, h) = (camera.width as usize, camera.height as usize);
-            v4l2.format
-                .check(w, h, v4l2.format.min_bytes_per_line(w), usize::MAX)?;
-            if !v4l2.device.exists() {
-                bail!("v4l2: no device {}", v4l2.device.display());
-            }
-            Ok(())
-        }
-        SourceKind::Pipe => {
-            let camera = load_camera_info(&dir.join(&config.camera_info))?;
-            capture::pipe::PipeCapture::new(
-                pipe_config(config)?.clone(),
-                camera.width as usize,
-                camera.height as usize,
-            )
-            .map(|_| ())
-        }
-    }
+/// The camera process: its source and what it counted.
+pub struct Camera {
+    source: Box<dyn FrameSource>,
+    counters: CameraCounters,
+    source_counters: Vec<(&'static str, u64)>,
 }
 
-/// Runs the camera process until SIGINT/SIGTERM (or the end of a recording).
-pub fn run(config_path: &Path, name: &str) -> Result<()> {
-    let config: CameraConfig = load_config(config_path)?;
-    let mut source = open_source(&config, Path::new("."))
-        .map_err(|e| anyhow::anyhow!("{}: {e:#}", config_path.display()))?;
-    let (width, height) = source.size();
-    let frame_bytes = source.frame_bytes();
-    let names = Names::new(&config.bus.namespace);
-    let node = create_node(&config.bus, name)?;
-    let mut out = Publish {
-        status: StatusReporter::open(&node, &names, name)?,
-        frames: FrameSender::open(&node, &names.frame(&config.sensor)?, frame_bytes)?,
-        poses: if source.poses() == PoseRole::Publishes {
-            Some(Sender::open(
-                &node,
-                &names.pose(&config.sensor)?,
-                Qos::POSE,
-            )?)
-        } else {
-            None
-        },
-        truth: Sender::open(&node, &names.truth(&config.sensor)?, Qos::STREAM)?,
-        frame_seq: 0,
-        pose_seq: 0,
-        frames_unread: 0,
-        loan_failures: 0,
-        source_counters: source.counters(),
-    };
-    let tick = clock_tick(&config);
-    tracing::info!(
-        sensor = %config.sensor,
-        source = ?config.source,
-        width,
-        height,
-        tick_ms = tick.map(|t| t.as_secs_f64() * 1e3),
-        "camera up"
-    );
-    let vehicle_poses: Option<Receiver<SensorPose>> = if source.poses() == PoseRole::Reads {
-        Some(Receiver::open(
-            &node,
-            &names.pose(&config.sensor)?,
-            Qos::POSE,
-        )?)
-    } else {
-        None
-    };
-    let consumed: Option<Receiver<EstimatorInput>> = match source.paced_by() {
-        Some(target) => Some(Receiver::open(
-            &node,
-            &names.estimator_input(target)?,
-            Qos::STREAM,
-        )?),
-        None => None,
-    };
-    out.status.ready(&out.counters())?;
-    let mut failure = None;
-    let doorbell = source.doorbell();
-    let mut events = EventLoop::new();
-    events.tick(Key::Status, Duration::from_secs(1))?;
-    if let Some(tick) = tick {
-        events.tick(Key::Clock, tick)?;
+impl Service for Camera {
+    type Config = CameraConfig;
+    type Ports = Ports;
+    type Key = Key;
+    const NAME: &'static str = "camera";
+    const ABOUT: &'static str =
+        "emtrack camera process: frames into shared memory, sensor poses, simulation truth";
+
+    fn bus(config: &Self::Config) -> &BusConfig {
+        &config.bus
     }
-    if let Some(poses) = &vehicle_poses {
-        events.input(Key::Poses, poses.listener());
-    }
-    if let Some(consumed) = &consumed {
-        events.input(Key::Consumed, consumed.listener());
-    }
-    if let Some(doorbell) = &doorbell {
-        events.doorbell(Key::Captured, doorbell);
-    }
-    let exit = events.run(|wake| match wake {
-        Wake::Tick(Key::Clock) | Wake::Input(Key::Poses | Key::Consumed | Key::Captured) => {
-            if let Some(poses) = &vehicle_poses
-                && let Err(e) = poses.drain(|p| source.offer_pose(p))
-            {
-                failure = Some(e.into());
-                return Flow::Stop;
+
+    /// The camera model loads and the source can be opened. A live source is checked without
+    /// starting it: its settings and geometry, and that the device exists.
+    fn check(config: &Self::Config, dir: &Path) -> Result<()> {
+        match config.source {
+            SourceKind::Sim | SourceKind::Files => open_source(config, dir).map(|_| ()),
+            SourceKind::Recording => {
+                recording::RecordingSource::check(&recording_config(config, dir)?)
             }
-            if let Some(consumed) = &consumed
-                && let Err(e) = consumed.drain(|i| source.offer_consumed(i))
-            {
-                failure = Some(e.into());
-                return Flow::Stop;
+            SourceKind::V4l2 => {
+                let camera = load_camera_info(&dir.join(&config.camera_info))?;
+                let v4l2 = v4l2_config(config)?;
+                let (w, h) = (camera.width as usize, camera.height as usize);
+                v4l2.format
+                    .check(w, h, v4l2.format.min_bytes_per_line(w), usize::MAX)?;
+                if !v4l2.device.exists() {
+                    bail!("v4l2: no device {}", v4l2.device.display());
+                }
+                Ok(())
             }
-            let advanced = source.advance(monotonic_ns(), &mut out);
-            out.source_counters = source.counters();
-            if let Err(e) = advanced {
-                failure = Some(e);
-                return Flow::Stop;
+            SourceKind::Pipe => {
+                let camera = load_camera_info(&dir.join(&config.camera_info))?;
+                emtrack_capture::pipe::PipeCapture::new(
+                    pipe_config(config)?.clone(),
+                    camera.width as usize,
+                    camera.height as usize,
+                )
+                .map(|_| ())
             }
-            if source.finished() {
-                tracing::info!("source finished");
-                return Flow::Stop;
-            }
-            Flow::Continue
         }
-        _ => {
-            out.status
-                .heartbeat(emtrack_msgs::process_state::READY, &out.counters());
-            Flow::Continue
+    }
+
+    fn open(config: Self::Config, cx: &Context<'_>) -> Result<(Ports, Self)> {
+        // A live source starts capturing here (the device opens, the command runs).
+        let source = open_source(&config, Path::new("."))?;
+        let (width, height) = source.size();
+        let (n, node) = (cx.names, cx.node);
+        let tick = clock_tick(&config);
+        let ports = Ports {
+            frames: FrameSender::open(node, &n.frame(&config.sensor)?, source.frame_bytes())?,
+            poses: if source.poses() == PoseRole::Publishes {
+                Some(Sender::open(node, &n.pose(&config.sensor)?, Qos::POSE)?)
+            } else {
+                None
+            },
+            truth: Sender::open(node, &n.truth(&config.sensor)?, Qos::STREAM)?,
+            vehicle_poses: if source.poses() == PoseRole::Reads {
+                Some(Receiver::open(node, &n.pose(&config.sensor)?, Qos::POSE)?)
+            } else {
+                None
+            },
+            consumed: match source.paced_by() {
+                Some(target) => Some(Receiver::open(
+                    node,
+                    &n.estimator_input(target)?,
+                    Qos::STREAM,
+                )?),
+                None => None,
+            },
+            doorbell: source.doorbell(),
+            tick,
+        };
+        tracing::info!(
+            sensor = %config.sensor,
+            source = ?config.source,
+            width,
+            height,
+            tick_ms = tick.map(|t| t.as_secs_f64() * 1e3),
+            "camera up"
+        );
+        Ok((
+            ports,
+            Self {
+                source_counters: source.counters(),
+                source,
+                counters: CameraCounters::default(),
+            },
+        ))
+    }
+
+    fn sources<'p>(
+        ports: &'p Ports,
+        sources: &mut Sources<'_, 'p, Key>,
+    ) -> emtrack_bus::Result<()> {
+        if let Some(tick) = ports.tick {
+            sources.tick(Key::Clock, tick)?;
         }
-    })?;
-    out.status.stopped(&out.counters())?;
-    if let Some(e) = failure {
-        return Err(e);
+        if let Some(poses) = &ports.vehicle_poses {
+            sources.input(Key::Poses, poses.listener());
+        }
+        if let Some(consumed) = &ports.consumed {
+            sources.input(Key::Consumed, consumed.listener());
+        }
+        if let Some(doorbell) = &ports.doorbell {
+            sources.doorbell(Key::Captured, doorbell.clone());
+        }
+        Ok(())
     }
-    if exit == Exit::Signal {
-        tracing::info!("stopping on signal");
+
+    fn wake(&mut self, ports: &Ports, _: Wake<Key>, status: &StatusReporter) -> Result<Flow> {
+        if let Some(poses) = &ports.vehicle_poses {
+            poses.drain(|p| self.source.offer_pose(p))?;
+        }
+        if let Some(consumed) = &ports.consumed {
+            consumed.drain(|i| self.source.offer_consumed(i))?;
+        }
+        let mut out = Publish {
+            ports,
+            status,
+            counters: &mut self.counters,
+            source_counters: &self.source_counters,
+        };
+        let advanced = self.source.advance(monotonic_ns(), &mut out);
+        self.source_counters = self.source.counters();
+        advanced?;
+        if self.source.finished() {
+            tracing::info!("source finished");
+            return Ok(Flow::Stop);
+        }
+        Ok(Flow::Continue)
     }
-    Ok(())
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        all_counters(&self.counters, &self.source_counters).collect()
+    }
 }
 
 /// The clock tick: the frame period of the simulated source (each tick emits the poses due,

@@ -26,102 +26,15 @@ use emtrack_core::geometry::{
     quaternion_to_wxyz,
 };
 use emtrack_msgs::{SensorPose, Truth, VERSION};
-use emtrack_sim::render::{ImageModel, Renderer, Spot};
-use emtrack_sim::{EmitterPath, ScriptConfig, ScriptedSensor};
+use emtrack_sim::ScriptedSensor;
+use emtrack_sim::camera::{PoseFrom, SimConfig};
+use emtrack_sim::render::{Renderer, Spot};
 use nalgebra::UnitQuaternion;
-use serde::Deserialize;
 
 use crate::{FrameSource, PoseRole, SourceOutput, mono8_header};
 
-/// Injected faults, to prove the consumers count and reject bad input. Bad poses are the pose
-/// owner's to inject: the vehicle's `[faults]`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Faults {
-    /// Every n-th frame gets a bad header (cycling wrong width, wrong stride, unknown pixel
-    /// format); 0 never.
-    pub bad_frame_every: u64,
-}
-
-/// Where the camera's pose comes from.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PoseFrom {
-    /// The scenario's scripted sensor path, aimed at the emitter ([`ScriptedSensor`]); the
-    /// camera publishes it. A rig without a vehicle process (the bench, camera-only tests).
-    #[default]
-    Scenario,
-    /// The vehicle process's pose (`<ns>/<sensor>/pose`), which the camera only reads.
-    Vehicle,
-}
-
 /// How long a frame waits for a pose at or after its stamp before it is dropped, ns.
 const POSE_WAIT_NS: u64 = 100_000_000;
-
-/// Settings of the simulated source.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SimConfig {
-    /// Scenario (circle, radial, approach, pursuit-3d): the sensor path with `pose =
-    /// "scenario"`, and the scenario's emitter.
-    pub scenario: String,
-    /// Where the pose comes from.
-    pub pose: PoseFrom,
-    /// How the emitter moves (the scenario's emitter by default).
-    pub emitter: EmitterPath,
-    /// Frames per second.
-    pub frame_rate_hz: f64,
-    /// Poses per second (an integer multiple of the frame rate).
-    pub pose_rate_hz: f64,
-    /// Exposure, µs.
-    pub exposure_us: u32,
-    /// Image formation.
-    pub image: ImageModel,
-    /// Constant aim offset `[pan, tilt]`, degrees (`pose = "scenario"`).
-    pub aim_offset_deg: [f64; 2],
-    /// Amplitude of the pan/tilt oscillation, degrees (`pose = "scenario"`).
-    pub pointing_jitter_deg: f64,
-    /// Its frequency, Hz (`pose = "scenario"`).
-    pub pointing_jitter_hz: f64,
-    /// Seed of the image noise.
-    pub seed: u64,
-    /// Fault injection.
-    pub faults: Faults,
-}
-
-impl Default for SimConfig {
-    fn default() -> Self {
-        let script = ScriptConfig::default();
-        Self {
-            scenario: script.scenario,
-            pose: PoseFrom::Scenario,
-            emitter: script.emitter,
-            frame_rate_hz: 50.0,
-            pose_rate_hz: 200.0,
-            exposure_us: 5000,
-            image: ImageModel::default(),
-            aim_offset_deg: script.aim_offset_deg,
-            pointing_jitter_deg: script.pointing_jitter_deg,
-            pointing_jitter_hz: script.pointing_jitter_hz,
-            seed: 1,
-            faults: Faults::default(),
-        }
-    }
-}
-
-impl SimConfig {
-    /// The scripted path and aim these settings describe (the vehicle's `[script]` table has
-    /// the same fields).
-    pub fn script(&self) -> ScriptConfig {
-        ScriptConfig {
-            scenario: self.scenario.clone(),
-            emitter: self.emitter,
-            aim_offset_deg: self.aim_offset_deg,
-            pointing_jitter_deg: self.pointing_jitter_deg,
-            pointing_jitter_hz: self.pointing_jitter_hz,
-        }
-    }
-}
 
 /// Renders a scenario.
 pub struct SimSource {
@@ -434,6 +347,7 @@ mod tests {
     use super::*;
     use emtrack_core::geometry::look_at;
     use emtrack_msgs::FrameHeader;
+    use emtrack_sim::camera::Faults;
 
     #[derive(Default)]
     struct Recorded {

@@ -1,9 +1,5 @@
 //! `emtrack-detector`: see the crate docs.
 
 fn main() -> std::process::ExitCode {
-    emtrack_bus::service_main(
-        "detector",
-        "emtrack detector process: flare detection, one measurement per frame",
-        |args, name| emtrack_detector::run(&args.config, name),
-    )
+    emtrack_bus::service::serve::<emtrack_detector::Detector>()
 }

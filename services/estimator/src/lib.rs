@@ -1,12 +1,12 @@
-//! The estimator process: subscribes to the sensor pose stream and the measurements, rotates
-//! each bearing into the world frame with the pose interpolated to the measurement's stamp
-//! (lerp position, slerp attitude, never silent extrapolation), runs the tracker of
-//! `emtrack-core` and publishes one `Estimate` per measurement on `<ns>/<target>/estimate`.
+//! The estimator process: subscribes to the sensor pose stream and the measurements, runs the
+//! fusion stage of `emtrack-fusion` ([`Fusion`]: pose interpolation, the tracker, one
+//! `Estimate` per measurement) and publishes each estimate on `<ns>/<target>/estimate`, with
+//! what it was made from on `<ns>/<target>/estimator_input`.
 //!
 //! When measurements stop (the detector died, the camera stalled), the measurement input's
 //! deadline fires and the track coasts: a predicted estimate with status `coasting` every
-//! `coast_period_ms`, until the tracker declares it lost. Bad poses (NaN, non-unit quaternion,
-//! stamps going backwards) and bad measurements are counted and logged, never fused.
+//! `coast_period_ms`, until the tracker declares it lost. Operator commands (forwarded by the
+//! gateway) arrive on `<ns>/<target>/command` and are answered on `…/command_ack`.
 
 #![forbid(unsafe_code)]
 
@@ -14,20 +14,13 @@ use std::path::Path;
 use std::time::Duration;
 
 use anyhow::Result;
-use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
-use emtrack_bus::{
-    BusConfig, Names, Qos, Receiver, Sampler, Sender, SequenceGaps, StatusReporter, create_node,
-    load_config, monotonic_ns,
-};
-use emtrack_core::filter::{FilterKind, Measurement as CoreMeasurement};
-use emtrack_core::geometry::{
-    Pose, PoseHistory, PoseLookupLimits, StampedPose, Vec3, quaternion_from_wxyz,
-};
-use emtrack_core::tracker::{Observation, TrackOutput, TrackStatus, Tracker, TrackerConfig};
+use emtrack_bus::event_loop::{Flow, Wake};
+use emtrack_bus::service::{Context, Service, Sources};
+use emtrack_bus::{BusConfig, Qos, Receiver, Sampler, Sender, StatusReporter, monotonic_ns};
+use emtrack_core::tracker::TrackerConfig;
+use emtrack_fusion::{Fusion, FusionConfig};
 use emtrack_msgs::{
-    CommandAck, Estimate, EstimatorInput, Measurement, SensorPose, TrackerCommand, VERSION,
-    command_kind, estimate_flags as ef, fixed_str, input_kind, measurement_flags as mf,
-    process_state, track_status, update_kind,
+    CommandAck, Estimate, EstimatorInput, Measurement, SensorPose, TrackerCommand, process_state,
 };
 use serde::Deserialize;
 
@@ -61,483 +54,171 @@ pub struct EstimatorConfig {
     pub coast_period_ms: u64,
 }
 
+// The fusion stage's own defaults: one definition, in `emtrack-fusion`.
 fn default_history() -> usize {
-    400
+    FusionConfig::default().pose_history
 }
 fn default_extrapolation() -> f64 {
-    10.0
+    FusionConfig::default().max_pose_extrapolation_ms
 }
 fn default_gap() -> f64 {
-    100.0
+    FusionConfig::default().max_pose_gap_ms
 }
 fn default_coast() -> u64 {
     100
 }
 
-/// Counters of the estimator, each counted by the estimator itself (the launcher reconciles the
-/// run from them: `docs/accounting.md`).
-#[derive(Debug, Default, Clone, Copy)]
-pub struct Counters {
-    /// Measurements received.
-    pub measurements: u64,
-    /// Estimates published: one per measurement received, plus the coasting ones.
-    pub estimates: u64,
-    /// Of which published while no consumer was subscribed.
-    pub estimates_unread: u64,
-    /// Coasting estimates published while no measurement arrived.
-    pub coasted: u64,
-    /// Poses accepted.
-    pub poses: u64,
-    /// Poses refused (NaN, non-unit quaternion, stamp not increasing).
-    pub poses_rejected: u64,
-    /// Measurements without a pose at their stamp (none yet, or extrapolation too far).
-    pub no_pose: u64,
-    /// Measurements refused by the tracker or of another version.
-    pub invalid: u64,
-    /// Measurements the front end published that never arrived (gaps in the measurements' own
-    /// `seq`: lost between the front end and the estimator, never frames the front end missed).
-    pub measurements_missed: u64,
-    /// `seq + 1` of the last measurement received (0: none yet); the launcher's bound on the
-    /// measurements in flight when this process or the front end is killed.
-    pub next_measurement_seq: u64,
-    /// Measurements found waiting on a coasting deadline, with no notification: a wake-up that
-    /// was lost (0 in a healthy run).
-    pub received_on_deadline: u64,
-    /// Operator commands applied.
-    pub commands: u64,
-    /// Operator commands refused (invalid values).
-    pub commands_refused: u64,
-}
-
-impl Counters {
-    fn list(&self, tracker: &Tracker) -> Vec<(&'static str, u64)> {
-        let t = tracker.counters();
-        vec![
-            ("measurements", self.measurements),
-            ("estimates", self.estimates),
-            ("estimates_unread", self.estimates_unread),
-            ("coasted", self.coasted),
-            ("poses", self.poses),
-            ("poses_rejected", self.poses_rejected),
-            ("no_pose", self.no_pose),
-            ("invalid", self.invalid),
-            ("measurements_missed", self.measurements_missed),
-            ("next_measurement_seq", self.next_measurement_seq),
-            ("full_updates", t.full_updates),
-            ("bearing_only_updates", t.bearing_only_updates),
-            ("gated", t.gated),
-            ("initializations", t.initializations),
-            ("losses", t.losses),
-            ("strength_rejected", t.strength_rejected),
-            ("strength_lockouts", t.strength_lockouts),
-            ("received_on_deadline", self.received_on_deadline),
-            ("commands", self.commands),
-            ("commands_refused", self.commands_refused),
-            ("numerical_failures", t.numerical_failures),
-        ]
+impl EstimatorConfig {
+    /// What the fusion stage is made from.
+    pub fn fusion(&self) -> FusionConfig {
+        FusionConfig {
+            tracker: self.tracker,
+            pose_history: self.pose_history,
+            max_pose_extrapolation_ms: self.max_pose_extrapolation_ms,
+            max_pose_gap_ms: self.max_pose_gap_ms,
+        }
     }
 }
 
-/// The per-message logic, separate from the ports so tests can drive it.
-pub struct Fusion {
-    tracker: Tracker,
-    poses: PoseHistory,
-    limits: PoseLookupLimits,
-    /// The measurements the front end published that never arrived.
-    gaps: SequenceGaps,
-    /// `(stamp, received)` of the last measurement used: what coasting continues from.
-    last_measurement: Option<(u64, u64)>,
-    estimate_seq: u64,
-    last_output: Option<TrackOutput>,
-    /// `(seq, stamp)` of the newest pose drained, accepted or not: what an estimate was made
-    /// with, for [`Fusion::input`].
-    newest_pose: Option<(u64, u64)>,
-    poses_drained: u64,
-    /// Counters so far.
-    pub counters: Counters,
+/// The estimator's ports.
+pub struct Ports {
+    /// The pose stream, sampled when a measurement wakes the loop, not woken for: at 200 Hz
+    /// that would be four context switches per frame for nothing.
+    poses: Sampler<SensorPose>,
+    measurements: Receiver<Measurement>,
+    estimates: Sender<Estimate>,
+    inputs: Sender<EstimatorInput>,
+    commands: Receiver<TrackerCommand>,
+    acks: Sender<CommandAck>,
+    coast_period: Duration,
 }
 
-fn status_code(s: TrackStatus) -> u32 {
-    match s {
-        TrackStatus::Lost => track_status::LOST,
-        TrackStatus::Initializing => track_status::INITIALIZING,
-        TrackStatus::Tracking => track_status::TRACKING,
-        TrackStatus::Coasting => track_status::COASTING,
-    }
-}
-
-fn filter_code(k: FilterKind) -> u32 {
-    FilterKind::ALL.iter().position(|f| *f == k).unwrap_or(0) as u32
-}
-
-impl Fusion {
-    /// A fusion stage with an empty pose history.
-    pub fn new(config: &EstimatorConfig) -> Result<Self> {
-        Ok(Self {
-            tracker: Tracker::new(config.tracker)?,
-            poses: PoseHistory::new(config.pose_history),
-            limits: PoseLookupLimits {
-                max_extrapolation_ns: (config.max_pose_extrapolation_ms * 1e6) as u64,
-                max_gap_ns: (config.max_pose_gap_ms * 1e6) as u64,
-            },
-            gaps: SequenceGaps::new(false),
-            last_measurement: None,
-            estimate_seq: 0,
-            last_output: None,
-            newest_pose: None,
-            poses_drained: 0,
-            counters: Counters::default(),
-        })
-    }
-
-    /// Counts the measurements before the first one received as missed too: for an estimator
-    /// started before its front end (the first incarnation, as `emtrack run` starts them).
-    pub fn counting_from_measurement_zero(mut self, yes: bool) -> Self {
-        self.gaps = SequenceGaps::new(yes);
-        self
-    }
-
-    /// Adds a sensor pose; a bad one is counted and dropped.
-    pub fn pose(&mut self, p: &SensorPose) {
-        self.newest_pose = Some((p.seq, p.stamp_ns));
-        self.poses_drained += 1;
-        let accepted = (p.version == VERSION)
-            .then(|| quaternion_from_wxyz(p.orientation_wxyz))
-            .ok_or(emtrack_core::Error::InvalidParameter {
-                name: "pose version",
-                reason: format!("{} is not {VERSION}", p.version),
-            })
-            .and_then(|q| q)
-            .and_then(|attitude| {
-                self.poses.push(StampedPose {
-                    stamp_ns: p.stamp_ns,
-                    pose: Pose {
-                        position: Vec3::from(p.position),
-                        attitude,
-                    },
-                })
-            });
-        match accepted {
-            Ok(()) => self.counters.poses += 1,
-            Err(e) => {
-                self.counters.poses_rejected += 1;
-                tracing::warn!(seq = p.seq, stamp_ns = p.stamp_ns, "pose refused: {e}");
-            }
-        }
-    }
-
-    /// The estimate answering one measurement.
-    pub fn measurement(&mut self, m: &Measurement, received_ns: u64) -> Estimate {
-        self.counters.measurements += 1;
-        // Saturating: a sender that jumps its sequence to near u64::MAX must not overflow us.
-        self.gaps.see(m.seq);
-        self.counters.measurements_missed = self.gaps.missed();
-        self.counters.next_measurement_seq = self.gaps.next();
-        if m.version != VERSION {
-            self.counters.invalid += 1;
-            tracing::warn!(version = m.version, "measurement of another layout version");
-            return self.refused(m.frame_seq, m.stamp_ns);
-        }
-        self.last_measurement = Some((m.stamp_ns, received_ns));
-        let pose = match self.poses.at(m.stamp_ns, &self.limits) {
-            Ok(p) => p,
-            Err(e) => {
-                self.counters.no_pose += 1;
-                tracing::warn!(seq = m.frame_seq, "no pose for the measurement: {e}");
-                return self.refused(m.frame_seq, m.stamp_ns);
-            }
-        };
-        let observation = if m.has(mf::DETECTED) && !m.has(mf::FRAME_REJECTED) {
-            let strength = m.has(mf::STRENGTH_VALID).then_some(m.strength);
-            Observation::Detected(CoreMeasurement {
-                stamp_ns: m.stamp_ns,
-                sensor_position: pose.position,
-                bearing: pose.to_world(&Vec3::from(m.bearing)),
-                strength,
-                // σ of sqrt(ñ) from σ of ñ: d sqrt(n) = dn / (2 sqrt(n)).
-                sqrt_strength_sigma: strength
-                    .filter(|s| *s > 0.0 && m.strength_sigma > 0.0)
-                    .map(|s| m.strength_sigma / (2.0 * s.sqrt())),
-            })
-        } else {
-            Observation::Missed {
-                stamp_ns: m.stamp_ns,
-                sensor_position: pose.position,
-            }
-        };
-        self.fuse(&observation, m.frame_seq)
-    }
-
-    /// A coasting estimate when measurements have stopped: the stamp is the last measurement's
-    /// advanced by the wall time since it arrived (the stream's own time base).
-    pub fn coast(&mut self, now_ns: u64) -> Option<Estimate> {
-        let (stamp, received) = self.last_measurement?;
-        self.last_output?.state?;
-        let stamp = stamp + now_ns.saturating_sub(received);
-        let sensor = self.poses.latest()?.pose.position;
-        self.counters.coasted += 1;
-        Some(self.fuse(
-            &Observation::Missed {
-                stamp_ns: stamp,
-                sensor_position: sensor,
-            },
-            u64::MAX,
-        ))
-    }
-
-    fn fuse(&mut self, observation: &Observation, measurement_seq: u64) -> Estimate {
-        match self.tracker.process(observation) {
-            Ok(out) => {
-                self.last_output = Some(out);
-                self.estimate(&out, measurement_seq, 0)
-            }
-            Err(e) => {
-                self.counters.invalid += 1;
-                tracing::warn!(seq = measurement_seq, "measurement refused: {e}");
-                self.refused(measurement_seq, observation.stamp_ns())
-            }
-        }
-    }
-
-    /// The last estimate again, flagged: the measurement could not be used.
-    fn refused(&mut self, measurement_seq: u64, stamp_ns: u64) -> Estimate {
-        match self.last_output {
-            Some(out) => self.estimate(&out, measurement_seq, ef::MEASUREMENT_REFUSED),
-            None => self.estimate(
-                &TrackOutput::lost(stamp_ns),
-                measurement_seq,
-                ef::MEASUREMENT_REFUSED,
-            ),
-        }
-    }
-
-    fn estimate(&mut self, out: &TrackOutput, measurement_seq: u64, extra: u32) -> Estimate {
-        let mut e = Estimate {
-            version: VERSION,
-            status: status_code(out.status),
-            seq: self.estimate_seq,
-            stamp_ns: out.stamp_ns,
-            measurement_seq,
-            position: [0.0; 3],
-            velocity: [0.0; 3],
-            sqrt_power: 0.0,
-            covariance: [0.0; 49],
-            nis: 0.0,
-            observability: out.observability,
-            nis_dof: 0,
-            update: update_kind::NONE,
-            flags: extra,
-            filter: filter_code(self.tracker.config().filter),
-            publish_ns: 0,
-            frame_publish_ns: 0,
-        };
-        self.estimate_seq += 1;
-        self.counters.estimates += 1;
-        if let (Some(x), Some(p)) = (out.state, out.covariance) {
-            e.flags |= ef::HAS_STATE;
-            e.position = [x[0], x[1], x[2]];
-            e.velocity = [x[3], x[4], x[5]];
-            e.sqrt_power = x[6];
-            for r in 0..7 {
-                for c in 0..7 {
-                    e.covariance[r * 7 + c] = p[(r, c)];
-                }
-            }
-        }
-        if out.observable {
-            e.flags |= ef::OBSERVABLE;
-        }
-        if out.initialized {
-            e.flags |= ef::INITIALIZED;
-        }
-        if let Some(u) = out.update {
-            e.nis = u.nis;
-            e.nis_dof = u32::from(u.nis_dof);
-            e.update = match u.kind {
-                emtrack_core::filter::UpdateKind::Full => update_kind::FULL,
-                emtrack_core::filter::UpdateKind::BearingOnly => update_kind::BEARING_ONLY,
-                emtrack_core::filter::UpdateKind::Rejected => update_kind::REJECTED,
-            };
-        }
-        e
-    }
-
-    /// What `estimate` was made from: the measurement it answers (none for a coast) and the
-    /// newest pose drained by then.
-    pub fn input(&self, estimate: &Estimate, measurement: Option<&Measurement>) -> EstimatorInput {
-        let (pose_seq, pose_stamp_ns) = self.newest_pose.unwrap_or((u64::MAX, 0));
-        EstimatorInput {
-            version: VERSION,
-            kind: if measurement.is_some() {
-                input_kind::MEASUREMENT
-            } else {
-                input_kind::COAST
-            },
-            estimate_seq: estimate.seq,
-            measurement_seq: measurement.map_or(u64::MAX, |m| m.seq),
-            frame_seq: measurement.map_or(u64::MAX, |m| m.frame_seq),
-            stamp_ns: measurement.map_or(estimate.stamp_ns, |m| m.stamp_ns),
-            pose_seq,
-            pose_stamp_ns,
-            poses_drained: self.poses_drained,
-        }
-    }
-
-    /// Applies an operator's command (already authenticated and authorized by the gateway).
-    pub fn command(&mut self, c: &TrackerCommand) -> CommandAck {
-        let outcome = if c.version != VERSION {
-            Err(format!("command of layout version {}", c.version))
-        } else {
-            match c.kind {
-                command_kind::RESET => {
-                    self.tracker.reset();
-                    Ok("track reset".to_owned())
-                }
-                command_kind::SET_PRIOR_RANGE => {
-                    let (mean_m, sigma_m) = (c.values[0], c.values[1]);
-                    self.tracker
-                        .reconfigure(|t| {
-                            t.init.prior =
-                                emtrack_core::filter::RangePrior::Range { mean_m, sigma_m }
-                        })
-                        .map(|()| format!("prior range {mean_m} ± {sigma_m} m, track reset"))
-                        .map_err(|e| e.to_string())
-                }
-                command_kind::SET_NOISE => {
-                    let v = c.values;
-                    self.tracker
-                        .reconfigure(|t| {
-                            t.noise = emtrack_core::filter::NoiseModel {
-                                bearing_sigma: v[0],
-                                sqrt_strength_sigma: v[1],
-                                accel_sigma: v[2],
-                                power_sigma: v[3],
-                            }
-                        })
-                        .map(|()| "noise model replaced, track reset".to_owned())
-                        .map_err(|e| e.to_string())
-                }
-                other => Err(format!("unknown command kind {other}")),
-            }
-        };
-        match &outcome {
-            Ok(m) => {
-                self.counters.commands += 1;
-                tracing::info!(id = c.id, "command applied: {m}");
-            }
-            Err(m) => {
-                self.counters.commands_refused += 1;
-                tracing::warn!(id = c.id, "command refused: {m}");
-            }
-        }
-        let (applied, message) = match outcome {
-            Ok(m) => (1, m),
-            Err(m) => (0, m),
-        };
-        CommandAck {
-            version: VERSION,
-            applied,
-            id: c.id,
-            message: fixed_str(&message),
-        }
-    }
-
-    /// Counters to report.
-    pub fn counter_list(&self) -> Vec<(&'static str, u64)> {
-        self.counters.list(&self.tracker)
-    }
-}
-
-/// The inputs and ticks of the estimator's loop.
+/// The estimator's loop sources.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Key {
+pub enum Key {
+    /// Measurements arrived (or none for a coasting period).
     Measurements,
+    /// Operator commands arrived.
     Commands,
-    Status,
 }
 
-/// Checks a configuration as [`run`] would use it: the tracker accepts it (for `emtrack run
-/// --check`).
-pub fn check(config: &EstimatorConfig) -> Result<()> {
-    Fusion::new(config).map(|_| ())
+/// The estimator process.
+pub struct Estimator {
+    fusion: Fusion,
+    /// No measurement for a coasting period: coasting, reported degraded. Starts true: before
+    /// the first measurement there is no track to coast, and the estimator starts before the
+    /// camera, so a silence then is the run starting, not a warning.
+    silent: bool,
+    coast_period_ms: u64,
 }
 
-/// Runs the estimator process until SIGINT/SIGTERM.
-pub fn run(config_path: &Path, name: &str) -> Result<()> {
-    let config: EstimatorConfig = load_config(config_path)?;
-    let names = Names::new(&config.bus.namespace);
-    let node = create_node(&config.bus, name)?;
-    let status = StatusReporter::open(&node, &names, name)?;
-    // The pose stream is sampled when a measurement wakes the loop, not woken for: at 200 Hz
-    // that would be four context switches per frame for nothing.
-    let poses: Sampler<SensorPose> = Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
-    let measurements: Receiver<Measurement> =
-        Receiver::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
-    let out: Sender<Estimate> = Sender::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?;
-    let inputs: Sender<EstimatorInput> =
-        Sender::open(&node, &names.estimator_input(&config.target)?, Qos::STREAM)?;
-    let commands: Receiver<TrackerCommand> =
-        Receiver::open(&node, &names.command(&config.target)?, Qos::LATEST)?;
-    let acks: Sender<CommandAck> =
-        Sender::open(&node, &names.command_ack(&config.target)?, Qos::LATEST)?;
-    let mut fusion = Fusion::new(&config)?.counting_from_measurement_zero(status.restart() == 0);
-    tracing::info!(filter = %config.tracker.filter, sensor = %config.sensor, target = %config.target, "estimator up");
-    status.ready(&fusion.counter_list())?;
-    let mut failure = None;
-    let mut silent = false;
-    let mut events = EventLoop::new();
-    events
-        .input_with_deadline(
-            Key::Measurements,
-            measurements.listener(),
-            Duration::from_millis(config.coast_period_ms),
-        )
-        .input(Key::Commands, commands.listener())
-        .tick(Key::Status, Duration::from_secs(1))?;
-    // Counted before it is sent: a kill in between is a loss the launcher attributes to the
-    // kill. What it was made from follows it.
-    let send = |fusion: &mut Fusion,
-                mut e: Estimate,
-                m: Option<&Measurement>|
-     -> emtrack_bus::Result<()> {
-        status.record(&fusion.counter_list());
+impl Estimator {
+    /// Publishes `e` (counted before it is sent: a kill in between is a loss the launcher
+    /// attributes to the kill), then what it was made from.
+    fn send(
+        &mut self,
+        ports: &Ports,
+        status: &StatusReporter,
+        mut e: Estimate,
+        m: Option<&Measurement>,
+    ) -> emtrack_bus::Result<()> {
+        status.record(self.fusion.counters().list());
         e.publish_ns = monotonic_ns();
-        if out.send(e)? == 0 {
-            fusion.counters.estimates_unread += 1;
+        if ports.estimates.send(e)? == 0 {
+            self.fusion.unread();
         }
-        inputs.send(fusion.input(&e, m))?;
+        ports.inputs.send(self.fusion.input(&e, m))?;
         Ok(())
-    };
-    // Every measurement waiting, answered: on each wake, and once more on the way out (the
-    // detector stops first, so what it sent last is still in the queue).
-    let drain_poses = |fusion: &mut Fusion| {
-        if let Err(e) = poses.drain(|p| fusion.pose(p)) {
+    }
+
+    fn drain_poses(&mut self, ports: &Ports) {
+        if let Err(e) = ports.poses.drain(|p| self.fusion.pose(p)) {
             tracing::warn!("reading poses: {e}");
         }
-    };
-    let answer = |fusion: &mut Fusion| -> emtrack_bus::Result<usize> {
-        drain_poses(fusion);
+    }
+
+    /// Every measurement waiting, answered; the number answered.
+    fn answer(&mut self, ports: &Ports, status: &StatusReporter) -> emtrack_bus::Result<usize> {
+        self.drain_poses(ports);
         let now = monotonic_ns();
         let mut unsent = None;
-        let drained = measurements.drain(|m| {
+        let drained = ports.measurements.drain(|m| {
             // Poses first, before every measurement: the newest then bracket it, and what it
             // was fused with is exactly what had arrived just before it, as its
             // `EstimatorInput` says (a replay that publishes those poses and then the frame
             // reproduces it, even when the next frame's measurement arrives during this drain).
-            drain_poses(fusion);
-            let mut e = fusion.measurement(m, now);
+            self.drain_poses(ports);
+            let mut e = self.fusion.measurement(m, now);
             e.frame_publish_ns = m.frame_publish_ns;
-            if let Err(err) = send(fusion, e, Some(m)) {
+            if let Err(err) = self.send(ports, status, e, Some(m)) {
                 unsent = Some(err);
             }
         });
         unsent.map_or(drained, Err)
-    };
-    events.run(|wake| {
+    }
+}
+
+impl Service for Estimator {
+    type Config = EstimatorConfig;
+    type Ports = Ports;
+    type Key = Key;
+    const NAME: &'static str = "estimator";
+    const ABOUT: &'static str =
+        "emtrack estimator process: bearing-strength tracking, one estimate per measurement";
+
+    fn bus(config: &Self::Config) -> &BusConfig {
+        &config.bus
+    }
+
+    /// The tracker accepts the configuration.
+    fn check(config: &Self::Config, _dir: &Path) -> Result<()> {
+        Fusion::new(&config.fusion())?;
+        Ok(())
+    }
+
+    fn open(config: Self::Config, cx: &Context<'_>) -> Result<(Ports, Self)> {
+        let (n, node) = (cx.names, cx.node);
+        let ports = Ports {
+            poses: Sampler::open(node, &n.pose(&config.sensor)?, Qos::POSE)?,
+            measurements: Receiver::open(node, &n.measurement(&config.sensor)?, Qos::STREAM)?,
+            estimates: Sender::open(node, &n.estimate(&config.target)?, Qos::STREAM)?,
+            inputs: Sender::open(node, &n.estimator_input(&config.target)?, Qos::STREAM)?,
+            commands: Receiver::open(node, &n.command(&config.target)?, Qos::LATEST)?,
+            acks: Sender::open(node, &n.command_ack(&config.target)?, Qos::LATEST)?,
+            coast_period: Duration::from_millis(config.coast_period_ms),
+        };
+        // Started before its front end (the first incarnation): measurements from 0 on were ours.
+        let fusion = Fusion::new(&config.fusion())?.counting_from_measurement_zero(cx.restart == 0);
+        tracing::info!(filter = %config.tracker.filter, sensor = %config.sensor, target = %config.target, "estimator up");
+        Ok((
+            ports,
+            Self {
+                fusion,
+                silent: true,
+                coast_period_ms: config.coast_period_ms,
+            },
+        ))
+    }
+
+    fn sources<'p>(
+        ports: &'p Ports,
+        sources: &mut Sources<'_, 'p, Key>,
+    ) -> emtrack_bus::Result<()> {
+        sources.input_with_deadline(
+            Key::Measurements,
+            ports.measurements.listener(),
+            ports.coast_period,
+        );
+        sources.input(Key::Commands, ports.commands.listener());
+        Ok(())
+    }
+
+    fn wake(&mut self, ports: &Ports, wake: Wake<Key>, status: &StatusReporter) -> Result<Flow> {
         match wake {
             Wake::Input(Key::Commands) => {
-                let drained = commands.drain(|c| {
-                    if let Err(e) = acks.send(fusion.command(c)) {
+                let fusion = &mut self.fusion;
+                let drained = ports.commands.drain(|c| {
+                    if let Err(e) = ports.acks.send(fusion.command(c)) {
                         tracing::warn!(id = c.id, "command answer not sent: {e}");
                     }
                 });
@@ -545,214 +226,52 @@ pub fn run(config_path: &Path, name: &str) -> Result<()> {
                     tracing::warn!("reading commands: {e}");
                 }
             }
-            Wake::Input(_) => {
-                silent = false;
-                if let Err(e) = answer(&mut fusion) {
-                    failure = Some(e);
-                }
+            Wake::Input(Key::Measurements) => {
+                self.silent = false;
+                self.answer(ports, status)?;
             }
             Wake::Silent(_) => {
                 // No notification for a coasting period: drain anyway before coasting, so a
                 // lost wake-up costs latency, not measurements (and is counted).
-                match answer(&mut fusion) {
-                    Ok(0) => {}
-                    Ok(n) => {
-                        fusion.counters.received_on_deadline += n as u64;
-                        if fusion.counters.received_on_deadline == n as u64 {
-                            tracing::warn!(n, "measurements waiting without a notification");
-                        }
-                        return Flow::stop_if(failure.is_some());
+                let n = self.answer(ports, status)? as u64;
+                if n > 0 {
+                    self.fusion.received_on_deadline(n);
+                    if self.fusion.counters().received_on_deadline == n {
+                        tracing::warn!(n, "measurements waiting without a notification");
                     }
-                    Err(e) => {
-                        failure = Some(e);
-                        return Flow::Stop;
-                    }
+                    return Ok(Flow::Continue);
                 }
-                if !silent {
-                    tracing::warn!(ms = config.coast_period_ms, "no measurement: coasting");
+                if !self.silent {
+                    tracing::warn!(ms = self.coast_period_ms, "no measurement: coasting");
                 }
-                silent = true;
-                if let Some(e) = fusion.coast(monotonic_ns())
-                    && let Err(err) = send(&mut fusion, e, None)
-                {
-                    failure = Some(err);
+                self.silent = true;
+                if let Some(e) = self.fusion.coast(monotonic_ns()) {
+                    self.send(ports, status, e, None)?;
                 }
             }
-            Wake::Tick(_) | Wake::ChildExited(_) => {
-                let state = if silent {
-                    process_state::DEGRADED
-                } else {
-                    process_state::READY
-                };
-                status.heartbeat(state, &fusion.counter_list());
-            }
+            Wake::Tick(_) | Wake::ChildExited(_) => {}
         }
-        Flow::stop_if(failure.is_some())
-    })?;
-    if failure.is_none()
-        && let Err(e) = answer(&mut fusion)
-    {
-        failure = Some(e);
-    }
-    status.stopped(&fusion.counter_list())?;
-    match failure {
-        Some(e) => Err(e.into()),
-        None => Ok(()),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use emtrack_msgs::measurement_flags;
-
-    fn config() -> EstimatorConfig {
-        toml::from_str("[tracker.init]\nvelocity_sigma = 0.5\nprior = { range = { mean_m = 6.0, sigma_m = 3.0 } }")
-            .expect("valid")
+        Ok(Flow::Continue)
     }
 
-    fn pose(seq: u64, stamp_ns: u64) -> SensorPose {
-        // Looking along +y from (0, 5, 0): optical z = world y, x = x, y = −z.
-        let (s, c) = (
-            std::f64::consts::FRAC_1_SQRT_2,
-            std::f64::consts::FRAC_1_SQRT_2,
-        );
-        SensorPose {
-            version: VERSION,
-            reserved: 0,
-            seq,
-            stamp_ns,
-            position: [0.0, 5.0, 0.0],
-            orientation_wxyz: [c, -s, 0.0, 0.0],
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        self.fusion.counters().list().to_vec()
+    }
+
+    fn state(&self) -> u32 {
+        if self.silent {
+            process_state::DEGRADED
+        } else {
+            process_state::READY
         }
     }
 
-    fn measurement(seq: u64, stamp_ns: u64) -> Measurement {
-        Measurement {
-            seq,
-            flags: measurement_flags::DETECTED | measurement_flags::STRENGTH_VALID,
-            bearing: [0.0, 0.0, 1.0],
-            pixel: [319.5, 239.5],
-            strength: 0.04,
-            strength_sigma: 0.002,
-            flux: 0.04,
-            ..Measurement::undetected(seq, stamp_ns)
+    /// The front end stops first: what it sent last is still in the queue.
+    fn finish(&mut self, ports: &Ports, status: &StatusReporter, failed: bool) -> Result<()> {
+        if failed {
+            return Ok(());
         }
-    }
-
-    #[test]
-    fn the_bearing_is_rotated_into_the_world_with_the_interpolated_pose() {
-        let mut f = Fusion::new(&config()).expect("valid");
-        f.pose(&pose(0, 0));
-        f.pose(&pose(1, 5_000_000));
-        let e = f.measurement(&measurement(0, 2_500_000), 0);
-        assert!(e.has(ef::HAS_STATE) && e.has(ef::INITIALIZED));
-        // Started on the ray: optical z is world +y, at the prior range of 6 m.
-        assert!(
-            (e.position[0]).abs() < 1e-9 && (e.position[1] - 11.0).abs() < 1e-9,
-            "{:?}",
-            e.position
-        );
-        assert_eq!(e.measurement_seq, 0);
-    }
-
-    #[test]
-    fn each_estimate_says_what_it_was_made_from() {
-        let mut f = Fusion::new(&config()).expect("valid");
-        let m = measurement(0, 1_000);
-        let e = f.measurement(&m, 0);
-        let none = f.input(&e, Some(&m));
-        assert_eq!((none.pose_seq, none.poses_drained), (u64::MAX, 0));
-        f.pose(&pose(7, 0));
-        f.pose(&pose(8, 5_000_000));
-        let mut refused = pose(9, 1);
-        refused.position[0] = f64::NAN;
-        f.pose(&refused);
-        let m = Measurement {
-            frame_seq: 4,
-            ..measurement(1, 2_500_000)
-        };
-        let e = f.measurement(&m, 0);
-        let input = f.input(&e, Some(&m));
-        assert_eq!(input.kind, input_kind::MEASUREMENT);
-        assert_eq!(
-            (input.estimate_seq, input.measurement_seq, input.frame_seq),
-            (e.seq, 1, 4)
-        );
-        assert_eq!(input.stamp_ns, 2_500_000);
-        // The refused pose was drained too: it is part of what the estimator saw.
-        assert_eq!(
-            (input.pose_seq, input.pose_stamp_ns, input.poses_drained),
-            (9, 1, 3)
-        );
-        let coast = f.coast(200_000_000).expect("a track coasts");
-        let input = f.input(&coast, None);
-        assert_eq!(input.kind, input_kind::COAST);
-        assert_eq!(
-            (input.frame_seq, input.stamp_ns),
-            (u64::MAX, coast.stamp_ns)
-        );
-    }
-
-    #[test]
-    fn bad_poses_are_counted_and_never_used() {
-        let mut f = Fusion::new(&config()).expect("valid");
-        f.pose(&pose(0, 1_000));
-        let mut nan = pose(1, 2_000);
-        nan.position[0] = f64::NAN;
-        let mut skewed = pose(2, 3_000);
-        skewed.orientation_wxyz[0] = 2.0;
-        let backwards = pose(3, 500);
-        let mut old = pose(4, 4_000);
-        old.version = 99;
-        for p in [nan, skewed, backwards, old] {
-            f.pose(&p);
-        }
-        assert_eq!(f.counters.poses, 1);
-        assert_eq!(f.counters.poses_rejected, 4);
-    }
-
-    #[test]
-    fn a_measurement_without_a_pose_is_refused_and_flagged() {
-        let mut f = Fusion::new(&config()).expect("valid");
-        let e = f.measurement(&measurement(0, 1_000), 0);
-        assert!(e.has(ef::MEASUREMENT_REFUSED) && !e.has(ef::HAS_STATE));
-        assert_eq!(f.counters.no_pose, 1);
-        // Far beyond the last pose (more than 10 ms of extrapolation): refused too.
-        f.pose(&pose(0, 0));
-        let e = f.measurement(&measurement(1, 50_000_000), 0);
-        assert!(e.has(ef::MEASUREMENT_REFUSED));
-        assert_eq!(f.counters.no_pose, 2);
-    }
-
-    #[test]
-    fn silence_coasts_a_track_and_gaps_are_counted() {
-        let mut f = Fusion::new(&config()).expect("valid");
-        assert!(f.coast(0).is_none(), "nothing to coast without a track");
-        f.pose(&pose(0, 0));
-        f.pose(&pose(1, 20_000_000));
-        f.measurement(&measurement(0, 10_000_000), 1_000);
-        let e = f.measurement(&measurement(3, 20_000_000), 2_000);
-        assert_eq!(f.counters.measurements_missed, 2);
-        assert_eq!(f.counters.next_measurement_seq, 4);
-        // Frames the front end missed are its own to count, not lost measurements: the next
-        // measurement answers frame 9 but is the front end's measurement 4.
-        f.measurement(
-            &Measurement {
-                frame_seq: 9,
-                frames_missed_before: 5,
-                ..measurement(4, 20_000_000)
-            },
-            2_500,
-        );
-        assert_eq!(f.counters.measurements_missed, 2);
-        // A restarted front end counts from 0 again: no gap across it.
-        f.measurement(&measurement(0, 20_000_000), 3_000);
-        assert_eq!(f.counters.measurements_missed, 2);
-        assert!(e.has(ef::HAS_STATE));
-        let c = f.coast(100_000_000).expect("a track coasts");
-        assert_eq!(c.status, track_status::COASTING);
-        assert_eq!(c.measurement_seq, u64::MAX);
-        assert!(c.stamp_ns > 20_000_000);
+        self.answer(ports, status)?;
+        Ok(())
     }
 }

@@ -32,44 +32,45 @@
 
 //!
 //! The decisions (liveliness, health, rate limiting, command bookkeeping) are in [`state`],
-//! unit-tested without a transport; [`run`] is the event loop that carries them out.
+//! unit-tested without a transport; what it answers is in [`queryables`], what it publishes in
+//! [`outlets`] (emtrack's encodings) and [`ros2`] (ROS 2's); [`Gateway`] is the loop that moves
+//! samples between the transports and carries the decisions out.
 
 #![forbid(unsafe_code)]
 
+pub mod outlets;
+pub mod queryables;
 pub mod ros2;
 pub mod state;
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
-use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
-use emtrack_bus::{
-    BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
-};
-use emtrack_msgs::remote::{
-    ESTIMATE_SCHEMA, Health, PATCH_SCHEMA, RemoteEstimate, RemotePatch, RemotePose, RemoteStatus,
-    RemoteTruth, STATUS_SCHEMA, TRUTH_SCHEMA,
-};
+use anyhow::{Context as _, Result};
+use emtrack_bus::event_loop::{Flow, Wake};
+use emtrack_bus::service::{Context, Service, Sources};
+use emtrack_bus::{BusConfig, Qos, Receiver, Sampler, Sender, StatusReporter};
+use emtrack_msgs::Failures;
+use emtrack_msgs::counters::gateway::Gateway as Counters;
 use emtrack_msgs::{
     CommandAck, Estimate, ImagePatch, SensorPose, Status, TrackerCommand, Truth, VelocityCommand,
-    process_state,
 };
+use emtrack_remote::Keys;
 pub use emtrack_remote::ZenohSession;
-use emtrack_remote::{DualPublisher, Keys};
 use serde::Deserialize;
-use state::{
-    Admission, CommandDesk, Failures, Liveliness, REFUSALS_REPLIED_PER_SECOND, ReplyBudget,
-};
+use state::{Admission, CommandDesk, Liveliness};
 use zenoh::Wait;
 use zenoh::query::Query;
+
+use outlets::ZenohOut;
+use queryables::{Answers, CommandLink, reply_err, reply_json};
 
 /// The authenticated command link.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct CommandLink {
+pub struct CommandLinkConfig {
     /// Its session (must configure `transport/auth/usrpwd` and `access_control`).
     pub zenoh: ZenohSession,
     /// Where remote operators connect (named in the refusal on the public session).
@@ -118,7 +119,7 @@ pub struct GatewayConfig {
     #[serde(default)]
     pub zenoh: ZenohSession,
     /// The authenticated command session; none disables commands.
-    pub command: Option<CommandLink>,
+    pub command: Option<CommandLinkConfig>,
     /// ROS 2 topics on the public session (rmw_zenoh's layout); none publishes none.
     pub ros2: Option<ros2::Ros2Config>,
 }
@@ -169,535 +170,446 @@ fn pid_alive(pid: u32) -> bool {
     })
 }
 
-/// Failures the Zenoh callbacks (on Zenoh's threads) and the loop count, by kind.
-#[derive(Debug, Default)]
-struct SharedFailures {
-    replies: AtomicU64,
+/// The gateway's iceoryx2 ports.
+pub struct Ports {
+    estimates: Receiver<Estimate>,
+    statuses: Vec<Receiver<Status>>,
+    commands: Sender<TrackerCommand>,
+    acks: Receiver<CommandAck>,
+    poses: Sampler<SensorPose>,
+    /// The simulator's truth, when the run has one (a real camera publishes none).
+    truths: Sampler<Truth>,
+    patches: Receiver<ImagePatch>,
+    /// The planner's commands, read only to republish them on ROS 2.
+    planner_commands: Option<Receiver<VelocityCommand>>,
 }
 
-impl SharedFailures {
-    /// Counts a failed reply; logs the first one.
-    fn reply(&self, what: &str, e: impl std::fmt::Display) {
-        if self.replies.fetch_add(1, Ordering::Relaxed) == 0 {
-            tracing::warn!("a reply failed ({what}): {e}; further failures are only counted");
-        }
-    }
-}
-
-/// Replies `value` as JSON under `key` (the queryable's own key: replying under the query's,
-/// possibly wildcard, key would let Zenoh's consolidation merge the replies of different
-/// queryables to one `emtrack/**` get).
-fn reply_json<T: serde::Serialize>(query: &Query, key: &str, value: &T, failures: &SharedFailures) {
-    let sent = match serde_json::to_vec(value) {
-        Ok(bytes) => query
-            .reply(key.to_owned(), bytes)
-            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-            .wait(),
-        Err(e) => query.reply_err(format!("encoding the reply: {e}")).wait(),
-    };
-    if let Err(e) = sent {
-        failures.reply(key, e);
-    }
-}
-
-fn reply_err(query: &Query, message: impl Into<String>, failures: &SharedFailures) {
-    if let Err(e) = query.reply_err(message.into()).wait() {
-        failures.reply("error reply", e);
-    }
-}
-
-/// What the gateway counts.
-#[derive(Debug, Default)]
-struct Counters {
-    estimates: u64,
-    statuses: u64,
-    patches: u64,
-    truths: u64,
-    /// Patches of a kind or pixel format with no remote name (a newer detector).
-    patches_refused: u64,
-    tokens_declared: u64,
-    tokens_withdrawn: u64,
-    /// Estimates published as ROS 2 pose and odometry.
-    ros2_estimates: u64,
-    /// Estimates without a state, which have no ROS 2 form.
-    ros2_no_state: u64,
-    /// Planner commands published as ROS 2 `cmd_vel`.
-    ros2_commands: u64,
-    /// ROS 2 diagnostics published.
-    ros2_diagnostics: u64,
-    /// Sensor poses published on ROS 2 `/tf`.
-    ros2_transforms: u64,
-    puts_failed: Failures,
-    tokens_failed: Failures,
-    forward_failed: Failures,
-    reads_failed: Failures,
-}
-
-/// The gateway's inputs and ticks.
+/// The gateway's loop sources.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Key {
+pub enum Key {
+    /// Estimates arrived (the pose and truth are drained with them).
     Estimates,
+    /// The estimator answered a command.
     Acks,
+    /// Image patches arrived.
     Patches,
     /// The planner's commands (for ROS 2).
-    Commands,
+    PlannerCommands,
     /// The status of watched process `i`.
     Status(usize),
     /// Liveliness, health and the command link: 20 Hz.
     Housekeeping,
-    /// The gateway's own status: 1 Hz.
-    Report,
+    /// The ROS 2 diagnostics: 1 Hz.
+    Diagnostics,
 }
 
-/// Runs the gateway until SIGINT/SIGTERM.
-pub fn run(config_path: &Path, name: &str) -> Result<()> {
-    let config: GatewayConfig = load_config(config_path)?;
-    config
-        .check(Path::new("."))
-        .with_context(|| config_path.display().to_string())?;
-    let keys = Keys::new(&config.vehicle);
-    let names = Names::new(&config.bus.namespace);
-    let node = create_node(&config.bus, name)?;
-    let status = StatusReporter::open(&node, &names, name)?;
-    let estimates: Receiver<Estimate> =
-        Receiver::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?;
-    let statuses: Vec<Receiver<Status>> = config
-        .processes
-        .iter()
-        .map(|p| Receiver::open(&node, &names.status(p)?, Qos::LATEST))
-        .collect::<emtrack_bus::Result<_>>()?;
-    let commands: Sender<TrackerCommand> =
-        Sender::open(&node, &names.command(&config.target)?, Qos::LATEST)?;
-    let acks: Receiver<CommandAck> =
-        Receiver::open(&node, &names.command_ack(&config.target)?, Qos::LATEST)?;
-    let poses: Sampler<SensorPose> = Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?;
-    // The simulator's truth, when the run has one (a real camera publishes none).
-    let truths: Sampler<Truth> = Sampler::open(&node, &names.truth(&config.sensor)?, Qos::STREAM)?;
-    let patches: Receiver<ImagePatch> =
-        Receiver::open(&node, &names.patch(&config.sensor)?, Qos::PATCH)?;
+/// What the gateway's loop counts of failures, by kind (each counted, the first logged).
+#[derive(Debug, Default)]
+struct Failed {
+    puts: Failures,
+    tokens: Failures,
+    forwards: Failures,
+    reads: Failures,
+}
 
-    let public = config
-        .zenoh
-        .open()
-        .context("opening the public Zenoh session")?;
-    let estimate_out =
-        DualPublisher::declare(&public, &keys.estimate(&config.target), ESTIMATE_SCHEMA)?;
-    let pose_out = DualPublisher::declare(&public, &keys.pose(&config.sensor), "emtrack.Pose.v1")?;
-    let truth_out = DualPublisher::declare(&public, &keys.truth(&config.sensor), TRUTH_SCHEMA)?;
-    // Pictures for people: low priority, dropped under congestion, never ahead of estimates.
-    let patch_key = keys.patch(&config.sensor);
-    let patch_out = public
-        .declare_publisher(patch_key.clone())
-        .encoding(emtrack_remote::bincode_encoding(PATCH_SCHEMA))
-        .priority(zenoh::qos::Priority::DataLow)
-        .congestion_control(zenoh::qos::CongestionControl::Drop)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("publisher on {patch_key}: {e}"))?;
-    let mut ros2_out = match &config.ros2 {
-        Some(r) if r.enabled => Some(
-            ros2::Ros2Out::declare(&public, r, &config.target, &config.sensor)
-                .context("declaring the ROS 2 topics")?,
-        ),
-        _ => None,
-    };
-    // The planner's commands, read only to republish them on ROS 2.
-    let ros2_commands: Option<Receiver<VelocityCommand>> = match &config.ros2 {
-        Some(r) if r.enabled => Some(Receiver::open(
-            &node,
-            &names.cmd_vel(&r.vehicle)?,
-            Qos::LATEST,
-        )?),
-        _ => None,
-    };
-    let pose_period = Duration::from_secs_f64(1.0 / config.pose_rate_hz);
-    let mut last_pose_put: Option<Instant> = None;
-    let status_out: Vec<DualPublisher> = config
-        .processes
-        .iter()
-        .map(|p| {
-            Ok(DualPublisher::declare(
-                &public,
-                &keys.status(p),
-                STATUS_SCHEMA,
-            )?)
-        })
-        .collect::<Result<_>>()?;
-    let mut tokens: Vec<Option<zenoh::liveliness::LivelinessToken>> =
-        config.processes.iter().map(|_| None).collect();
-    let mut liveliness = Liveliness::new(
-        &config.processes,
-        Duration::from_millis(config.liveness_timeout_ms),
-    );
-    let _own_token = public
-        .liveliness()
-        .declare_token(keys.alive(name))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("declaring the gateway's liveliness token: {e}"))?;
+/// The gateway process.
+pub struct Gateway {
+    vehicle: String,
+    keys: Keys,
+    public: zenoh::Session,
+    out: ZenohOut,
+    ros2: Option<ros2::Ros2Out>,
+    answers: Arc<Answers>,
+    _queryables: queryables::Public,
+    command_link: Option<CommandLink>,
+    desk: CommandDesk<Query>,
+    command_key: String,
+    liveliness: Liveliness,
+    tokens: Vec<Option<zenoh::liveliness::LivelinessToken>>,
+    _own_token: zenoh::liveliness::LivelinessToken,
+    counters: Counters,
+    failed: Failed,
+}
 
-    // What the queryables answer from, updated by this thread.
-    let latest_json: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
-    let latest_bincode: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
-    let health: Arc<Mutex<Health>> = Arc::new(Mutex::new(liveliness.health(&config.vehicle)));
-    let running_config = std::env::var_os("EMTRACK_RUN_CONFIG")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| config_path.to_owned());
-    let config_text = std::fs::read_to_string(&running_config)
-        .with_context(|| format!("reading {}", running_config.display()))?;
-    let refused_public = Arc::new(AtomicU64::new(0));
-    let failures = Arc::new(SharedFailures::default());
+impl Service for Gateway {
+    type Config = GatewayConfig;
+    type Ports = Ports;
+    type Key = Key;
+    const NAME: &'static str = "gateway";
+    const ABOUT: &'static str =
+        "emtrack gateway: estimates, status and liveliness on Zenoh; authenticated commands";
 
-    let queryable =
-        |key: String, bytes: Arc<Mutex<Option<Vec<u8>>>>, encoding: zenoh::bytes::Encoding| {
-            let reply_key = key.clone();
-            let failures = failures.clone();
-            public
-                .declare_queryable(key.clone())
-                .callback(move |q: Query| {
-                    let value = bytes.lock().ok().and_then(|b| b.clone());
-                    let sent = match value {
-                        Some(b) => q
-                            .reply(reply_key.clone(), b)
-                            .encoding(encoding.clone())
-                            .wait(),
-                        None => q.reply_err("no estimate yet").wait(),
-                    };
-                    if let Err(e) = sent {
-                        failures.reply(&reply_key, e);
-                    }
-                })
-                .wait()
-                .map_err(|e| anyhow::anyhow!("queryable on {key}: {e}"))
+    fn bus(config: &Self::Config) -> &BusConfig {
+        &config.bus
+    }
+
+    fn check(config: &Self::Config, dir: &Path) -> Result<()> {
+        config.check(dir)
+    }
+
+    fn open(config: Self::Config, cx: &Context<'_>) -> Result<(Ports, Self)> {
+        let (n, node) = (cx.names, cx.node);
+        let ros2 = config.ros2.as_ref().filter(|r| r.enabled);
+        let ports = Ports {
+            estimates: Receiver::open(node, &n.estimate(&config.target)?, Qos::STREAM)?,
+            statuses: config
+                .processes
+                .iter()
+                .map(|p| Receiver::open(node, &n.status(p)?, Qos::LATEST))
+                .collect::<emtrack_bus::Result<_>>()?,
+            commands: Sender::open(node, &n.command(&config.target)?, Qos::LATEST)?,
+            acks: Receiver::open(node, &n.command_ack(&config.target)?, Qos::LATEST)?,
+            poses: Sampler::open(node, &n.pose(&config.sensor)?, Qos::POSE)?,
+            truths: Sampler::open(node, &n.truth(&config.sensor)?, Qos::STREAM)?,
+            patches: Receiver::open(node, &n.patch(&config.sensor)?, Qos::PATCH)?,
+            planner_commands: match ros2 {
+                Some(r) => Some(Receiver::open(node, &n.cmd_vel(&r.vehicle)?, Qos::LATEST)?),
+                None => None,
+            },
         };
-    let _q_estimate = queryable(
-        keys.estimate(&config.target),
-        latest_json.clone(),
-        zenoh::bytes::Encoding::APPLICATION_JSON,
-    )?;
-    let _q_estimate_bin = queryable(
-        keys.estimate_bincode(&config.target),
-        latest_bincode.clone(),
-        emtrack_remote::bincode_encoding(ESTIMATE_SCHEMA),
-    )?;
-    let (health_for_query, health_key, f) = (health.clone(), keys.health(), failures.clone());
-    let _q_health = public
-        .declare_queryable(keys.health())
-        .callback(move |q: Query| {
-            if let Ok(h) = health_for_query.lock() {
-                reply_json(&q, &health_key, &*h, &f);
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("health queryable: {e}"))?;
-    let (config_key, f) = (keys.config(), failures.clone());
-    let _q_config = public
-        .declare_queryable(keys.config())
-        .callback(move |q: Query| {
-            let sent = q
-                .reply(config_key.clone(), config_text.clone())
-                .encoding(zenoh::bytes::Encoding::TEXT_PLAIN)
-                .wait();
-            if let Err(e) = sent {
-                f.reply(&config_key, e);
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("config queryable: {e}"))?;
-    let command_endpoint = config
-        .command
-        .as_ref()
-        .map_or("(commands disabled)".to_owned(), |c| c.endpoint.clone());
-    let (refused_counter, f) = (refused_public.clone(), failures.clone());
-    let refusals = Mutex::new(ReplyBudget::new(
-        REFUSALS_REPLIED_PER_SECOND,
-        Instant::now(),
-    ));
-    let _q_refuse = public
-        .declare_queryable(keys.command(&config.target))
-        .callback(move |q: Query| {
-            // A get without a payload (e.g. `emtrack/**`) is a read, not a command attempt.
-            if q.payload().is_none() {
-                return;
-            }
-            refused_counter.fetch_add(1, Ordering::Relaxed);
-            // A flood is counted in full but answered (and logged) only up to the budget:
-            // beyond it the query is dropped unanswered, which costs Zenoh a final reply only.
-            let Ok((answer, unanswered)) = refusals.lock().map(|mut b| b.take(Instant::now()))
-            else {
-                return;
-            };
-            if let Some(n) = unanswered {
-                tracing::warn!(
-                    unanswered = n,
-                    "command flood: refusals beyond {REFUSALS_REPLIED_PER_SECOND} a second dropped unanswered"
-                );
-            }
-            if answer {
-                tracing::warn!(key = %q.key_expr(), "command refused: unauthenticated link");
-                reply_err(
-                    &q,
-                    format!(
-                        "commands need an authenticated link: connect with credentials to {command_endpoint}"
-                    ),
-                    &f,
-                );
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("command refusal queryable: {e}"))?;
-
-    // The authenticated command session, its queryable polled from this thread.
-    let command_session = match &config.command {
-        Some(link) => Some(
-            link.zenoh
-                .open()
-                .context("opening the command Zenoh session")?,
-        ),
-        None => None,
-    };
-    let command_queries = match &command_session {
-        Some(s) => Some(
-            s.declare_queryable(keys.command(&config.target))
-                .with(zenoh::handlers::FifoChannel::new(64))
-                .wait()
-                .map_err(|e| anyhow::anyhow!("command queryable: {e}"))?,
-        ),
-        None => None,
-    };
-    let (timeout, rate) = config
-        .command
-        .as_ref()
-        .map_or((Duration::from_millis(500), 5.0), |c| {
-            (Duration::from_millis(c.timeout_ms), c.max_per_second)
-        });
-    let mut desk: CommandDesk<Query> = CommandDesk::new(rate, timeout, Instant::now());
-    let command_key = keys.command(&config.target);
-    let mut counters = Counters::default();
-    tracing::info!(vehicle = %config.vehicle, target = %config.target, commands = command_session.is_some(), "gateway up");
-    let counter_list = |c: &Counters, desk: &CommandDesk<Query>| {
-        [
-            ("estimates", c.estimates),
-            ("statuses", c.statuses),
-            ("patches", c.patches),
-            ("truths", c.truths),
-            ("patches_refused", c.patches_refused),
-            ("commands_applied", desk.applied),
-            ("commands_refused", desk.refused),
-            ("commands_rate_limited", desk.rate_limited),
-            (
-                "commands_unauthenticated",
-                refused_public.load(Ordering::Relaxed),
+        let keys = Keys::new(&config.vehicle);
+        let public = config
+            .zenoh
+            .open()
+            .context("opening the public Zenoh session")?;
+        let out = ZenohOut::declare(
+            &public,
+            &keys,
+            &config.target,
+            &config.sensor,
+            config.pose_rate_hz,
+            &config.processes,
+        )?;
+        let ros2 = match ros2 {
+            Some(r) => Some(
+                ros2::Ros2Out::declare(&public, r, &config.target, &config.sensor)
+                    .context("declaring the ROS 2 topics")?,
             ),
-            ("tokens_declared", c.tokens_declared),
-            ("tokens_withdrawn", c.tokens_withdrawn),
-            ("ros2_estimates", c.ros2_estimates),
-            ("ros2_no_state", c.ros2_no_state),
-            ("ros2_commands", c.ros2_commands),
-            ("ros2_diagnostics", c.ros2_diagnostics),
-            ("ros2_transforms", c.ros2_transforms),
-            ("replies_failed", failures.replies.load(Ordering::Relaxed)),
-            ("puts_failed", c.puts_failed.count),
-            ("tokens_failed", c.tokens_failed.count),
-            ("commands_not_forwarded", c.forward_failed.count),
-            ("reads_failed", c.reads_failed.count),
-        ]
-    };
-    status.ready(&counter_list(&counters, &desk))?;
+            None => None,
+        };
+        let liveliness = Liveliness::new(
+            &config.processes,
+            Duration::from_millis(config.liveness_timeout_ms),
+        );
+        let answers = Arc::new(Answers::new(liveliness.health(&config.vehicle)));
+        // The run's whole configuration when the launcher started it, else this process's.
+        let running_config = std::env::var_os("EMTRACK_RUN_CONFIG")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| cx.config_path.to_owned());
+        let config_text = std::fs::read_to_string(&running_config)
+            .with_context(|| format!("reading {}", running_config.display()))?;
+        let command_endpoint = config
+            .command
+            .as_ref()
+            .map_or("(commands disabled)".to_owned(), |c| c.endpoint.clone());
+        let queryables = queryables::Public::declare(
+            &public,
+            &keys,
+            &config.target,
+            &answers,
+            config_text,
+            command_endpoint,
+        )?;
+        let own_token = public
+            .liveliness()
+            .declare_token(keys.alive(cx.name))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the gateway's liveliness token: {e}"))?;
+        let command_link = match &config.command {
+            Some(link) => Some(CommandLink::open(link, &keys, &config.target)?),
+            None => None,
+        };
+        let (timeout, rate) = config
+            .command
+            .as_ref()
+            .map_or((Duration::from_millis(500), 5.0), |c| {
+                (Duration::from_millis(c.timeout_ms), c.max_per_second)
+            });
+        tracing::info!(vehicle = %config.vehicle, target = %config.target, commands = command_link.is_some(), "gateway up");
+        Ok((
+            ports,
+            Self {
+                command_key: keys.command(&config.target),
+                tokens: config.processes.iter().map(|_| None).collect(),
+                vehicle: config.vehicle,
+                keys,
+                public,
+                out,
+                ros2,
+                answers,
+                _queryables: queryables,
+                command_link,
+                desk: CommandDesk::new(rate, timeout, Instant::now()),
+                liveliness,
+                _own_token: own_token,
+                counters: Counters::default(),
+                failed: Failed::default(),
+            },
+        ))
+    }
 
-    let mut events = EventLoop::new();
-    events
-        .input(Key::Estimates, estimates.listener())
-        .input(Key::Acks, acks.listener())
-        .input(Key::Patches, patches.listener());
-    if let Some(c) = &ros2_commands {
-        events.input(Key::Commands, c.listener());
+    fn sources<'p>(
+        ports: &'p Ports,
+        sources: &mut Sources<'_, 'p, Key>,
+    ) -> emtrack_bus::Result<()> {
+        sources.input(Key::Estimates, ports.estimates.listener());
+        sources.input(Key::Acks, ports.acks.listener());
+        sources.input(Key::Patches, ports.patches.listener());
+        if let Some(c) = &ports.planner_commands {
+            sources.input(Key::PlannerCommands, c.listener());
+        }
+        for (i, s) in ports.statuses.iter().enumerate() {
+            sources.input(Key::Status(i), s.listener());
+        }
+        sources.tick(Key::Housekeeping, Duration::from_millis(50))?;
+        sources.tick(Key::Diagnostics, Duration::from_secs(1))
     }
-    for (i, s) in statuses.iter().enumerate() {
-        events.input(Key::Status(i), s.listener());
-    }
-    events
-        .tick(Key::Housekeeping, Duration::from_millis(50))?
-        .tick(Key::Report, Duration::from_secs(1))?;
-    events.run(|wake| {
+
+    fn wake(&mut self, ports: &Ports, wake: Wake<Key>, _status: &StatusReporter) -> Result<Flow> {
         let now = Instant::now();
         match wake {
-            Wake::Input(Key::Estimates) => {
-                // The pose, decimated, for remote planners.
-                let mut latest_pose = None;
-                let drained = poses.drain(|p| latest_pose = Some(*p));
-                counters.reads_failed.check("reading poses", drained);
-                if let Some(p) = latest_pose
-                    && last_pose_put.is_none_or(|t| now.duration_since(t) >= pose_period)
-                {
-                    last_pose_put = Some(now);
-                    let pose = RemotePose {
-                        stamp_ns: p.stamp_ns,
-                        position: p.position,
-                        orientation_wxyz: p.orientation_wxyz,
-                    };
-                    counters
-                        .puts_failed
-                        .check("pose not published", pose_out.put(&pose));
-                    if let Some(out) = ros2_out.as_mut()
-                        && counters
-                            .puts_failed
-                            .check("ROS 2 transform not published", out.sensor_pose(&p))
-                            .is_some()
-                    {
-                        counters.ros2_transforms += 1;
-                    }
-                }
-                // Truth first: a frame's truth goes out before the estimate answering it, on
-                // the same session and priority, so a remote scorer has it when the estimate
-                // arrives.
-                let drained = truths.drain(|t| {
-                    let put = truth_out.put(&RemoteTruth::from(t));
-                    if counters.puts_failed.check("truth not published", put).is_some() {
-                        counters.truths += 1;
-                    }
-                });
-                counters.reads_failed.check("reading truth", drained);
-                let drained = estimates.drain(|e| {
-                    let remote = RemoteEstimate::from(e);
-                    let put = estimate_out.put(&remote);
-                    if let Some(json) = counters.puts_failed.check("estimate not published", put) {
-                        counters.estimates += 1;
-                        if let Ok(mut l) = latest_json.lock() {
-                            *l = Some(json);
-                        }
-                        if let Ok(mut l) = latest_bincode.lock() {
-                            *l = Some(emtrack_msgs::remote::to_bincode(&remote));
-                        }
-                    }
-                    if let Some(out) = ros2_out.as_mut() {
-                        match counters.puts_failed.check("ROS 2 estimate not published", out.estimate(e)) {
-                            Some(true) => counters.ros2_estimates += 1,
-                            Some(false) => counters.ros2_no_state += 1,
-                            None => {}
-                        }
-                    }
-                });
-                counters.reads_failed.check("reading estimates", drained);
-            }
-            Wake::Input(Key::Patches) => {
-                let drained = patches.drain(|p| {
-                    let Some(remote) = RemotePatch::from_patch(p) else {
-                        counters.patches_refused += 1;
-                        return;
-                    };
-                    let put = patch_out.put(emtrack_msgs::remote::to_bincode(&remote)).wait();
-                    if counters.puts_failed.check("patch not published", put).is_some() {
-                        counters.patches += 1;
-                    }
-                });
-                counters.reads_failed.check("reading image patches", drained);
-            }
-            Wake::Input(Key::Commands) => {
-                if let (Some(receiver), Some(out)) = (&ros2_commands, ros2_out.as_mut()) {
-                    let drained = receiver.drain(|c| {
-                        let put = out.command(c);
-                        if counters.puts_failed.check("ROS 2 command not published", put).is_some() {
-                            counters.ros2_commands += 1;
-                        }
-                    });
-                    counters.reads_failed.check("reading planner commands", drained);
-                }
-            }
-            Wake::Input(Key::Acks) => {
-                let drained = acks.drain(|a| {
-                    if let Some((query, reply)) = desk.on_ack(a) {
-                        reply_json(&query, &command_key, &reply, &failures);
-                    }
-                });
-                counters.reads_failed.check("reading command answers", drained);
-            }
-            Wake::Input(Key::Status(i)) => {
-                let drained = statuses[i].drain(|s| {
-                    counters.statuses += 1;
-                    counters
-                        .puts_failed
-                        .check("status not published", status_out[i].put(&RemoteStatus::from(s)));
-                    if liveliness.on_status(i, s, now, pid_alive) {
-                        match public
-                            .liveliness()
-                            .declare_token(keys.alive(liveliness.name(i)))
-                            .wait()
-                        {
-                            Ok(t) => {
-                                counters.tokens_declared += 1;
-                                tracing::info!(process = %liveliness.name(i), "alive");
-                                liveliness.declared(i);
-                                tokens[i] = Some(t);
-                            }
-                            Err(e) => {
-                                if counters.tokens_failed.count() {
-                                    tracing::warn!(process = %liveliness.name(i), "liveliness token: {e}");
-                                }
-                            }
-                        }
-                    }
-                });
-                counters.reads_failed.check("reading statuses", drained);
-            }
-            Wake::Tick(Key::Housekeeping) => {
-                // Liveliness: withdraw the token of a process that died, stopped or went silent.
-                for i in liveliness.expire(now, pid_alive) {
-                    if tokens[i].take().is_some() {
-                        counters.tokens_withdrawn += 1;
-                        tracing::warn!(process = %liveliness.name(i), "gone: liveliness token withdrawn");
-                    }
-                }
-                if let Ok(mut h) = health.lock() {
-                    *h = liveliness.health(&config.vehicle);
-                }
-                // Commands from the authenticated session.
-                if let Some(queries) = &command_queries {
-                    while let Ok(Some(query)) = queries.try_recv() {
-                        let payload = query
-                            .payload()
-                            .map(|p| p.to_bytes().into_owned())
-                            .unwrap_or_default();
-                        match desk.admit(&payload, now) {
-                            Admission::Forward(command) => {
-                                tracing::info!(id = command.id, kind = command.kind, "command received");
-                                match commands.send(command) {
-                                    Ok(_) => desk.wait_for_ack(command.id, query, now),
-                                    Err(e) => {
-                                        desk.not_forwarded();
-                                        if counters.forward_failed.count() {
-                                            tracing::warn!("command not forwarded: {e}");
-                                        }
-                                        reply_err(&query, format!("not forwarded: {e}"), &failures);
-                                    }
-                                }
-                            }
-                            Admission::Refuse(why) => {
-                                tracing::warn!("command refused: {why}");
-                                reply_err(&query, why, &failures);
-                            }
-                            Admission::RateLimited(Some(message)) => {
-                                reply_err(&query, message, &failures);
-                            }
-                            Admission::RateLimited(None) => {}
-                        }
-                    }
-                }
-                for query in desk.expire(now) {
-                    reply_err(&query, "the estimator did not answer in time", &failures);
-                }
-            }
-            // The 1 s report (the loop has no other source).
-            _ => {
-                if let Some(out) = ros2_out.as_mut() {
-                    let put = out.diagnostics(&liveliness.health(&config.vehicle));
-                    if counters.puts_failed.check("ROS 2 diagnostics not published", put).is_some() {
-                        counters.ros2_diagnostics += 1;
-                    }
-                }
-                status.heartbeat(process_state::READY, &counter_list(&counters, &desk));
+            Wake::Input(Key::Estimates) => self.estimates(ports, now),
+            Wake::Input(Key::Patches) => self.patches(ports),
+            Wake::Input(Key::PlannerCommands) => self.planner_commands(ports),
+            Wake::Input(Key::Acks) => self.acks(ports),
+            Wake::Input(Key::Status(i)) => self.statuses(ports, i, now),
+            Wake::Tick(Key::Housekeeping) => self.housekeeping(ports, now),
+            Wake::Tick(Key::Diagnostics) => self.diagnostics(),
+            _ => {}
+        }
+        Ok(Flow::Continue)
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        Counters {
+            commands_applied: self.desk.applied,
+            commands_refused: self.desk.refused,
+            commands_rate_limited: self.desk.rate_limited,
+            commands_unauthenticated: self.answers.refused_public.load(Ordering::Relaxed),
+            replies_failed: self.answers.failures.get(),
+            puts_failed: self.failed.puts.count,
+            tokens_failed: self.failed.tokens.count,
+            commands_not_forwarded: self.failed.forwards.count,
+            reads_failed: self.failed.reads.count,
+            ..self.counters
+        }
+        .list()
+        .to_vec()
+    }
+}
+
+impl Gateway {
+    /// The estimates, and before them the decimated pose (for remote planners) and the truth
+    /// (a frame's truth goes out before the estimate answering it, on the same session and
+    /// priority, so a remote scorer has it when the estimate arrives).
+    fn estimates(&mut self, ports: &Ports, now: Instant) {
+        let mut latest_pose = None;
+        let drained = ports.poses.drain(|p| latest_pose = Some(*p));
+        self.failed.reads.check("reading poses", drained);
+        if let Some(p) = latest_pose
+            && self.out.pose_due(now)
+        {
+            self.failed
+                .puts
+                .check("pose not published", self.out.pose(&p));
+            if let Some(ros2) = self.ros2.as_mut()
+                && self
+                    .failed
+                    .puts
+                    .check("ROS 2 transform not published", ros2.sensor_pose(&p))
+                    .is_some()
+            {
+                self.counters.ros2_transforms += 1;
             }
         }
-        Flow::Continue
-    })?;
-    status.stopped(&counter_list(&counters, &desk))?;
-    Ok(())
+        let (out, failed, counters) = (&self.out, &mut self.failed, &mut self.counters);
+        let drained = ports.truths.drain(|t| {
+            if failed
+                .puts
+                .check("truth not published", out.truth(t))
+                .is_some()
+            {
+                counters.truths += 1;
+            }
+        });
+        failed.reads.check("reading truth", drained);
+        let (answers, ros2) = (&self.answers, &mut self.ros2);
+        let drained = ports.estimates.drain(|e| {
+            if let Some((json, bincode)) =
+                failed.puts.check("estimate not published", out.estimate(e))
+            {
+                counters.estimates += 1;
+                if let Ok(mut l) = answers.latest_json.lock() {
+                    *l = Some(json);
+                }
+                if let Ok(mut l) = answers.latest_bincode.lock() {
+                    *l = Some(bincode);
+                }
+            }
+            if let Some(ros2) = ros2.as_mut() {
+                match failed
+                    .puts
+                    .check("ROS 2 estimate not published", ros2.estimate(e))
+                {
+                    Some(true) => counters.ros2_estimates += 1,
+                    Some(false) => counters.ros2_no_state += 1,
+                    None => {}
+                }
+            }
+        });
+        failed.reads.check("reading estimates", drained);
+    }
+
+    fn patches(&mut self, ports: &Ports) {
+        let (out, failed, counters) = (&self.out, &mut self.failed, &mut self.counters);
+        let drained =
+            ports.patches.drain(
+                |p| match failed.puts.check("patch not published", out.patch(p)) {
+                    Some(true) => counters.patches += 1,
+                    Some(false) => counters.patches_refused += 1,
+                    None => {}
+                },
+            );
+        failed.reads.check("reading image patches", drained);
+    }
+
+    fn planner_commands(&mut self, ports: &Ports) {
+        let (Some(receiver), Some(ros2)) = (&ports.planner_commands, self.ros2.as_mut()) else {
+            return;
+        };
+        let (failed, counters) = (&mut self.failed, &mut self.counters);
+        let drained = receiver.drain(|c| {
+            if failed
+                .puts
+                .check("ROS 2 command not published", ros2.command(c))
+                .is_some()
+            {
+                counters.ros2_commands += 1;
+            }
+        });
+        failed.reads.check("reading planner commands", drained);
+    }
+
+    fn acks(&mut self, ports: &Ports) {
+        let (desk, answers, key) = (&mut self.desk, &self.answers, &self.command_key);
+        let drained = ports.acks.drain(|a| {
+            if let Some((query, reply)) = desk.on_ack(a) {
+                reply_json(&query, key, &reply, &answers.failures);
+            }
+        });
+        self.failed.reads.check("reading command answers", drained);
+    }
+
+    /// The statuses of watched process `i`: forwarded, and its liveliness token declared when
+    /// it comes up.
+    fn statuses(&mut self, ports: &Ports, i: usize, now: Instant) {
+        let mut heard = Vec::new();
+        let drained = ports.statuses[i].drain(|s| heard.push(*s));
+        self.failed.reads.check("reading statuses", drained);
+        for s in &heard {
+            self.counters.statuses += 1;
+            self.failed
+                .puts
+                .check("status not published", self.out.status(i, s));
+            if !self.liveliness.on_status(i, s, now, pid_alive) {
+                continue;
+            }
+            let name = self.liveliness.name(i).to_owned();
+            match self
+                .public
+                .liveliness()
+                .declare_token(self.keys.alive(&name))
+                .wait()
+            {
+                Ok(t) => {
+                    self.counters.tokens_declared += 1;
+                    tracing::info!(process = %name, "alive");
+                    self.liveliness.declared(i);
+                    self.tokens[i] = Some(t);
+                }
+                Err(e) => {
+                    if self.failed.tokens.count() {
+                        tracing::warn!(process = %name, "liveliness token: {e}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// 20 Hz: withdraws the token of a process that died, stopped or went silent; updates the
+    /// health answer; takes the authenticated link's commands; times out unanswered ones.
+    fn housekeeping(&mut self, ports: &Ports, now: Instant) {
+        for i in self.liveliness.expire(now, pid_alive) {
+            if self.tokens[i].take().is_some() {
+                self.counters.tokens_withdrawn += 1;
+                // A process that said it stopped is the end of a run or a planned restart, not
+                // news a user must read beside the progress lines; one that died or went
+                // silent is.
+                let process = self.liveliness.name(i);
+                if self.liveliness.stopped(i) {
+                    tracing::info!(%process, "stopped: liveliness token withdrawn");
+                } else {
+                    tracing::warn!(%process, "gone: liveliness token withdrawn");
+                }
+            }
+        }
+        if let Ok(mut h) = self.answers.health.lock() {
+            *h = self.liveliness.health(&self.vehicle);
+        }
+        while let Some(query) = self.command_link.as_ref().and_then(CommandLink::take) {
+            self.command(ports, query, now);
+        }
+        for query in self.desk.expire(now) {
+            reply_err(
+                &query,
+                "the estimator did not answer in time",
+                &self.answers.failures,
+            );
+        }
+    }
+
+    /// One query of the authenticated link: refused, rate-limited, or forwarded to the
+    /// estimator (its answer is the reply).
+    fn command(&mut self, ports: &Ports, query: Query, now: Instant) {
+        let failures = &self.answers.failures;
+        let payload = query
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
+        match self.desk.admit(&payload, now) {
+            Admission::Forward(command) => {
+                tracing::info!(id = command.id, kind = command.kind, "command received");
+                match ports.commands.send(command) {
+                    Ok(_) => self.desk.wait_for_ack(command.id, query, now),
+                    Err(e) => {
+                        self.desk.not_forwarded();
+                        if self.failed.forwards.count() {
+                            tracing::warn!("command not forwarded: {e}");
+                        }
+                        reply_err(&query, format!("not forwarded: {e}"), failures);
+                    }
+                }
+            }
+            Admission::Refuse(why) => {
+                tracing::warn!("command refused: {why}");
+                reply_err(&query, why, failures);
+            }
+            Admission::RateLimited(Some(message)) => reply_err(&query, message, failures),
+            Admission::RateLimited(None) => {}
+        }
+    }
+
+    fn diagnostics(&mut self) {
+        if let Some(ros2) = self.ros2.as_mut() {
+            let put = ros2.diagnostics(&self.liveliness.health(&self.vehicle));
+            if self
+                .failed
+                .puts
+                .check("ROS 2 diagnostics not published", put)
+                .is_some()
+            {
+                self.counters.ros2_diagnostics += 1;
+            }
+        }
+    }
 }

@@ -163,6 +163,14 @@ impl Liveliness {
         gone
     }
 
+    /// Whether process `i`'s last status said it stopped (a clean exit, as at the end of a run),
+    /// rather than dying or going silent.
+    pub fn stopped(&self, i: usize) -> bool {
+        self.watched[i]
+            .last
+            .is_some_and(|s| s.state == process_state::STOPPED)
+    }
+
     /// What the health query answers.
     pub fn health(&self, vehicle: &str) -> Health {
         Health {
@@ -289,40 +297,6 @@ impl<Q> CommandDesk<Q> {
     /// Commands waiting for the estimator.
     pub fn pending(&self) -> usize {
         self.pending.len()
-    }
-}
-
-/// Failures of one kind (a reply, a put, a token declaration): each counted, the first logged,
-/// so a peer that makes every reply fail costs a counter increment, not a log line each time.
-#[derive(Debug, Default, Clone, Copy)]
-pub struct Failures {
-    /// How many so far.
-    pub count: u64,
-}
-
-impl Failures {
-    /// Counts one; returns whether this is the first (the one to log).
-    pub fn count(&mut self) -> bool {
-        self.count += 1;
-        self.count == 1
-    }
-
-    /// `result`'s value; its error counted, and logged with `what` only the first time (a
-    /// failing link would otherwise log at the data's rate).
-    pub fn check<T, E: std::fmt::Display>(
-        &mut self,
-        what: &str,
-        result: Result<T, E>,
-    ) -> Option<T> {
-        match result {
-            Ok(v) => Some(v),
-            Err(e) => {
-                if self.count() {
-                    tracing::warn!("{what}: {e}; further failures are counted");
-                }
-                None
-            }
-        }
     }
 }
 
@@ -461,14 +435,5 @@ mod tests {
         assert_eq!(forwarded, 5);
         assert_eq!(desk.rate_limited, 95);
         assert_eq!(answered, REFUSALS_REPLIED_PER_SECOND as usize);
-    }
-
-    #[test]
-    fn a_failure_is_logged_once_and_counted_every_time() {
-        let mut f = Failures::default();
-        assert!(f.count());
-        assert!(!f.count());
-        assert!(!f.count());
-        assert_eq!(f.count, 3);
     }
 }

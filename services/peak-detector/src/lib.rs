@@ -8,18 +8,17 @@
 
 #![forbid(unsafe_code)]
 
-use std::path::PathBuf;
-use std::time::Duration;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
-use emtrack_bus::{
-    BusConfig, FrameReceiver, Names, Qos, Sender, SequenceGaps, StatusReporter, create_node,
-    load_camera_info, load_config,
-};
+use emtrack_bus::event_loop::{Flow, Wake};
+use emtrack_bus::service::{Context, Service, Sources};
+use emtrack_bus::{BusConfig, FrameReceiver, Qos, Sender, StatusReporter, load_camera_info};
 use emtrack_core::camera::CameraModel;
+use emtrack_msgs::counters::front_end::FrontEnd;
 use emtrack_msgs::{
-    FrameHeader, Measurement, VERSION, measurement_flags as mf, pixel_format, reject_reason,
+    FrameHeader, Measurement, SequenceGaps, VERSION, measurement_flags as mf, pixel_format,
+    reject_reason,
 };
 use serde::Deserialize;
 
@@ -127,110 +126,119 @@ fn measure(
     m
 }
 
-/// What the peak detector counts of its own work (the launcher reconciles the run from these:
-/// `docs/accounting.md`).
-#[derive(Debug, Default)]
-struct Counters {
-    frames: u64,
-    measurements: u64,
-    measurements_unread: u64,
-    detections: u64,
-    rejected: u64,
-    dropped: u64,
-    next_frame_seq: u64,
+/// The peak detector's ports.
+pub struct Ports {
+    frames: FrameReceiver,
+    measurements: Sender<Measurement>,
 }
 
-impl Counters {
-    fn list(&self) -> [(&'static str, u64); 7] {
-        [
-            ("frames", self.frames),
-            ("measurements", self.measurements),
-            ("measurements_unread", self.measurements_unread),
-            ("detections", self.detections),
-            ("rejected", self.rejected),
-            ("dropped", self.dropped),
-            ("next_frame_seq", self.next_frame_seq),
-        ]
-    }
-}
-
+/// The peak detector's loop source.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Key {
+pub enum Key {
+    /// Frames arrived.
     Frames,
-    Status,
 }
 
-/// Checks a configuration as [`run`] would use it, with relative paths resolved against `dir`:
-/// the camera model loads (for `emtrack run --check`).
-pub fn check(config: &PeakDetectorConfig, dir: &std::path::Path) -> Result<()> {
-    load_camera_info(&dir.join(&config.camera_info))?;
-    Ok(())
+/// The peak detector process: what every front end counts (the launcher reconciles the run
+/// from these: `docs/accounting.md`), and the frames' numbering.
+pub struct PeakDetector {
+    camera: CameraModel,
+    config: PeakDetectorConfig,
+    counters: FrontEnd,
+    gaps: SequenceGaps,
 }
 
-/// Runs the peak detector until SIGINT/SIGTERM.
-pub fn run(config_path: &std::path::Path, name: &str) -> Result<()> {
-    let config: PeakDetectorConfig = load_config(config_path)?;
-    let camera = load_camera_info(&config.camera_info)?;
-    let names = Names::new(&config.bus.namespace);
-    let node = create_node(&config.bus, name)?;
-    let status = StatusReporter::open(&node, &names, name)?;
-    let frames = FrameReceiver::open(&node, &names.frame(&config.sensor)?)?;
-    let out: Sender<Measurement> =
-        Sender::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?;
-    let mut c = Counters::default();
-    // Started before the camera (the first incarnation): its frames from 0 on were ours.
-    let mut gaps = SequenceGaps::new(status.restart() == 0);
-    status.ready(&c.list())?;
-    let mut failure = None;
-    let mut events = EventLoop::new();
-    events
-        .input(Key::Frames, frames.listener())
-        .tick(Key::Status, Duration::from_secs(1))?;
-    // Every frame waiting, answered: on each wake, and once more on the way out.
-    let mut drain = |c: &mut Counters| -> Result<()> {
+impl PeakDetector {
+    /// Every frame waiting, answered.
+    fn drain(&mut self, ports: &Ports, status: &StatusReporter) -> Result<()> {
         let mut unsent = None;
-        let drained = frames.drain(|h, pixels| {
-            let mut m = measure(&camera, &config, h, pixels);
-            m.frames_missed_before = gaps.see(h.seq);
-            c.dropped = gaps.missed();
-            c.next_frame_seq = gaps.next();
+        let c = &mut self.counters;
+        let drained = ports.frames.drain(|h, pixels| {
+            let mut m = measure(&self.camera, &self.config, h, pixels);
+            m.frames_missed_before = self.gaps.see(h.seq);
+            c.dropped = self.gaps.missed();
+            c.next_frame_seq = self.gaps.next();
             c.frames += 1;
             m.seq = c.measurements;
             c.measurements += 1;
             c.detections += u64::from(m.flags & mf::DETECTED != 0);
             c.rejected += u64::from(m.flags & mf::FRAME_REJECTED != 0);
-            status.record(&c.list());
-            match out.send(m) {
+            status.record(c.list());
+            match ports.measurements.send(m) {
                 Ok(0) => c.measurements_unread += 1,
                 Ok(_) => {}
                 Err(e) => unsent = Some(e),
             }
         });
-        status.record(&c.list());
+        status.record(self.counters.list());
         match unsent {
             Some(e) => Err(e.into()),
             None => Ok(drained.map(|_| ())?),
         }
-    };
-    events.run(|wake| {
-        match wake {
-            Wake::Input(_) => {
-                if let Err(e) = drain(&mut c) {
-                    failure = Some(e);
-                    return Flow::Stop;
-                }
-            }
-            _ => {
-                status.heartbeat(emtrack_msgs::process_state::READY, &c.list());
-            }
-        }
-        Flow::Continue
-    })?;
-    if failure.is_none()
-        && let Err(e) = drain(&mut c)
-    {
-        failure = Some(e);
     }
-    status.stopped(&c.list())?;
-    failure.map_or(Ok(()), Err)
+}
+
+impl Service for PeakDetector {
+    type Config = PeakDetectorConfig;
+    type Ports = Ports;
+    type Key = Key;
+    const NAME: &'static str = "peak-detector";
+    const ABOUT: &'static str =
+        "emtrack brightest-pixel detector (the paper's): a drop-in replacement of emtrack-detector";
+
+    fn bus(config: &Self::Config) -> &BusConfig {
+        &config.bus
+    }
+
+    /// The camera model loads.
+    fn check(config: &Self::Config, dir: &Path) -> Result<()> {
+        load_camera_info(&dir.join(&config.camera_info))?;
+        Ok(())
+    }
+
+    fn open(config: Self::Config, cx: &Context<'_>) -> Result<(Ports, Self)> {
+        let ports = Ports {
+            frames: FrameReceiver::open(cx.node, &cx.names.frame(&config.sensor)?)?,
+            measurements: Sender::open(
+                cx.node,
+                &cx.names.measurement(&config.sensor)?,
+                Qos::STREAM,
+            )?,
+        };
+        Ok((
+            ports,
+            Self {
+                camera: load_camera_info(&config.camera_info)?,
+                config,
+                counters: FrontEnd::default(),
+                // Started before the camera (the first incarnation): its frames from 0 on were
+                // ours.
+                gaps: SequenceGaps::new(cx.restart == 0),
+            },
+        ))
+    }
+
+    fn sources<'p>(
+        ports: &'p Ports,
+        sources: &mut Sources<'_, 'p, Key>,
+    ) -> emtrack_bus::Result<()> {
+        sources.input(Key::Frames, ports.frames.listener());
+        Ok(())
+    }
+
+    fn wake(&mut self, ports: &Ports, _: Wake<Key>, status: &StatusReporter) -> Result<Flow> {
+        self.drain(ports, status)?;
+        Ok(Flow::Continue)
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        self.counters.list().to_vec()
+    }
+
+    fn finish(&mut self, ports: &Ports, status: &StatusReporter, failed: bool) -> Result<()> {
+        if failed {
+            return Ok(());
+        }
+        self.drain(ports, status)
+    }
 }

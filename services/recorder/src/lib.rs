@@ -8,7 +8,7 @@
 //!   `#[repr(C)]` bytes as they were in shared memory, schema `emtrack.<Type>.v<VERSION>`,
 //!   encoding [`recording::NATIVE_ENCODING`]; a frame is its `FrameHeader` followed by its
 //!   pixels. This is what a replay reads.
-//! - **view** channels in Foxglove's well-known schemas ([`view`]), so the Foxglove app shows
+//! - **view** channels in Foxglove's well-known schemas (`emtrack-foxglove`), so the Foxglove app shows
 //!   the flight with no plugin: `/<sensor>/image` (`foxglove.RawImage`, every
 //!   `image_decimation`-th frame), `/<sensor>/camera_info` (`foxglove.CameraCalibration`, with
 //!   each image), `/<sensor>/detection` (`foxglove.ImageAnnotations`), `/tf`
@@ -27,19 +27,21 @@
 
 pub mod direct;
 pub mod recording;
-pub mod view;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
-use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
+use anyhow::{Context as _, Result, bail};
+use emtrack_bus::event_loop::{Flow, Wake};
+use emtrack_bus::service::{Context, Service, Sources};
 use emtrack_bus::{
-    BusConfig, FrameReceiver, Names, Qos, Sampler, SequenceGaps, StatusReporter, create_node,
-    load_camera_info, load_config, monotonic_ns,
+    BusConfig, FrameReceiver, Names, Qos, Sampler, StatusReporter, load_camera_info, monotonic_ns,
 };
 use emtrack_core::camera::CameraModel;
+use emtrack_foxglove::FrameIds;
+use emtrack_msgs::SequenceGaps;
+use emtrack_msgs::counters::recorder::Recorder as Counters;
 use emtrack_msgs::{
     Estimate, EstimatorInput, FrameHeader, Measurement, SensorPose, Truth, VelocityCommand,
     process_state,
@@ -49,7 +51,6 @@ use foxglove::messages::{
 };
 use recording::{FileOptions, Recording};
 use serde::Deserialize;
-use view::FrameIds;
 
 /// The recorder's configuration (`[process.config]` of its `[[process]]`, or made by
 /// `emtrack run --record FILE`).
@@ -190,10 +191,10 @@ impl RecorderConfig {
     }
 }
 
-/// Checks a configuration as [`run`] would use it, with relative paths resolved against `dir`
-/// (for `emtrack run --check`, and before the recorder opens anything): the numbers are in
-/// range, the camera model loads, the file does not exist (unless `overwrite`) and its
-/// directory takes a new file.
+/// Checks a configuration as the recorder would use it, with relative paths resolved against
+/// `dir` (for `emtrack run --check`, and before the recorder opens anything): the numbers are in
+/// range, the camera model loads, the file this incarnation would write ([`RecorderConfig::
+/// incarnation_path`]) does not exist (unless `overwrite`) and its directory takes a new file.
 pub fn check(config: &RecorderConfig, dir: &Path) -> Result<()> {
     if config.flush_ms == 0 {
         bail!("`flush_ms` must be > 0");
@@ -216,7 +217,7 @@ pub fn check(config: &RecorderConfig, dir: &Path) -> Result<()> {
     if let Some(c) = &config.run_config {
         recorded_run_config(&dir.join(c))?;
     }
-    let path = dir.join(&config.path);
+    let path = dir.join(config.incarnation_path(emtrack_bus::restart(), unix_now()));
     if path.file_name().is_none() {
         bail!("`path` {} names no file", path.display());
     }
@@ -247,6 +248,13 @@ pub fn check(config: &RecorderConfig, dir: &Path) -> Result<()> {
     })?;
     let _ = std::fs::remove_file(&probe);
     Ok(())
+}
+
+/// Seconds since the UNIX epoch now (0 if the clock is before it).
+fn unix_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
 }
 
 /// The metadata `emtrack.run_config` of the run config at `path`: its absolute path and text.
@@ -447,13 +455,13 @@ impl Recorder {
         }
         if self.decimation > 0
             && header.seq.is_multiple_of(self.decimation)
-            && view::encode_raw_image(header, pixels, &self.ids, &mut self.image)
+            && emtrack_foxglove::encode_raw_image(header, pixels, &self.ids, &mut self.image)
         {
             self.file
                 .write(self.view.image, now, header.stamp_ns, &[&self.image]);
             self.images += 1;
             if let (Some(channel), Some(camera)) = (self.view.calibration, &self.camera) {
-                let c = view::calibration(camera, header.stamp_ns, &self.ids);
+                let c = emtrack_foxglove::calibration(camera, header.stamp_ns, &self.ids);
                 self.file.write_view(channel, now, header.stamp_ns, &c);
             }
         }
@@ -479,13 +487,13 @@ impl Recorder {
             self.view.tf,
             now,
             pose.stamp_ns,
-            &view::transform(pose, &self.ids),
+            &emtrack_foxglove::transform(pose, &self.ids),
         );
         self.file.write_view(
             self.view.pose,
             now,
             pose.stamp_ns,
-            &view::pose_in_frame(pose, &self.ids),
+            &emtrack_foxglove::pose_in_frame(pose, &self.ids),
         );
     }
 
@@ -494,8 +502,12 @@ impl Recorder {
         let now = monotonic_ns();
         self.measurements.gaps.see(m.seq);
         self.native(Which::Measurements, now, m.stamp_ns, bytemuck::bytes_of(m));
-        self.file
-            .write_view(self.view.detection, now, m.stamp_ns, &view::annotation(m));
+        self.file.write_view(
+            self.view.detection,
+            now,
+            m.stamp_ns,
+            &emtrack_foxglove::annotation(m),
+        );
     }
 
     /// An estimate: native, and the scene (with the latest truth beside it).
@@ -503,7 +515,7 @@ impl Recorder {
         let now = monotonic_ns();
         self.estimates.gaps.see(e.seq);
         self.native(Which::Estimates, now, e.stamp_ns, bytemuck::bytes_of(e));
-        let scene = view::scene(e, self.last_truth.as_ref(), &self.ids);
+        let scene = emtrack_foxglove::scene(e, self.last_truth.as_ref(), &self.ids);
         self.file
             .write_view(self.view.scene, now, e.stamp_ns, &scene);
     }
@@ -559,33 +571,32 @@ impl Recorder {
         self.file.failure()
     }
 
-    /// The counters of its status and counter board (an array, not a `Vec`: they go to the
-    /// board after every pass of the loop).
-    pub fn counters(&self) -> [(&'static str, u64); 21] {
+    /// The counters of its status and counter board.
+    pub fn counters(&self) -> Counters {
         let f = self.file.counts();
-        [
-            ("frames", self.frames.recorded),
-            ("frames_lost", self.frames.gaps.missed()),
-            ("poses", self.poses.recorded),
-            ("poses_lost", self.poses.gaps.missed()),
-            ("measurements", self.measurements.recorded),
-            ("measurements_lost", self.measurements.gaps.missed()),
-            ("estimates", self.estimates.recorded),
-            ("estimates_lost", self.estimates.gaps.missed()),
-            ("estimator_inputs", self.inputs.recorded),
-            ("estimator_inputs_lost", self.inputs.gaps.missed()),
-            ("truths", self.truths.recorded),
-            ("truths_lost", self.truths.gaps.missed()),
-            ("commands", self.commands.recorded),
-            ("images", self.images),
-            ("messages", f.messages),
-            ("messages_durable", f.messages_durable),
-            ("write_failures", f.write_failures),
-            ("unrecorded", f.unrecorded),
-            ("encode_failures", f.encode_failures),
-            ("direct_io", f.direct_io),
-            ("flushes", f.flushes),
-        ]
+        Counters {
+            frames: self.frames.recorded,
+            frames_lost: self.frames.gaps.missed(),
+            poses: self.poses.recorded,
+            poses_lost: self.poses.gaps.missed(),
+            measurements: self.measurements.recorded,
+            measurements_lost: self.measurements.gaps.missed(),
+            estimates: self.estimates.recorded,
+            estimates_lost: self.estimates.gaps.missed(),
+            estimator_inputs: self.inputs.recorded,
+            estimator_inputs_lost: self.inputs.gaps.missed(),
+            truths: self.truths.recorded,
+            truths_lost: self.truths.gaps.missed(),
+            commands: self.commands.recorded,
+            images: self.images,
+            messages: f.messages,
+            messages_durable: f.messages_durable,
+            write_failures: f.write_failures,
+            unrecorded: f.unrecorded,
+            encode_failures: f.encode_failures,
+            direct_io: f.direct_io,
+            flushes: f.flushes,
+        }
     }
 }
 
@@ -599,15 +610,17 @@ enum Which {
     Commands,
 }
 
-/// The inputs and ticks of the recorder's loop.
+/// The recorder's loop sources.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Key {
+pub enum Key {
+    /// A frame arrived: everything else is drained on that wake.
     Frames,
+    /// Bounds the wait of the other streams when no frame comes, and paces the flushes.
     Tick,
 }
 
 /// The iceoryx2 ports the recorder reads.
-struct Inputs {
+pub struct Inputs {
     frames: FrameReceiver,
     estimates: Sampler<Estimate>,
     poses: Sampler<SensorPose>,
@@ -628,7 +641,7 @@ impl Inputs {
             let flushes = rec.file.counts().flushes;
             record(rec);
             if rec.file.counts().flushes != flushes {
-                status.record(&rec.counters());
+                status.record(rec.counters().list());
             }
         };
         self.poses.drain(|p| one(rec, &|r| r.pose(p)))?;
@@ -639,7 +652,7 @@ impl Inputs {
         self.estimates.drain(|e| one(rec, &|r| r.estimate(e)))?;
         self.inputs.drain(|i| one(rec, &|r| r.input(i)))?;
         self.commands.drain(|c| one(rec, &|r| r.command(c)))?;
-        status.record(&rec.counters());
+        status.record(rec.counters().list());
         Ok(())
     }
 }
@@ -653,100 +666,121 @@ fn block_file_size_signal() -> Result<()> {
         .context("blocking SIGXFSZ")
 }
 
-/// Runs the recorder until SIGINT/SIGTERM.
-pub fn run(config_path: &Path, name: &str) -> Result<()> {
-    block_file_size_signal()?;
-    let config: RecorderConfig = load_config(config_path)?;
-    let names = Names::new(&config.bus.namespace);
-    let node = create_node(&config.bus, name)?;
-    let status = StatusReporter::open(&node, &names, name)?;
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let path = config.incarnation_path(status.restart(), now);
-    check(
-        &RecorderConfig {
-            path: path.clone(),
-            ..config.clone()
-        },
-        Path::new("."),
-    )?;
-    let camera = config
-        .camera_info
-        .as_ref()
-        .map(|p| load_camera_info(p))
-        .transpose()?;
-    let inputs = Inputs {
-        frames: FrameReceiver::open(&node, &names.frame(&config.sensor)?)?,
-        estimates: Sampler::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?,
-        poses: Sampler::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?,
-        measurements: Sampler::open(&node, &names.measurement(&config.sensor)?, Qos::STREAM)?,
-        inputs: Sampler::open(&node, &names.estimator_input(&config.target)?, Qos::STREAM)?,
-        truth: Sampler::open(&node, &names.truth(&config.sensor)?, Qos::STREAM)?,
-        commands: Sampler::open(&node, &names.cmd_vel(&config.vehicle)?, Qos::LATEST)?,
-    };
-    let mut rec = Recorder::create(&path, &config, camera, status.restart() == 0)?;
-    if rec.failure().is_none() {
-        tracing::info!(path = %path.display(), "recording");
+/// The recorder process.
+pub struct RecorderService {
+    rec: Recorder,
+    path: PathBuf,
+    flush_every: Duration,
+    last_flush: Instant,
+}
+
+impl Service for RecorderService {
+    type Config = RecorderConfig;
+    type Ports = Inputs;
+    type Key = Key;
+    const NAME: &'static str = "recorder";
+    const ABOUT: &'static str =
+        "emtrack flight recorder: every stream of the run into an MCAP file";
+
+    fn bus(config: &Self::Config) -> &BusConfig {
+        &config.bus
     }
-    status.ready(&rec.counters())?;
-    let flush_every = Duration::from_millis(config.flush_ms);
-    let mut last_flush = Instant::now();
-    let mut last_status = Instant::now();
-    let mut failure = None;
-    let mut events = EventLoop::new();
-    // Only a frame wakes the recorder: everything else (poses, measurements, estimates, ...)
-    // is drained on that wake, the previous frame's estimate among it. One wake a frame instead
-    // of one per stream halves the recorder's wake-ups, a fifth of its CPU at 50 Hz; the
-    // samplers' queues (`Qos::STREAM` 512, `Qos::POSE` 64) hold far more than a frame period,
-    // and the tick bounds their wait when no frame comes.
-    events
-        .input(Key::Frames, inputs.frames.listener())
-        .tick(Key::Tick, Duration::from_millis(100))?;
-    events.run(|wake| {
-        if let Err(e) = inputs.drain(&mut rec, &status) {
-            failure = Some(e);
-            return Flow::Stop;
-        }
-        if last_flush.elapsed() >= flush_every {
-            rec.flush();
-            status.record(&rec.counters());
-            last_flush = Instant::now();
-        }
-        if matches!(wake, Wake::Tick(_)) && last_status.elapsed() >= Duration::from_secs(1) {
-            last_status = Instant::now();
-            let state = if rec.failure().is_some() {
-                process_state::DEGRADED
-            } else {
-                process_state::READY
-            };
-            status.heartbeat(state, &rec.counters());
-        }
-        Flow::Continue
-    })?;
-    // The producers stopped first: what they sent last is still queued.
-    if failure.is_none()
-        && let Err(e) = inputs.drain(&mut rec, &status)
-    {
-        failure = Some(e);
+
+    fn check(config: &Self::Config, dir: &Path) -> Result<()> {
+        check(config, dir)
     }
-    let finished = rec.finish();
-    status.stopped(&rec.counters())?;
-    if let Some(e) = failure {
-        return Err(e.into());
+
+    fn open(config: Self::Config, cx: &Context<'_>) -> Result<(Inputs, Self)> {
+        block_file_size_signal()?;
+        let path = config.incarnation_path(cx.restart, unix_now());
+        let camera = config
+            .camera_info
+            .as_ref()
+            .map(|p| load_camera_info(p))
+            .transpose()?;
+        let (n, node) = (cx.names, cx.node);
+        let inputs = Inputs {
+            frames: FrameReceiver::open(node, &n.frame(&config.sensor)?)?,
+            estimates: Sampler::open(node, &n.estimate(&config.target)?, Qos::STREAM)?,
+            poses: Sampler::open(node, &n.pose(&config.sensor)?, Qos::POSE)?,
+            measurements: Sampler::open(node, &n.measurement(&config.sensor)?, Qos::STREAM)?,
+            inputs: Sampler::open(node, &n.estimator_input(&config.target)?, Qos::STREAM)?,
+            truth: Sampler::open(node, &n.truth(&config.sensor)?, Qos::STREAM)?,
+            commands: Sampler::open(node, &n.cmd_vel(&config.vehicle)?, Qos::LATEST)?,
+        };
+        let rec = Recorder::create(&path, &config, camera, cx.restart == 0)?;
+        if rec.failure().is_none() {
+            tracing::info!(path = %path.display(), "recording");
+        }
+        Ok((
+            inputs,
+            Self {
+                rec,
+                path,
+                flush_every: Duration::from_millis(config.flush_ms),
+                last_flush: Instant::now(),
+            },
+        ))
     }
-    match finished {
-        Ok(()) => {
-            tracing::info!(path = %path.display(), counters = ?rec.counters(), "recording finished");
+
+    /// Only a frame wakes the recorder: everything else (poses, measurements, estimates, ...)
+    /// is drained on that wake, the previous frame's estimate among it. One wake a frame instead
+    /// of one per stream halves the recorder's wake-ups, a fifth of its CPU at 50 Hz; the
+    /// samplers' queues (`Qos::STREAM` 512, `Qos::POSE` 64) hold far more than a frame period,
+    /// and the tick bounds their wait when no frame comes.
+    fn sources<'p>(
+        ports: &'p Inputs,
+        sources: &mut Sources<'_, 'p, Key>,
+    ) -> emtrack_bus::Result<()> {
+        sources.input(Key::Frames, ports.frames.listener());
+        sources.tick(Key::Tick, Duration::from_millis(100))
+    }
+
+    fn wake(&mut self, ports: &Inputs, _: Wake<Key>, status: &StatusReporter) -> Result<Flow> {
+        ports.drain(&mut self.rec, status)?;
+        if self.last_flush.elapsed() >= self.flush_every {
+            self.rec.flush();
+            status.record(self.rec.counters().list());
+            self.last_flush = Instant::now();
+        }
+        Ok(Flow::Continue)
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        self.rec.counters().list().to_vec()
+    }
+
+    fn state(&self) -> u32 {
+        if self.rec.failure().is_some() {
+            process_state::DEGRADED
+        } else {
+            process_state::READY
+        }
+    }
+
+    /// The producers stopped first: what they sent last is still queued; then the footer,
+    /// whatever ended the loop.
+    fn finish(&mut self, ports: &Inputs, status: &StatusReporter, failed: bool) -> Result<()> {
+        let drained = if failed {
             Ok(())
+        } else {
+            ports.drain(&mut self.rec, status)
+        };
+        let finished = self.rec.finish();
+        drained?;
+        match finished {
+            Ok(()) => {
+                tracing::info!(path = %self.path.display(), "recording finished");
+                Ok(())
+            }
+            // A recording that ended on a write error already said so; the flight was not
+            // affected, so the process ends cleanly and the launcher does not restart it.
+            Err(e) if self.rec.failure().is_some() => {
+                tracing::warn!("{e:#}");
+                Ok(())
+            }
+            Err(e) => Err(e),
         }
-        // A recording that ended on a write error already said so; the flight was not
-        // affected, so the process ends cleanly and the launcher does not restart it.
-        Err(e) if rec.failure().is_some() => {
-            tracing::warn!("{e:#}");
-            Ok(())
-        }
-        Err(e) => Err(e),
     }
 }
 

@@ -181,7 +181,7 @@ fn native_messages_are_their_shared_memory_bytes_and_the_view_uses_foxgloves_sch
         .filter(|m| m.0 == "/cam0/camera_info")
         .count();
     assert_eq!(calibrations, 3);
-    let counters: BTreeMap<_, _> = rec.counters().into_iter().collect();
+    let counters: BTreeMap<_, _> = rec.counters().list().into_iter().collect();
     assert_eq!(
         (
             counters["frames"],
@@ -207,7 +207,7 @@ fn gaps_in_each_stream_are_counted_as_the_recorders_losses() {
     for seq in [2, 3, 4] {
         rec.estimate(&estimate(seq));
     }
-    let c: BTreeMap<_, _> = rec.counters().into_iter().collect();
+    let c: BTreeMap<_, _> = rec.counters().list().into_iter().collect();
     assert_eq!((c["frames"], c["frames_lost"]), (5, 2 + 3));
     assert_eq!(
         (c["estimates"], c["estimates_lost"]),
@@ -246,8 +246,10 @@ fn a_recording_is_never_overwritten_and_a_restart_writes_beside_it() {
 fn a_full_disk_ends_the_recording_counts_what_follows_and_does_not_panic() {
     // /dev/full: every write fails with ENOSPC, as on a full disk.
     let full = Path::new("/dev/full");
-    if !full.exists() {
-        eprintln!("no /dev/full here: nothing to test");
+    if !emtrack_tests::capable(
+        full.exists(),
+        "no /dev/full here: the full-disk recorder test",
+    ) {
         return;
     }
     let mut c = config(full);
@@ -262,7 +264,7 @@ fn a_full_disk_ends_the_recording_counts_what_follows_and_does_not_panic() {
     for seq in 0..10 {
         rec.estimate(&estimate(seq));
     }
-    let counters: BTreeMap<_, _> = rec.counters().into_iter().collect();
+    let counters: BTreeMap<_, _> = rec.counters().list().into_iter().collect();
     assert_eq!(counters["estimates"], 10, "received");
     assert_eq!(
         counters["write_failures"], 1,

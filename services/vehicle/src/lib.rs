@@ -1,97 +1,83 @@
 //! The vehicle process: owns the sensor pose `<ns>/<sensor>/pose` and is the only process that
-//! flies the planner's commands `<ns>/<vehicle>/cmd_vel` (DESIGN.md §3a).
+//! flies the planner's commands `<ns>/<vehicle>/cmd_vel` (docs/vehicle.md).
 //!
 //! The sensor pose is the vehicle pose composed with the camera's mounting
-//! ([`emtrack_core::frames::CameraMount`], `camera_to_body` in the config), published at
-//! `pose_rate_hz` stamped on this computer's CLOCK_MONOTONIC. Every command passes through one
-//! [`gate::CommandGate`]: refused when not finite or too fast, held when invalid or stale,
-//! released after `hold_timeout_s` of holding (see the gate for why).
+//! ([`emtrack_core::frames::CameraMount`], `camera_to_body` in the config), stamped on this
+//! computer's CLOCK_MONOTONIC. Every command passes through one [`CommandGate`]: refused when
+//! not finite or too fast, held when invalid or stale, released after `hold_timeout_s` of
+//! holding (see the gate for why).
 //!
-//! Sources:
-//! - `sim`: a [`multirotor::Multirotor`] under a velocity loop that flies the gate's setpoints,
-//!   starting at `start_enu` facing `start_yaw_deg`; or, with a `[script]` table, a scenario's
-//!   scripted camera path ([`emtrack_sim::ScriptedSensor`]: `radial`, `circle`, ..., what the
-//!   demo flies), the commands then read and judged by the gate but not flown. The camera in
-//!   simulation renders from the pose published here (`pose = "vehicle"` in its `[sim]` table),
-//!   so a commanded manoeuvre changes what the camera sees. `[faults]` spoils every n-th pose.
+//! Where the pose comes from is the vehicle's [`link`], exactly one `[source.*]` table:
+//! - `sim`: a simulated multirotor under a velocity loop that flies the gate's setpoints
+//!   ([`sim::SimLink`]), starting at `start_enu` facing `start_yaw_deg`;
+//! - `script`: a scenario's scripted camera path ([`sim::ScriptLink`]: `radial`, `circle`, ...,
+//!   what the demo flies), the commands read and judged by the gate but not flown; the camera
+//!   in simulation renders from the pose published here (`pose = "vehicle"` in its `[sim]`
+//!   table), so a commanded manoeuvre changes what the camera sees;
+//! - `files`: a recorded pose list ([`replay`]), for replaying a recording with the camera's
+//!   `files` source;
 //! - `mavlink`: a PX4 or ArduPilot autopilot ([`autopilot`]): its pose in, stamped on this
 //!   computer's clock through `TIMESYNC`; the gate's setpoints out as
 //!   `SET_POSITION_TARGET_LOCAL_NED`. emtrack never arms, takes off, lands or changes the
-//!   flight mode.
-//! - `files`: a recorded pose list ([`replay`]), for replaying a recording with the camera's
-//!   `files` source.
+//!   flight mode;
 //! - `ros2`: a ROS 2 `PoseStamped` topic over rmw_zenoh ([`mocap`]): a motion-capture system's
 //!   pose of the vehicle (or of the camera), the commands judged but not flown.
+//!
+//! One loop ([`Vehicle`]) owns what they share: the gate, the heading, the mounting, the
+//! numbering of the sensor poses, the `[faults]` of the simulated links, and the status.
 
 #![forbid(unsafe_code)]
 
 pub mod autopilot;
-pub mod gate;
+pub mod link;
 pub mod mocap;
-pub mod multirotor;
 pub mod replay;
 pub mod sim;
 
 use std::path::Path;
 
 use anyhow::Result;
-use emtrack_bus::{
-    BusConfig, Names, Qos, Receiver, Sampler, Sender, StatusReporter, create_node, load_config,
-};
-use emtrack_core::frames::CameraMount;
-use emtrack_core::geometry::{Vec3, quaternion_to_wxyz};
-use emtrack_msgs::{Estimate, SensorPose, VelocityCommand, estimate_flags as ef};
-use emtrack_sim::ScriptConfig;
-use nalgebra::UnitQuaternion;
+use emtrack_bus::event_loop::{Flow, Wake};
+use emtrack_bus::service::{Context, Service, Sources};
+use emtrack_bus::{BusConfig, Qos, Receiver, Sampler, Sender, StatusReporter, monotonic_ns};
+use emtrack_core::frames::{CameraMount, MountConfig};
+use emtrack_msgs::counters::vehicle::Vehicle as Counters;
+use emtrack_msgs::{Estimate, SensorPose, VelocityCommand};
+use emtrack_pursuit::multirotor::SimVehicleConfig;
+use emtrack_pursuit::{CommandGate, GateConfig, YawMode};
+use emtrack_sim::{ScriptConfig, ScriptedSensor};
 use serde::Deserialize;
 
-use gate::{CommandGate, GateConfig};
-use multirotor::MultirotorConfig;
+use link::{Heading, Io, Link, LinkWake};
+use sim::{FaultInjector, PoseFaults};
 
-/// Where the vehicle's pose comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+/// Where the vehicle's pose comes from: exactly one of these tables (`[source.sim]`, ...), so
+/// that a link's settings cannot be given to another.
+#[derive(Debug, Clone, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum SourceKind {
+pub enum Source {
     /// A simulated multirotor flying the planner's commands.
-    Sim,
-    /// An autopilot over MAVLink (the `[mavlink]` table).
-    Mavlink,
-    /// A recorded pose list (the `[files]` table).
-    Files,
-    /// A ROS 2 `PoseStamped` topic (the `[ros2]` table).
-    Ros2,
+    Sim(SimVehicleConfig),
+    /// A scenario's scripted camera path (the commands judged, not flown).
+    Script(ScriptConfig),
+    /// A recorded pose list (the commands judged, not flown).
+    Files(replay::FilesConfig),
+    /// An autopilot over MAVLink.
+    Mavlink(autopilot::MavlinkConfig),
+    /// A ROS 2 `PoseStamped` topic (the commands judged, not flown).
+    Ros2(mocap::Ros2PoseConfig),
 }
 
-/// How the vehicle turns.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum YawMode {
-    /// Keep `start_yaw_deg`.
-    Fixed,
-    /// Face the estimated emitter (horizontally), holding the heading while there is no track:
-    /// a forward camera then keeps the flare in view while the vehicle moves around it.
-    #[default]
-    TowardEstimate,
-}
-
-/// The camera's place on the vehicle.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct MountConfig {
-    /// Optical centre in the body frame (FLU: forward, left, up), m.
-    pub translation_m: [f64; 3],
-    /// Roll, pitch, yaw of the camera in the body frame relative to one looking straight
-    /// forward, degrees (FLU: a positive pitch turns the camera down).
-    pub rotation_rpy_deg: [f64; 3],
-}
-
-impl MountConfig {
-    /// The mounting as a transform.
-    pub fn mount(&self) -> Result<CameraMount> {
-        Ok(CameraMount::new(
-            self.translation_m,
-            self.rotation_rpy_deg.map(f64::to_radians),
-        )?)
+impl Source {
+    /// The table's name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Source::Sim(_) => "sim",
+            Source::Script(_) => "script",
+            Source::Files(_) => "files",
+            Source::Mavlink(_) => "mavlink",
+            Source::Ros2(_) => "ros2",
+        }
     }
 }
 
@@ -111,121 +97,54 @@ pub struct VehicleConfig {
     /// Target whose estimate the vehicle faces (`yaw = "toward_estimate"`).
     #[serde(default = "emtrack_bus::names::defaults::target")]
     pub target: String,
-    /// Which source.
-    pub source: SourceKind,
-    /// Where the vehicle starts (ENU, m): needed by a commanded `sim` flight (and read by the
-    /// fake autopilot of the MAVLink tests); a script starts where its scenario does.
-    #[serde(default)]
-    pub start_enu: Option<[f64; 3]>,
-    /// Its heading at the start, degrees counter-clockwise from east.
-    #[serde(default)]
-    pub start_yaw_deg: f64,
+    /// The link.
+    pub source: Source,
     /// How it turns.
     #[serde(default)]
     pub yaw: YawMode,
     /// The camera's mounting.
     #[serde(default)]
     pub camera_to_body: MountConfig,
-    /// Poses per second: the simulation's clock (`sim`), or the rate asked of the autopilot
-    /// for its pose messages (`mavlink`).
+    /// Poses per second: the simulation's clock (`sim`, `script`, `files`), or the rate asked
+    /// of the autopilot for its pose messages (`mavlink`).
     #[serde(default = "default_pose_rate")]
     pub pose_rate_hz: f64,
     /// Command limits and timeouts.
     #[serde(default)]
     pub gate: GateConfig,
-    /// The simulated airframe (`source = "sim"`).
+    /// Bad poses to publish (`sim`, `script` and `files` only).
     #[serde(default)]
-    pub multirotor: MultirotorConfig,
-    /// The autopilot link (`source = "mavlink"`).
-    #[serde(default)]
-    pub mavlink: Option<autopilot::MavlinkConfig>,
-    /// The recording (`source = "files"`).
-    #[serde(default)]
-    pub files: Option<replay::FilesConfig>,
-    /// The ROS 2 pose topic (`source = "ros2"`).
-    #[serde(default)]
-    pub ros2: Option<mocap::Ros2PoseConfig>,
-    /// `source = "sim"`: fly this scripted path instead of the planner's commands.
-    #[serde(default)]
-    pub script: Option<ScriptConfig>,
-    /// Bad poses to publish (`sim` and `files`).
-    #[serde(default)]
-    pub faults: sim::PoseFaults,
+    pub faults: PoseFaults,
 }
 
 fn default_pose_rate() -> f64 {
     200.0
 }
 
-/// Checks a configuration as [`run`] would use it, with relative paths resolved against `dir`
-/// (for `emtrack run --check`): also that a recording opens.
+/// Checks a configuration as the vehicle would use it, with relative paths resolved against
+/// `dir` (for `emtrack run --check`): also that a recording opens.
 pub fn check(config: &VehicleConfig, dir: &Path) -> Result<()> {
     config.gate.validated()?;
-    config.multirotor.validated()?;
-    config.camera_to_body.mount()?;
-    match (config.source, &config.mavlink) {
-        (SourceKind::Mavlink, Some(link)) => link.validated()?,
-        (SourceKind::Mavlink, None) => {
-            anyhow::bail!("`source = \"mavlink\"` needs a `[mavlink]` table with `connect`")
+    let mount = config.camera_to_body.mount()?;
+    match &config.source {
+        Source::Sim(sim) => sim.validated()?,
+        Source::Script(script) => {
+            ScriptedSensor::new(script)?;
         }
-        (SourceKind::Sim, Some(_)) => anyhow::bail!(
-            "a `[mavlink]` table is only read with `source = \"mavlink\"`: remove it or change the source"
-        ),
-        (_, Some(_)) => anyhow::bail!(
-            "a `[mavlink]` table is only read with `source = \"mavlink\"`: remove it or change the source"
-        ),
-        (_, None) => {}
-    }
-    match (config.source, &config.files) {
-        (SourceKind::Files, Some(files)) => {
-            replay::PoseReplay::open(files, dir, &config.camera_to_body.mount()?)?;
+        Source::Files(files) => {
+            replay::PoseReplay::open(files, dir, &mount)?;
         }
-        (SourceKind::Files, None) => {
-            anyhow::bail!("`source = \"files\"` needs a `[files]` table with `poses_csv`")
-        }
-        (_, Some(_)) => anyhow::bail!(
-            "a `[files]` table is only read with `source = \"files\"`: remove it or change the source"
-        ),
-        (_, None) => {}
-    }
-    match (config.source, &config.ros2) {
-        (SourceKind::Ros2, Some(ros2)) => ros2.validated(dir)?,
-        (SourceKind::Ros2, None) => {
-            anyhow::bail!("`source = \"ros2\"` needs a `[ros2]` table with `topic`")
-        }
-        (_, Some(_)) => anyhow::bail!(
-            "a `[ros2]` table is only read with `source = \"ros2\"`: remove it or change the source"
-        ),
-        (_, None) => {}
-    }
-    match (config.source, &config.script, config.start_enu) {
-        (SourceKind::Sim, Some(script), start) => {
-            emtrack_sim::ScriptedSensor::new(script)?;
-            anyhow::ensure!(
-                start.is_none(),
-                "a `[script]` starts where its scenario `{}` does: remove `start_enu`",
-                script.scenario
-            );
-        }
-        (SourceKind::Sim, None, None) => anyhow::bail!(
-            "`source = \"sim\"` flying the planner's commands needs `start_enu = [x, y, z]` (or a `[script]` to fly)"
-        ),
-        (_, Some(_), _) => {
-            anyhow::bail!("a `[script]` is only flown with `source = \"sim\"`")
-        }
-        _ => {}
+        Source::Mavlink(link) => link.validated()?,
+        Source::Ros2(ros2) => ros2.validated(dir)?,
     }
     anyhow::ensure!(
-        matches!(config.source, SourceKind::Sim | SourceKind::Files)
-            || config.faults == sim::PoseFaults::default(),
-        "`[faults]` are injected into simulated and replayed poses only, never an autopilot's"
-    );
-    anyhow::ensure!(
-        config
-            .start_enu
-            .is_none_or(|s| s.iter().all(|v| v.is_finite()))
-            && config.start_yaw_deg.is_finite(),
-        "`start_enu` and `start_yaw_deg` must be finite"
+        matches!(
+            config.source,
+            Source::Sim(_) | Source::Script(_) | Source::Files(_)
+        ) || config.faults == PoseFaults::default(),
+        "`[faults]` are injected into simulated and replayed poses only, never those of \
+         `[source.{}]`",
+        config.source.name()
     );
     anyhow::ensure!(
         (1.0..=2000.0).contains(&config.pose_rate_hz),
@@ -235,125 +154,185 @@ pub fn check(config: &VehicleConfig, dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The heading that faces `estimate` from `position`, if the estimate holds a state.
-pub fn heading_to(estimate: &Estimate, position: &Vec3) -> Option<f64> {
-    if !estimate.has(ef::HAS_STATE) {
-        return None;
-    }
-    let d = Vec3::from(estimate.position) - position;
-    (d.xy().norm() > 0.1 && d.iter().all(|v| v.is_finite())).then(|| d.y.atan2(d.x))
+/// The vehicle's ports.
+pub struct Ports {
+    commands: Receiver<VelocityCommand>,
+    estimates: Sampler<Estimate>,
+    poses: Sender<SensorPose>,
+    link: link::LinkSources,
 }
 
-/// The ports every source uses.
-pub(crate) struct Ports {
-    pub status: StatusReporter,
-    pub commands: Receiver<VelocityCommand>,
-    pub estimates: Sampler<Estimate>,
-    pub poses: Sender<SensorPose>,
+/// The vehicle's loop sources.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Key {
+    /// The planner's commands.
+    Commands,
+    /// The link's doorbell.
+    LinkDoorbell,
+    /// The link's tick `i`.
+    LinkTick(usize),
 }
 
-impl Ports {
-    /// Offers every command that arrived to `gate` at `now`, counting them in `received`.
-    pub fn offer_commands(
-        &self,
-        gate: &mut CommandGate,
-        now: u64,
-        received: &mut u64,
-    ) -> emtrack_bus::Result<usize> {
-        self.commands.drain(|c| {
-            *received += 1;
-            gate.offer(c, now);
-        })
-    }
+/// The vehicle process: its link, and what every link shares.
+pub struct Vehicle {
+    link: Box<dyn Link>,
+    gate: CommandGate,
+    heading: Heading,
+    yaw: YawMode,
+    mount: CameraMount,
+    faults: Option<FaultInjector>,
+    emitted: Vec<SensorPose>,
+    counters: Counters,
 }
 
-/// The heading that faces the latest estimate, kept while there is no track.
-#[derive(Debug, Default)]
-pub(crate) struct Heading(Option<f64>);
-
-impl Heading {
-    /// Reads the estimates that arrived and faces the newest one from `position`.
-    pub fn update(&mut self, estimates: &Sampler<Estimate>, position: &Vec3) {
-        if let Err(e) = estimates.drain(|e| {
-            if let Some(h) = heading_to(e, position) {
-                self.0 = Some(h);
+impl Vehicle {
+    /// Numbers, spoils (the tests' `[faults]`) and sends the poses the link emitted.
+    fn publish(&mut self, ports: &Ports) -> emtrack_bus::Result<()> {
+        for mut pose in self.emitted.drain(..) {
+            pose.seq = self.counters.poses;
+            if let Some(f) = self.faults.as_mut() {
+                f.apply(&mut pose);
             }
-        }) {
-            tracing::warn!("reading estimates: {e}");
+            ports.poses.send(pose)?;
+            self.counters.poses += 1;
         }
-    }
-
-    /// The heading, rad counter-clockwise from east, once an estimate was seen.
-    pub fn get(&self) -> Option<f64> {
-        self.0
+        Ok(())
     }
 }
 
-/// The counters every source starts its board with: poses published, commands received, and
-/// the gate's.
-pub(crate) fn base_counters(
-    poses: u64,
-    commands: u64,
-    gate: &gate::CommandGate,
-) -> Vec<(&'static str, u64)> {
-    let mut c = vec![("poses", poses), ("commands", commands)];
-    c.extend(gate.counters().named());
-    c
-}
+impl Service for Vehicle {
+    type Config = VehicleConfig;
+    type Ports = Ports;
+    type Key = Key;
+    const NAME: &'static str = "vehicle";
+    const ABOUT: &'static str =
+        "emtrack vehicle process: the sensor pose, and the planner's commands flown";
 
-/// The sensor pose message of vehicle pose `position`, `attitude` (ENU, `q_ENU←FLU`) through
-/// `mount`.
-pub(crate) fn sensor_pose(
-    mount: &CameraMount,
-    seq: u64,
-    stamp_ns: u64,
-    position: &Vec3,
-    attitude: &UnitQuaternion<f64>,
-) -> SensorPose {
-    let (position, attitude) = mount.sensor_pose(position, attitude);
-    SensorPose {
-        seq,
-        ..SensorPose::new(stamp_ns, position.into(), quaternion_to_wxyz(&attitude))
+    fn bus(config: &Self::Config) -> &BusConfig {
+        &config.bus
     }
-}
 
-/// Runs the vehicle process until SIGINT/SIGTERM.
-pub fn run(config_path: &Path, name: &str) -> Result<()> {
-    let config: VehicleConfig = load_config(config_path)?;
-    check(&config, Path::new("."))
-        .map_err(|e| anyhow::anyhow!("{}: {e:#}", config_path.display()))?;
-    let mount = config.camera_to_body.mount()?;
-    let names = Names::new(&config.bus.namespace);
-    let node = create_node(&config.bus, name)?;
-    let ports = Ports {
-        status: StatusReporter::open(&node, &names, name)?,
-        commands: Receiver::open(&node, &names.cmd_vel(&config.vehicle)?, Qos::LATEST)?,
-        estimates: Sampler::open(&node, &names.estimate(&config.target)?, Qos::STREAM)?,
-        poses: Sender::open(&node, &names.pose(&config.sensor)?, Qos::POSE)?,
-    };
-    tracing::info!(
-        sensor = %config.sensor,
-        vehicle = %config.vehicle,
-        source = ?config.source,
-        start = ?config.start_enu,
-        script = config.script.as_ref().map(|s| s.scenario.as_str()),
-        "vehicle up"
-    );
-    match (config.source, &config.mavlink) {
-        (SourceKind::Sim | SourceKind::Files, _) => sim::fly(&config, &ports, &mount),
-        (SourceKind::Mavlink, Some(link)) => autopilot::fly(&config, link, &ports, &mount),
-        (SourceKind::Mavlink, None) => unreachable!("checked: source = \"mavlink\" has a table"),
-        (SourceKind::Ros2, _) => match &config.ros2 {
-            Some(ros2) => mocap::fly(&config, ros2, &ports, &mount),
-            None => unreachable!("checked: source = \"ros2\" has a table"),
-        },
+    fn check(config: &Self::Config, dir: &Path) -> Result<()> {
+        check(config, dir)
+    }
+
+    fn open(config: Self::Config, cx: &Context<'_>) -> Result<(Ports, Self)> {
+        let mount = config.camera_to_body.mount()?;
+        let now = monotonic_ns();
+        let mut link: Box<dyn Link> = match &config.source {
+            Source::Sim(sim) => Box::new(sim::SimLink::new(sim, config.pose_rate_hz, now)),
+            Source::Script(script) => Box::new(sim::ScriptLink::new(
+                ScriptedSensor::new(script)?,
+                config.pose_rate_hz,
+                now,
+            )),
+            Source::Files(files) => Box::new(sim::FilesLink::new(
+                replay::PoseReplay::open(files, Path::new("."), &mount)?,
+                config.pose_rate_hz,
+            )),
+            Source::Mavlink(mav) => {
+                Box::new(autopilot::MavlinkLink::open(mav, config.pose_rate_hz)?)
+            }
+            Source::Ros2(ros2) => Box::new(mocap::Ros2Link::open(ros2)?),
+        };
+        let (n, node) = (cx.names, cx.node);
+        let ports = Ports {
+            commands: Receiver::open(node, &n.cmd_vel(&config.vehicle)?, Qos::LATEST)?,
+            estimates: Sampler::open(node, &n.estimate(&config.target)?, Qos::STREAM)?,
+            poses: Sender::open(node, &n.pose(&config.sensor)?, Qos::POSE)?,
+            link: link.sources(),
+        };
+        tracing::info!(
+            sensor = %config.sensor,
+            vehicle = %config.vehicle,
+            source = config.source.name(),
+            "vehicle up"
+        );
+        let faults = link
+            .takes_faults()
+            .then(|| FaultInjector::new(config.faults));
+        Ok((
+            ports,
+            Self {
+                link,
+                gate: CommandGate::new(config.gate, now),
+                heading: Heading::default(),
+                yaw: config.yaw,
+                mount,
+                faults,
+                emitted: Vec::new(),
+                counters: Counters::default(),
+            },
+        ))
+    }
+
+    fn sources<'p>(
+        ports: &'p Ports,
+        sources: &mut Sources<'_, 'p, Key>,
+    ) -> emtrack_bus::Result<()> {
+        sources.input(Key::Commands, ports.commands.listener());
+        if let Some(doorbell) = &ports.link.doorbell {
+            sources.doorbell(Key::LinkDoorbell, doorbell.clone());
+        }
+        for (i, period) in ports.link.ticks.iter().enumerate() {
+            sources.tick(Key::LinkTick(i), *period)?;
+        }
+        Ok(())
+    }
+
+    fn wake(&mut self, ports: &Ports, wake: Wake<Key>, status: &StatusReporter) -> Result<Flow> {
+        let now = monotonic_ns();
+        let link_wake = match wake {
+            Wake::Input(Key::Commands) => {
+                let (gate, counters) = (&mut self.gate, &mut self.counters);
+                ports.commands.drain(|c| {
+                    counters.commands += 1;
+                    gate.offer(c, now);
+                })?;
+                None
+            }
+            Wake::Input(Key::LinkDoorbell) => Some(LinkWake::Doorbell),
+            Wake::Tick(Key::LinkTick(i)) => Some(LinkWake::Tick(i)),
+            _ => None,
+        };
+        if let Some(w) = link_wake {
+            let mut io = Io {
+                now,
+                gate: &mut self.gate,
+                heading: &mut self.heading,
+                yaw: self.yaw,
+                estimates: &ports.estimates,
+                mount: &self.mount,
+                emitted: &mut self.emitted,
+            };
+            let woke = self.link.wake(w, &mut io);
+            // What the link emitted before an error is still published.
+            let published = self.publish(ports);
+            woke?;
+            published?;
+        }
+        status.record(self.counters());
+        Ok(Flow::Continue)
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        let mut c = self.counters.list().to_vec();
+        c.extend(self.gate.counters().list());
+        c.extend(self.link.counters());
+        if let Some(f) = &self.faults {
+            c.extend(f.counters().list());
+        }
+        c
+    }
+
+    fn state(&self) -> u32 {
+        self.link.state(monotonic_ns())
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use emtrack_msgs::VERSION;
 
     fn checked(text: &str) -> std::result::Result<(), String> {
         let config: VehicleConfig = toml::from_str(text).map_err(|e| e.to_string())?;
@@ -361,74 +340,44 @@ mod tests {
     }
 
     #[test]
-    fn each_source_gets_what_it_needs_and_nothing_it_would_ignore() {
-        let flown = "source = \"sim\"\nstart_enu = [0.0, -16.0, 3.0]\n";
-        let script = "source = \"sim\"\n[script]\nscenario = \"radial\"\n";
+    fn each_source_gets_what_it_needs_and_nothing_another_would_read() {
+        let flown = "[source.sim]\nstart_enu = [0.0, -16.0, 3.0]\n";
+        let script = "[source.script]\nscenario = \"radial\"\n";
         assert_eq!(checked(flown), Ok(()));
         assert_eq!(checked(script), Ok(()));
         for (text, says) in [
-            ("source = \"sim\"\n", "needs `start_enu"),
+            ("[source.sim]\n", "missing field `start_enu`"),
             (
-                "source = \"sim\"\nstart_enu = [0.0, 0.0, 3.0]\n[script]\nscenario = \"radial\"\n",
-                "remove `start_enu`",
+                "[source.sim]\nstart_enu = [0.0, 0.0, 3.0]\n[source.script]\nscenario = \"radial\"\n",
+                "wanted exactly 1 element",
             ),
             (
-                "source = \"sim\"\n[script]\nscenario = \"spiral\"\n",
+                "[source.script]\nscenario = \"spiral\"\n",
                 "unknown scenario `spiral`",
             ),
-            ("source = \"files\"\n", "needs a `[files]` table"),
-            ("source = \"ros2\"\n", "needs a `[ros2]` table"),
+            ("[source.files]\n", "missing field `poses_csv`"),
+            ("[source.ros2]\n", "missing field `topic`"),
             (
-                "source = \"sim\"\nstart_enu = [0.0, 0.0, 3.0]\n[ros2]\ntopic = \"/p\"\n",
-                "only read with `source = \"ros2\"`",
+                "[source.sim]\nstart_enu = [0.0, 0.0, 3.0]\ntopic = \"/p\"\n",
+                "topic",
+            ),
+            ("[source.files]\nposes_csv = \"absent.csv\"\n", "absent.csv"),
+            (
+                "[source.mavlink]\nconnect = \"udpin:0.0.0.0:14540\"\n[faults]\nbad_pose_every = 3\n",
+                "never those of `[source.mavlink]`",
             ),
             (
-                "source = \"files\"\n[files]\nposes_csv = \"absent.csv\"\n",
-                "absent.csv",
+                "source = \"sim\"\n",
+                "invalid type: unit variant, expected newtype variant",
             ),
+            ("[source.helicopter]\n", "unknown variant `helicopter`"),
             (
-                "source = \"sim\"\nstart_enu = [0.0, 0.0, 3.0]\n[files]\nposes_csv = \"p.csv\"\n",
-                "only read with `source = \"files\"`",
-            ),
-            (
-                "source = \"mavlink\"\n[mavlink]\nconnect = \"udpin:0.0.0.0:14540\"\n[faults]\nbad_pose_every = 3\n",
-                "never an autopilot's",
-            ),
-            (
-                "source = \"mavlink\"\n[mavlink]\nconnect = \"udpin:0.0.0.0:14540\"\n[script]\n",
-                "only flown with `source = \"sim\"`",
+                "[source.sim]\nstart_enu = [0.0, 0.0, nan]\n",
+                "`source.sim.start_enu` must be finite",
             ),
         ] {
             let e = checked(text).expect_err(text);
             assert!(e.contains(says), "{text}: {e}");
         }
-    }
-
-    #[test]
-    fn the_heading_faces_the_estimate_and_none_without_a_track() {
-        let mut e = Estimate {
-            version: VERSION,
-            status: 0,
-            seq: 0,
-            stamp_ns: 0,
-            measurement_seq: 0,
-            position: [0.0, 10.0, 0.0],
-            velocity: [0.0; 3],
-            sqrt_power: 1.0,
-            covariance: [0.0; 49],
-            nis: 0.0,
-            observability: 0.0,
-            nis_dof: 3,
-            update: 1,
-            flags: ef::HAS_STATE,
-            filter: 4,
-            publish_ns: 0,
-            frame_publish_ns: 0,
-        };
-        let h = heading_to(&e, &Vec3::new(0.0, 0.0, 3.0)).expect("a heading");
-        assert!((h - 90f64.to_radians()).abs() < 1e-12, "north");
-        assert_eq!(heading_to(&e, &Vec3::new(0.0, 10.0, 3.0)), None, "overhead");
-        e.flags = 0;
-        assert_eq!(heading_to(&e, &Vec3::zeros()), None, "no track");
     }
 }

@@ -19,14 +19,13 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver as Queue, SyncSender, TrySendError, sync_channel};
-use std::time::Duration;
 
 use anyhow::{Context, Result};
-use emtrack_bus::event_loop::{Doorbell, EventLoop, Flow, Wake};
-use emtrack_bus::monotonic_ns;
-use emtrack_core::frames::CameraMount;
+use emtrack_bus::event_loop::Doorbell;
 use emtrack_core::geometry::{Vec3, quaternion_to_wxyz};
+use emtrack_msgs::Failures;
 use emtrack_msgs::SensorPose;
+use emtrack_msgs::counters::vehicle::Ros2Pose as Ros2Counters;
 use emtrack_remote::ZenohSession;
 use emtrack_ros2::graph::{self, Attachment, Qos};
 use emtrack_ros2::msgs::{Message, PoseStamped};
@@ -35,9 +34,8 @@ use nalgebra::{Quaternion, UnitQuaternion};
 use serde::Deserialize;
 use zenoh::Wait;
 
-use crate::gate::CommandGate;
+use crate::link::{Io, Link, LinkSources, LinkWake};
 use crate::replay::RecordedFrame;
-use crate::{Ports, VehicleConfig, base_counters, sensor_pose};
 
 /// Settings of the `ros2` source (the `[ros2]` table).
 #[derive(Debug, Clone, Deserialize)]
@@ -282,144 +280,147 @@ type Sample = (String, Vec<u8>, Option<Vec<u8>>);
 /// How many samples may wait for the loop (a second of a 250 Hz mocap stream, ×4).
 const QUEUE: usize = 1024;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Key {
-    Poses,
-    Commands,
-    Status,
+/// Poses of a ROS 2 topic: the Zenoh session, its subscriber queuing samples for the loop.
+pub(crate) struct Ros2Link {
+    _session: zenoh::Session,
+    _node_token: zenoh::liveliness::LivelinessToken,
+    _subscription_token: zenoh::liveliness::LivelinessToken,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+    queue: Queue<Sample>,
+    doorbell: Doorbell,
+    /// Counted by the Zenoh callback that could not queue them.
+    dropped: Arc<AtomicU64>,
+    filter: PoseFilter,
+    frame: RecordedFrame,
+    timeout_ns: u64,
+    last_accepted: Option<u64>,
+    refusals: Failures,
+    counts: Counts,
 }
 
-/// Publishes the poses of the ROS 2 topic until SIGINT/SIGTERM.
-pub(crate) fn fly(
-    config: &VehicleConfig,
-    ros2: &Ros2PoseConfig,
-    ports: &Ports,
-    mount: &CameraMount,
-) -> Result<()> {
-    let session = ros2
-        .zenoh
-        .open()
-        .context("opening the Zenoh session of the ROS 2 pose source")?;
-    let mut filter = PoseFilter::new(ros2);
-    let (node, _node_token) =
-        emtrack_remote::ros2_node(&session, ros2.domain_id, &ros2.namespace, &ros2.node)?;
-    let subscription = node.subscription(1, &ros2.topic, PoseStamped::TYPE, Qos::SENSOR_DATA)?;
-    let _sub_token = emtrack_remote::declare_token(&session, &subscription.token)?;
-    let doorbell = Doorbell::new()?;
-    let (tx, queue): (SyncSender<Sample>, Queue<Sample>) = sync_channel(QUEUE);
-    let dropped = Arc::new(AtomicU64::new(0));
-    let (ring, lost) = (doorbell.clone(), dropped.clone());
-    let key = filter.subscription_key();
-    let _subscriber = session
-        .declare_subscriber(key.clone())
-        .callback(move |s: zenoh::sample::Sample| {
-            let item = (
-                s.key_expr().as_str().to_owned(),
-                s.payload().to_bytes().into_owned(),
-                s.attachment().map(|a| a.to_bytes().into_owned()),
-            );
-            match tx.try_send(item) {
-                Ok(()) => ring.ring(),
-                Err(TrySendError::Full(_)) => {
-                    lost.fetch_add(1, Ordering::Relaxed);
-                }
-                Err(TrySendError::Disconnected(_)) => {}
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
-    tracing::info!(topic = %ros2.topic, key = %key, "ROS 2 pose source");
-
-    let mut gate = CommandGate::new(config.gate, monotonic_ns());
-    let mut counts = Counts::default();
-    let (mut poses, mut commands) = (0u64, 0u64);
-    let mut last_accepted: Option<u64> = None;
-    let timeout_ns = ros2.timeout_ms * 1_000_000;
-    let board = |poses: u64, commands: u64, gate: &CommandGate, c: &Counts| {
-        let mut b = base_counters(poses, commands, gate);
-        b.extend([
-            ("ros2_samples", c.samples),
-            ("ros2_refused_type_hash", c.type_hash),
-            ("ros2_refused_attachment", c.attachment),
-            ("ros2_refused_cdr", c.cdr),
-            ("ros2_refused_frame_id", c.frame_id),
-            ("ros2_refused_invalid", c.invalid),
-            ("ros2_refused_stale", c.stale),
-            ("ros2_refused_backwards", c.backwards),
-            // Counted by the Zenoh callback that could not queue them.
-            ("ros2_queue_full", dropped.load(Ordering::Relaxed)),
-        ]);
-        b
-    };
-    let status = &ports.status;
-    status.ready(&board(poses, commands, &gate, &counts))?;
-    let mut failure: Option<anyhow::Error> = None;
-    let mut logged_refusal = false;
-    let mut events = EventLoop::new();
-    events
-        .doorbell(Key::Poses, &doorbell)
-        .input(Key::Commands, ports.commands.listener())
-        .tick(Key::Status, Duration::from_secs(1))?;
-    events.run(|wake| {
-        let now = monotonic_ns();
-        match wake {
-            Wake::Input(Key::Poses) => {
-                for (key, payload, attachment) in queue.try_iter() {
-                    counts.samples += 1;
-                    let offset = emtrack_bus::realtime_minus_monotonic_ns();
-                    match filter.check(&key, &payload, attachment.as_deref(), offset, now) {
-                        Ok(a) => {
-                            let pose = match ros2.frame {
-                                RecordedFrame::Body => {
-                                    sensor_pose(mount, poses, a.stamp_ns, &a.position, &a.attitude)
-                                }
-                                RecordedFrame::Sensor => SensorPose {
-                                    seq: poses,
-                                    ..SensorPose::new(
-                                        a.stamp_ns,
-                                        a.position.into(),
-                                        quaternion_to_wxyz(&a.attitude),
-                                    )
-                                },
-                            };
-                            match ports.poses.send(pose) {
-                                Ok(_) => {
-                                    poses += 1;
-                                    last_accepted = Some(now);
-                                }
-                                Err(e) => failure = Some(e.into()),
-                            }
-                        }
-                        Err(r) => {
-                            if !logged_refusal {
-                                tracing::warn!(key = %key, "ROS 2 pose refused: {r:?}; further refusals are counted");
-                                logged_refusal = true;
-                            }
-                            counts.refuse(r);
-                        }
+impl Ros2Link {
+    /// Opens the session of `ros2` and subscribes to its topic.
+    pub fn open(ros2: &Ros2PoseConfig) -> Result<Self> {
+        let session = ros2
+            .zenoh
+            .open()
+            .context("opening the Zenoh session of the ROS 2 pose source")?;
+        let filter = PoseFilter::new(ros2);
+        let (node, node_token) =
+            emtrack_remote::ros2_node(&session, ros2.domain_id, &ros2.namespace, &ros2.node)?;
+        let subscription =
+            node.subscription(1, &ros2.topic, PoseStamped::TYPE, Qos::SENSOR_DATA)?;
+        let subscription_token = emtrack_remote::declare_token(&session, &subscription.token)?;
+        let doorbell = Doorbell::new()?;
+        let (tx, queue): (SyncSender<Sample>, Queue<Sample>) = sync_channel(QUEUE);
+        let dropped = Arc::new(AtomicU64::new(0));
+        let (ring, lost) = (doorbell.clone(), dropped.clone());
+        let key = filter.subscription_key();
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .callback(move |s: zenoh::sample::Sample| {
+                let item = (
+                    s.key_expr().as_str().to_owned(),
+                    s.payload().to_bytes().into_owned(),
+                    s.attachment().map(|a| a.to_bytes().into_owned()),
+                );
+                match tx.try_send(item) {
+                    Ok(()) => ring.ring(),
+                    Err(TrySendError::Full(_)) => {
+                        lost.fetch_add(1, Ordering::Relaxed);
                     }
+                    Err(TrySendError::Disconnected(_)) => {}
                 }
-                status.record(&board(poses, commands, &gate, &counts));
-            }
-            Wake::Input(_) => {
-                if let Err(e) = ports.offer_commands(&mut gate, now, &mut commands) {
-                    failure = Some(e.into());
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?;
+        tracing::info!(topic = %ros2.topic, key = %key, "ROS 2 pose source");
+        Ok(Self {
+            _session: session,
+            _node_token: node_token,
+            _subscription_token: subscription_token,
+            _subscriber: subscriber,
+            queue,
+            doorbell,
+            dropped,
+            filter,
+            frame: ros2.frame,
+            timeout_ns: ros2.timeout_ms * 1_000_000,
+            last_accepted: None,
+            refusals: Failures::default(),
+            counts: Counts::default(),
+        })
+    }
+}
+
+impl Link for Ros2Link {
+    fn sources(&mut self) -> LinkSources {
+        LinkSources {
+            doorbell: Some(self.doorbell.clone()),
+            ticks: Vec::new(),
+        }
+    }
+
+    /// Every queued sample checked; the accepted ones emitted. The planner's commands are
+    /// judged by the gate, never flown: a motion-capture source has no autopilot to fly them.
+    fn wake(&mut self, _: LinkWake, io: &mut Io<'_>) -> Result<()> {
+        while let Ok((key, payload, attachment)) = self.queue.try_recv() {
+            self.counts.samples += 1;
+            let offset = emtrack_bus::realtime_minus_monotonic_ns();
+            match self
+                .filter
+                .check(&key, &payload, attachment.as_deref(), offset, io.now)
+            {
+                Ok(a) => {
+                    match self.frame {
+                        RecordedFrame::Body => io.body(a.stamp_ns, &a.position, &a.attitude),
+                        RecordedFrame::Sensor => io.sensor(SensorPose::new(
+                            a.stamp_ns,
+                            a.position.into(),
+                            quaternion_to_wxyz(&a.attitude),
+                        )),
+                    }
+                    self.last_accepted = Some(io.now);
                 }
-            }
-            Wake::Tick(_) | Wake::Silent(_) | Wake::ChildExited(_) => {
-                let fresh = last_accepted.is_some_and(|t| now.saturating_sub(t) <= timeout_ns);
-                let state = if fresh {
-                    emtrack_msgs::process_state::READY
-                } else {
-                    emtrack_msgs::process_state::DEGRADED
-                };
-                status.heartbeat(state, &board(poses, commands, &gate, &counts));
+                Err(r) => {
+                    if self.refusals.count() {
+                        tracing::warn!(key = %key, "ROS 2 pose refused: {r:?}; further refusals are counted");
+                    }
+                    self.counts.refuse(r);
+                }
             }
         }
-        Flow::stop_if(failure.is_some())
-    })?;
-    status.stopped(&board(poses, commands, &gate, &counts))?;
-    failure.map_or(Ok(()), Err)
+        Ok(())
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        let c = &self.counts;
+        Ros2Counters {
+            ros2_samples: c.samples,
+            ros2_refused_type_hash: c.type_hash,
+            ros2_refused_attachment: c.attachment,
+            ros2_refused_cdr: c.cdr,
+            ros2_refused_frame_id: c.frame_id,
+            ros2_refused_invalid: c.invalid,
+            ros2_refused_stale: c.stale,
+            ros2_refused_backwards: c.backwards,
+            ros2_queue_full: self.dropped.load(Ordering::Relaxed),
+        }
+        .list()
+        .to_vec()
+    }
+
+    /// DEGRADED when no pose was accepted for `timeout_ms`.
+    fn state(&self, now_ns: u64) -> u32 {
+        let fresh = self
+            .last_accepted
+            .is_some_and(|t| now_ns.saturating_sub(t) <= self.timeout_ns);
+        if fresh {
+            emtrack_msgs::process_state::READY
+        } else {
+            emtrack_msgs::process_state::DEGRADED
+        }
+    }
 }
 
 #[cfg(test)]

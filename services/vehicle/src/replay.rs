@@ -25,7 +25,7 @@ use emtrack_core::geometry::{Vec3, quaternion_from_wxyz};
 use emtrack_msgs::SensorPose;
 use serde::Deserialize;
 
-use crate::sensor_pose;
+use crate::link::sensor_pose;
 
 /// Which frame the recorded poses are of.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
@@ -97,13 +97,7 @@ impl PoseReplay {
                     .ok()
                     .filter(|_| recorded.position.iter().all(|p| p.is_finite()))
                     .map_or(recorded, |attitude| {
-                        sensor_pose(
-                            mount,
-                            0,
-                            stamp_ns,
-                            &Vec3::from(recorded.position),
-                            &attitude,
-                        )
+                        sensor_pose(mount, stamp_ns, &Vec3::from(recorded.position), &attitude)
                     }),
             });
         }
@@ -189,13 +183,7 @@ mod tests {
         assert_eq!(got.len(), 3);
         // Body at (1, 2, 3) facing east: the camera 0.1 m ahead, looking east.
         assert!((got[0].position[0] - 1.1).abs() < 1e-12, "{:?}", got[0]);
-        let forward = sensor_pose(
-            &mount,
-            0,
-            1000,
-            &Vec3::new(1.0, 2.0, 3.0),
-            &Default::default(),
-        );
+        let forward = sensor_pose(&mount, 1000, &Vec3::new(1.0, 2.0, 3.0), &Default::default());
         assert_eq!(got[0].orientation_wxyz, forward.orientation_wxyz);
         assert!(got[1].position[0].is_nan());
         assert_eq!(got[2].orientation_wxyz, [2.0, 0.0, 0.0, 0.0]);

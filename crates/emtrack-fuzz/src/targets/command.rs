@@ -2,7 +2,7 @@
 
 use std::cell::Cell;
 
-use emtrack_estimator::{EstimatorConfig, Fusion};
+use emtrack_fusion::{Fusion, FusionConfig};
 use emtrack_msgs::remote::{MAX_COMMAND_BYTES, RemoteCommand};
 use proptest::prelude::*;
 use proptest::test_runner::TestRunner;
@@ -31,7 +31,7 @@ pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
         }),
     ];
     let events = scenario_events(30);
-    let config: EstimatorConfig = toml::from_str("").expect("default estimator config");
+    let config: FusionConfig = toml::from_str("").expect("default estimator config");
     describe(runner.run(&input, |payload| {
         cases.set(cases.get() + 1);
         let Ok(command) = RemoteCommand::parse(&payload) else {

@@ -1,37 +1,49 @@
-//! The TOML configurations of the services, and what each builds from its configuration.
+//! The TOML tables of the services' configurations, and what the libraries build from them:
+//! each process's table of the demo (and of the pursuit) mutated, read as the library types it
+//! holds (the estimator's fusion settings, the detector's, the simulated camera's, the
+//! planner's guidance, the vehicle's gate, airframe and script), and built.
 
 use std::cell::Cell;
 use std::sync::OnceLock;
 
-use emtrack_camera::sim::SimSource;
-use emtrack_camera::{CameraConfig, FrameSource, SourceOutput};
-use emtrack_detector::{DetectorServiceConfig, FrameDetector};
-use emtrack_estimator::{EstimatorConfig, Fusion};
-use emtrack_gateway::GatewayConfig;
-use emtrack_msgs::{FrameHeader, SensorPose, Truth};
-use emtrack_planner::PlannerConfig;
-use emtrack_sim::ScriptedSensor;
-use emtrack_vehicle::VehicleConfig;
-use emtrack_vehicle::multirotor::Multirotor;
+use emtrack_core::frames::MountConfig;
+use emtrack_frontend::FrameDetector;
+use emtrack_fusion::{Fusion, FusionConfig};
+use emtrack_msgs::{FrameHeader, VERSION, pixel_format};
+use emtrack_pursuit::multirotor::SimVehicleConfig;
+use emtrack_pursuit::{CommandGate, GateConfig, Guidance, Setpoint};
+use emtrack_sim::camera::SimConfig;
+use emtrack_sim::render::{Renderer, Spot};
+use emtrack_sim::{ScriptConfig, ScriptedSensor};
 use proptest::prelude::*;
 use proptest::test_runner::{TestCaseError, TestRunner};
+use serde::Deserialize;
 
 use super::{camera_model, feed, scenario_events};
 use crate::describe;
 use crate::mutate::{Edit, TOKENS, apply, apply_toml, toml_changes};
 
+/// The processes whose tables hold what a library builds.
+const EXERCISED: [&str; 5] = ["estimator", "detector", "camera", "planner", "vehicle"];
+
 const DEMO: &str = include_str!("../../../../config/demo.toml");
+const PURSUIT: &str = include_str!("../../../../config/pursuit.toml");
 
 /// Each process's `[process.config]` table of the demo configuration, by name.
 fn bases() -> &'static Vec<(String, toml::Table)> {
     static BASES: OnceLock<Vec<(String, toml::Table)>> = OnceLock::new();
     BASES.get_or_init(|| {
-        let demo: toml::Table = toml::from_str(DEMO).expect("config/demo.toml parses");
-        let processes = demo["process"].as_array().expect("[[process]] tables");
-        processes
-            .iter()
-            .filter_map(|p| {
+        let mut bases = Vec::new();
+        for (file, text) in [("demo", DEMO), ("pursuit", PURSUIT)] {
+            let run: toml::Table = toml::from_str(text).expect("the config parses");
+            let processes = run["process"].as_array().expect("[[process]] tables");
+            bases.extend(processes.iter().filter_map(|p| {
                 let name = p.get("name")?.as_str()?.to_owned();
+                // The gateway's table holds no library's settings (its sessions and rates are
+                // its own): nothing to build here.
+                if !EXERCISED.contains(&name.as_str()) {
+                    return None;
+                }
                 let mut config = p.get("config")?.as_table()?.clone();
                 config.insert(
                     "bus".into(),
@@ -40,10 +52,50 @@ fn bases() -> &'static Vec<(String, toml::Table)> {
                             .expect("bus"),
                     ),
                 );
-                Some((name, config))
-            })
-            .collect()
+                Some((format!("{file}/{name}"), config))
+            }));
+        }
+        bases
     })
+}
+
+/// What the detector's table holds of the library: its detection settings.
+#[derive(Debug, Deserialize)]
+struct DetectorView {
+    #[serde(default)]
+    detector: emtrack_detect::DetectorConfig,
+}
+
+/// What the camera's table holds of the simulator: the simulated camera.
+#[derive(Debug, Deserialize)]
+struct CameraView {
+    #[serde(default)]
+    sim: SimConfig,
+}
+
+/// What the planner's table holds of the pursuit: its guidance.
+#[derive(Debug, Deserialize)]
+struct PlannerView {
+    #[serde(default)]
+    guidance: Guidance,
+}
+
+/// What the vehicle's table holds of the libraries: the gate, the mounting, the airframe or the
+/// script.
+#[derive(Debug, Deserialize)]
+struct VehicleView {
+    #[serde(default)]
+    gate: GateConfig,
+    #[serde(default)]
+    camera_to_body: MountConfig,
+    source: VehicleSource,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum VehicleSource {
+    Sim(SimVehicleConfig),
+    Script(ScriptConfig),
 }
 
 /// What the fuzzer builds a configuration file from.
@@ -54,38 +106,11 @@ struct ConfigInput {
     edits: Vec<(usize, usize)>,
 }
 
-/// Collects what a simulated camera emits.
-#[derive(Default)]
-struct Collect {
-    poses: u64,
-    frames: u64,
-}
-
-impl SourceOutput for Collect {
-    fn pose(&mut self, pose: SensorPose) -> anyhow::Result<()> {
-        self.poses += 1;
-        anyhow::ensure!(pose.stamp_ns > 0 || self.poses == 1, "pose stamp 0");
-        Ok(())
-    }
-
-    fn frame(
-        &mut self,
-        header: FrameHeader,
-        draw: &mut dyn FnMut(&mut [u8]),
-        _truth: Option<Truth>,
-    ) -> anyhow::Result<()> {
-        let mut pixels = vec![0u8; header.stride as usize * header.height as usize];
-        draw(&mut pixels);
-        self.frames += 1;
-        Ok(())
-    }
-}
-
 /// Parses `text` as the configuration of `process` and builds what that process builds from it.
 fn exercise(process: &str, text: &str) -> Result<(), TestCaseError> {
-    match process {
+    match process.rsplit('/').next().unwrap_or(process) {
         "estimator" => {
-            let Ok(config) = toml::from_str::<EstimatorConfig>(text) else {
+            let Ok(config) = toml::from_str::<FusionConfig>(text) else {
                 return Ok(());
             };
             let Ok(mut fusion) = Fusion::new(&config) else {
@@ -98,56 +123,65 @@ fn exercise(process: &str, text: &str) -> Result<(), TestCaseError> {
             }
         }
         "detector" => {
-            let Ok(config) = toml::from_str::<DetectorServiceConfig>(text) else {
+            let Ok(view) = toml::from_str::<DetectorView>(text) else {
                 return Ok(());
             };
             let camera = camera_model();
-            let mut detector = FrameDetector::new(camera.clone(), config.detector);
+            let mut detector = FrameDetector::new(camera.clone(), view.detector);
             let (w, h) = (camera.width, camera.height);
             let mut pixels = vec![10u8; (w * h) as usize];
             pixels[(h / 2 * w + w / 2) as usize] = 200;
             for seq in 1..3 {
                 let header = FrameHeader {
+                    version: VERSION,
+                    pixel_format: pixel_format::MONO8,
                     seq,
-                    ..emtrack_camera::mono8_header(w, h, seq * 20_000_000, 1000)
+                    stamp_ns: seq * 20_000_000,
+                    width: w,
+                    height: h,
+                    stride: w,
+                    exposure_us: 1000,
+                    publish_ns: 0,
                 };
                 let m = detector.measure(&header, &pixels);
                 super::check_measurement(&m)?;
             }
         }
         "camera" => {
-            let Ok(config) = toml::from_str::<CameraConfig>(text) else {
+            let Ok(CameraView { sim }) = toml::from_str::<CameraView>(text) else {
                 return Ok(());
             };
-            let Ok(mut source) = SimSource::new(&config.sim, camera_model()) else {
-                return Ok(());
-            };
-            let mut out = Collect::default();
-            // Three frame periods of a vehicle clock that has run for 1 s, with a vehicle pose
-            // at each (looking north from 5 m south of the origin) when the camera reads them.
-            let period_ns = ((1e9 / config.sim.frame_rate_hz) as u64).min(100_000_000_000);
-            let q = std::f64::consts::FRAC_1_SQRT_2;
-            for k in 0..3u64 {
-                let now = period_ns.saturating_mul(k).saturating_add(1_000_000_000);
-                source.offer_pose(&SensorPose {
-                    version: emtrack_msgs::VERSION,
-                    reserved: 0,
-                    seq: k,
-                    stamp_ns: now,
-                    position: [0.0, -5.0, 0.0],
-                    orientation_wxyz: [q, -q, 0.0, 0.0],
-                });
-                if source.advance(now, &mut out).is_err() {
-                    break;
+            // What the simulated camera builds: the scenario's script, the emitter's path and
+            // the image model, which renders a frame with the flare in it.
+            if let Ok(script) = ScriptedSensor::new(&sim.script()) {
+                for t in [0.0, 1.0, 1e6] {
+                    if let Ok((p, q)) = script.pose_at(t) {
+                        prop_assert!(
+                            p.iter().chain(q.coords.iter()).all(|v| v.is_finite()),
+                            "pose at {t}: {p:?} {q:?}"
+                        );
+                    }
                 }
             }
-            prop_assert!(out.frames <= 4, "{} frames in 3 periods", out.frames);
+            let _ = sim.emitter.validated();
+            let camera = camera_model();
+            let (w, h) = (camera.width as usize, camera.height as usize);
+            let mut renderer = Renderer::new(sim.image, w, h, sim.seed);
+            let mut pixels = vec![0u8; w * h];
+            renderer.render(
+                &mut pixels,
+                Some(Spot {
+                    u: 31.5,
+                    v: 23.5,
+                    amplitude: sim.image.peak_above_background(5.0, 0.1),
+                }),
+            );
         }
         "planner" => {
-            let Ok(config) = toml::from_str::<PlannerConfig>(text) else {
+            let Ok(view) = toml::from_str::<PlannerView>(text) else {
                 return Ok(());
             };
-            let Ok(guidance) = config.guidance.validated() else {
+            let Ok(guidance) = view.guidance.validated() else {
                 return Ok(());
             };
             let estimate = super::tracking_estimate();
@@ -161,47 +195,63 @@ fn exercise(process: &str, text: &str) -> Result<(), TestCaseError> {
                 super::check_velocity(&cmd, guidance.speed_mps)?;
             }
         }
-        "gateway" => {
-            let _ = toml::from_str::<GatewayConfig>(text);
-        }
         "vehicle" => {
-            let Ok(config) = toml::from_str::<VehicleConfig>(text) else {
+            let Ok(view) = toml::from_str::<VehicleView>(text) else {
                 return Ok(());
             };
-            if emtrack_vehicle::check(&config, std::path::Path::new(".")).is_err() {
+            let (Ok(gate), Ok(_mount)) = (view.gate.validated(), view.camera_to_body.mount())
+            else {
                 return Ok(());
-            }
-            // What passed the check flies: a script gives a finite pose or a clear error, a
-            // commanded airframe stays finite under full-speed commands.
-            if let Some(script) = &config.script {
-                let script = ScriptedSensor::new(script).map_err(|e| {
-                    TestCaseError::fail(format!("checked, yet the script fails: {e}"))
-                })?;
-                for t in [0.0, 1.0, 17.3, 1e6] {
-                    if let Ok((p, q)) = script.pose_at(t) {
-                        prop_assert!(
-                            p.iter().chain(q.coords.iter()).all(|v| v.is_finite()),
-                            "pose at {t}: {p:?} {q:?}"
-                        );
+            };
+            match view.source {
+                // A script that builds gives a finite pose or a clear error.
+                VehicleSource::Script(script) => {
+                    let Ok(script) = ScriptedSensor::new(&script) else {
+                        return Ok(());
+                    };
+                    for t in [0.0, 1.0, 17.3, 1e6] {
+                        if let Ok((p, q)) = script.pose_at(t) {
+                            prop_assert!(
+                                p.iter().chain(q.coords.iter()).all(|v| v.is_finite()),
+                                "pose at {t}: {p:?} {q:?}"
+                            );
+                        }
                     }
                 }
-            }
-            if let Some(start) = config.start_enu {
-                let mut vehicle = Multirotor::new(
-                    config.multirotor,
-                    start.into(),
-                    config.start_yaw_deg.to_radians(),
-                );
-                let fast = config.gate.max_speed_mps;
-                for k in 0..50 {
-                    let v = emtrack_core::geometry::Vec3::new(fast, -fast, 0.5 * fast);
-                    vehicle.step(0.005, (k % 7 != 0).then_some(v), Some(f64::from(k)));
+                // An airframe that checks stays finite under full-speed commands through the
+                // gate.
+                VehicleSource::Sim(sim) => {
+                    if sim.validated().is_err() {
+                        return Ok(());
+                    }
+                    let mut vehicle = sim.multirotor();
+                    let fast = gate.max_speed_mps;
+                    let mut gate = CommandGate::new(gate, 0);
+                    for k in 0..50u64 {
+                        let now = k * 5_000_000;
+                        gate.offer(
+                            &emtrack_msgs::VelocityCommand {
+                                version: VERSION,
+                                valid: u32::from(k % 7 != 0),
+                                stamp_ns: now,
+                                estimate_seq: k,
+                                velocity: [fast, -fast, 0.5 * fast],
+                                time_to_go_s: 1.0,
+                            },
+                            now,
+                        );
+                        let v = match gate.setpoint(now) {
+                            Setpoint::Velocity(v) => Some(v),
+                            Setpoint::Hold | Setpoint::Release => None,
+                        };
+                        vehicle.step(0.005, v, Some(k as f64));
+                    }
+                    prop_assert!(
+                        vehicle.position.iter().all(|v| v.is_finite()),
+                        "{:?}",
+                        vehicle.position
+                    );
                 }
-                prop_assert!(
-                    vehicle.position.iter().all(|v| v.is_finite()),
-                    "{:?}",
-                    vehicle.position
-                );
             }
         }
         other => prop_assert!(false, "no exercise for process {other}"),
@@ -247,30 +297,30 @@ mod tests {
     use super::*;
 
     #[test]
-    fn every_demo_process_has_a_base_and_parses_unchanged() {
+    fn every_process_has_a_base_that_builds_unchanged() {
         let names: Vec<&str> = bases().iter().map(|(n, _)| n.as_str()).collect();
         for expected in [
-            "estimator",
-            "planner",
-            "vehicle",
-            "gateway",
-            "detector",
-            "camera",
+            "demo/estimator",
+            "demo/planner",
+            "demo/vehicle",
+            "demo/detector",
+            "demo/camera",
+            "pursuit/vehicle",
         ] {
             assert!(names.contains(&expected), "{names:?}");
         }
         for (name, table) in bases() {
             let text = toml::to_string(table).unwrap();
-            let parses = match name.as_str() {
-                "estimator" => toml::from_str::<EstimatorConfig>(&text).is_ok(),
-                "detector" => toml::from_str::<DetectorServiceConfig>(&text).is_ok(),
-                "camera" => toml::from_str::<CameraConfig>(&text).is_ok(),
-                "planner" => toml::from_str::<PlannerConfig>(&text).is_ok(),
-                "gateway" => toml::from_str::<GatewayConfig>(&text).is_ok(),
-                "vehicle" => toml::from_str::<VehicleConfig>(&text).is_ok(),
+            let parses = match name.rsplit('/').next().unwrap_or(name) {
+                "estimator" => toml::from_str::<FusionConfig>(&text).is_ok(),
+                "detector" => toml::from_str::<DetectorView>(&text).is_ok(),
+                "camera" => toml::from_str::<CameraView>(&text).is_ok(),
+                "planner" => toml::from_str::<PlannerView>(&text).is_ok(),
+                "vehicle" => toml::from_str::<VehicleView>(&text).is_ok(),
                 _ => true,
             };
             assert!(parses, "{name}: {text}");
+            exercise(name, &text).unwrap_or_else(|e| panic!("{name}: {e}"));
         }
     }
 }

@@ -8,7 +8,7 @@ use emtrack_msgs::remote::{
     ESTIMATE_BINCODE_LEN, Health, ProcessHealth, ProcessState, RemoteEstimate, RemotePose,
     RemoteStatus, from_bincode, to_bincode,
 };
-use emtrack_planner::Guidance;
+use emtrack_pursuit::Guidance;
 use proptest::prelude::*;
 use proptest::test_runner::{TestCaseError, TestRunner};
 

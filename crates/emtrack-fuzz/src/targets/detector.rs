@@ -3,7 +3,7 @@
 use std::cell::Cell;
 
 use emtrack_detect::{DetectorConfig, Frame, StrengthKind, detect};
-use emtrack_detector::FrameDetector;
+use emtrack_frontend::FrameDetector;
 use emtrack_msgs::{FrameHeader, VERSION, pixel_format};
 use proptest::prelude::*;
 use proptest::test_runner::{TestCaseError, TestRunner};
@@ -147,8 +147,11 @@ pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
             );
             check_measurement(&detector.measure(&f.header, &px))?;
         }
-        prop_assert_eq!(detector.counters.frames, frames.len() as u64);
-        prop_assert_eq!(detector.counters.measurements, frames.len() as u64);
+        prop_assert_eq!(detector.counters.front_end.frames, frames.len() as u64);
+        prop_assert_eq!(
+            detector.counters.front_end.measurements,
+            frames.len() as u64
+        );
 
         let stride = w + pad;
         let data = fill(pixels, w, stride, stride * (h - 1) + w);

@@ -4,10 +4,10 @@
 use std::cell::Cell;
 
 use emtrack_core::filter::FilterKind;
-use emtrack_estimator::{EstimatorConfig, Fusion};
+use emtrack_fusion::{Fusion, FusionConfig};
 use emtrack_msgs::TrackerCommand;
 use emtrack_msgs::remote::{ESTIMATE_BINCODE_LEN, RemoteEstimate, to_bincode};
-use emtrack_planner::Guidance;
+use emtrack_pursuit::Guidance;
 use proptest::prelude::*;
 use proptest::test_runner::TestRunner;
 
@@ -153,7 +153,7 @@ pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
     );
     describe(runner.run(&input, |(filter, corruptions)| {
         cases.set(cases.get() + 1);
-        let mut config: EstimatorConfig = toml::from_str("").expect("default estimator config");
+        let mut config: FusionConfig = toml::from_str("").expect("default estimator config");
         config.tracker.filter = filter;
         let mut fusion = Fusion::new(&config).expect("default fusion");
         let mut events = clean.clone();
@@ -176,12 +176,7 @@ pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
                 guidance.speed_mps,
             )?;
         }
-        let counted = fusion
-            .counter_list()
-            .iter()
-            .find(|(name, _)| *name == "measurements")
-            .map(|(_, v)| *v);
-        prop_assert_eq!(counted, Some(offered));
+        prop_assert_eq!(fusion.counters().measurements, offered);
         Ok(())
     }))
 }

@@ -76,7 +76,7 @@ pub(crate) enum Event {
 
 /// Feeds `event` to `fusion` as the estimator's loop does; returns the estimate it publishes,
 /// if any (measurements always publish one, coasting ticks sometimes, poses and commands never).
-pub(crate) fn feed(fusion: &mut emtrack_estimator::Fusion, event: &Event) -> Option<Estimate> {
+pub(crate) fn feed(fusion: &mut emtrack_fusion::Fusion, event: &Event) -> Option<Estimate> {
     match event {
         Event::Pose(p) => {
             fusion.pose(p);
@@ -251,33 +251,49 @@ pub(crate) fn check_velocity(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use emtrack_estimator::{EstimatorConfig, Fusion};
+    use emtrack_fusion::{Fusion, FusionConfig};
 
     /// The uncorrupted scenario is tracked: the targets corrupt a stream that reaches the filter.
     #[test]
     fn the_clean_scenario_is_tracked() {
-        let config: EstimatorConfig = toml::from_str("").unwrap();
+        let config: FusionConfig = toml::from_str("").unwrap();
         let mut fusion = Fusion::new(&config).unwrap();
-        let mut last = None;
+        let (mut first, mut last) = (None, None);
         for event in scenario_events(100) {
             match event {
                 Event::Pose(p) => fusion.pose(&p),
-                Event::Measurement(m) => last = Some(fusion.measurement(&m, m.stamp_ns)),
+                Event::Measurement(m) => {
+                    let e = fusion.measurement(&m, m.stamp_ns);
+                    if first.is_none() && e.flags & ef::HAS_STATE != 0 {
+                        first = Some(e);
+                    }
+                    last = Some(e);
+                }
                 _ => {}
             }
         }
-        let e = last.unwrap();
+        let (first, e) = (first.unwrap(), last.unwrap());
         assert!(e.flags & ef::HAS_STATE != 0);
         check_estimate(&e).unwrap();
-        let full = fusion
-            .counter_list()
-            .into_iter()
-            .find(|(n, _)| *n == "full_updates");
-        assert!(full.is_some_and(|(_, v)| v >= 90), "{full:?}");
-        let error = ((e.position[0] - 0.3).powi(2)
-            + (e.position[1] + 0.2).powi(2)
-            + (e.position[2] - 8.0).powi(2))
-        .sqrt();
-        assert!(error < 2.0, "error {error} m: {:?}", e.position);
+        let full = fusion.counters().full_updates;
+        assert!(full >= 90, "{full} full updates");
+        let truth = [0.3, -0.2, 8.0];
+        let offset = |e: &Estimate| [0, 1, 2].map(|i| e.position[i] - truth[i]);
+        let norm = |d: [f64; 3]| d.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let (error, prior) = (norm(offset(&e)), norm(offset(&first)));
+        // Its own uncertainty covers the error (the position block of the 7×7 covariance).
+        let p = nalgebra::Matrix3::from_fn(|r, c| e.covariance[r * 7 + c]);
+        let d = nalgebra::Vector3::from(offset(&e));
+        let nees = d.dot(&(p.try_inverse().expect("a positive covariance") * d));
+        // Noise-free measurements over 2 s of flight toward the emitter: the estimate has left
+        // its prior (1.99 m off, where a filter that never moved stays) for half the error or
+        // less (1.03 m, as the default noise settings weigh them), and its own covariance
+        // covers where it is (NEES within the 99 % bound of 3 degrees of freedom).
+        assert!(
+            error <= 0.6 * prior,
+            "error {error} m against {prior} m for the first estimate: {:?}",
+            e.position
+        );
+        assert!(nees <= 11.34, "NEES {nees} with error {error} m");
     }
 }

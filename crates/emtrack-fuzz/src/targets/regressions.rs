@@ -1,9 +1,9 @@
 //! The minimal inputs of every failure the fuzz targets found, replayed on each `cargo test`.
 
 use emtrack_detect::{DetectorConfig, Frame, detect};
-use emtrack_estimator::{EstimatorConfig, Fusion};
+use emtrack_fusion::{Fusion, FusionConfig};
 use emtrack_msgs::remote::{RemotePose, RemoteStatus, from_bincode};
-use emtrack_planner::Guidance;
+use emtrack_pursuit::Guidance;
 
 use super::{Event, check_estimate, check_velocity, scenario_events, tracking_estimate};
 
@@ -28,7 +28,7 @@ fn a_json_float_survives_a_round_trip() {
 #[test]
 fn an_absurd_initial_velocity_sigma_drops_the_track_instead_of_publishing_it() {
     // Found by config: velocity_sigma = 9.2e18 gave a negative covariance diagonal.
-    let mut config: EstimatorConfig = toml::from_str("").unwrap();
+    let mut config: FusionConfig = toml::from_str("").unwrap();
     config.tracker.init.velocity_sigma = 9_223_372_036_854_775_807.0;
     let mut fusion = Fusion::new(&config).unwrap();
     for event in scenario_events(20) {
@@ -38,18 +38,15 @@ fn an_absurd_initial_velocity_sigma_drops_the_track_instead_of_publishing_it() {
             _ => {}
         }
     }
-    let failures = fusion
-        .counter_list()
-        .into_iter()
-        .find(|(n, _)| *n == "numerical_failures");
-    assert!(failures.is_some_and(|(_, v)| v > 0), "{failures:?}");
+    let failures = fusion.counters().numerical_failures;
+    assert!(failures > 0, "{failures} numerical failures");
 }
 
 #[test]
 fn a_sequence_at_u64_max_is_counted_not_overflowed() {
     // Found by fusion: `seq + 1` overflowed when a measurement carried frame_seq = u64::MAX (the
     // gap counting now runs on the measurement's own `seq`, and must saturate the same way).
-    let config: EstimatorConfig = toml::from_str("").unwrap();
+    let config: FusionConfig = toml::from_str("").unwrap();
     let mut fusion = Fusion::new(&config).unwrap();
     let measurements: Vec<_> = scenario_events(4)
         .into_iter()
@@ -66,12 +63,12 @@ fn a_sequence_at_u64_max_is_counted_not_overflowed() {
     check_estimate(&fusion.measurement(&m, m.stamp_ns)).unwrap();
     // Every measurement between 0 and u64::MAX was lost, and the next expected one stays at the
     // top instead of wrapping to 0.
-    assert_eq!(fusion.counters.measurements_missed, u64::MAX - 1);
-    assert_eq!(fusion.counters.next_measurement_seq, u64::MAX);
+    assert_eq!(fusion.counters().measurements_missed, u64::MAX - 1);
+    assert_eq!(fusion.counters().next_measurement_seq, u64::MAX);
     // Again at u64::MAX: no gap (not after the last), and the counts saturate, not wrap.
     fusion.measurement(&m, m.stamp_ns);
-    assert_eq!(fusion.counters.measurements_missed, u64::MAX - 1);
-    assert_eq!(fusion.counters.measurements, 3);
+    assert_eq!(fusion.counters().measurements_missed, u64::MAX - 1);
+    assert_eq!(fusion.counters().measurements, 3);
 }
 
 #[test]

@@ -6,7 +6,7 @@
 //!   autopilot's heartbeat appears, checked by [`decode::Decoder`], stamped on this computer's
 //!   CLOCK_MONOTONIC through [`timesync::TimeSync`], composed with the camera mounting and
 //!   published as the sensor pose.
-//! - **Setpoints out**: while the [`crate::gate::CommandGate`] flies a command,
+//! - **Setpoints out**: while the vehicle's [`emtrack_pursuit::CommandGate`] flies a command,
 //!   `SET_POSITION_TARGET_LOCAL_NED` (`MAV_FRAME_LOCAL_NED`, type mask 0x0DC7: velocity only;
 //!   0x09C7 adds the heading with `yaw = "toward_estimate"`) at `setpoint_rate_hz`; while it
 //!   holds, zero velocity (still with the heading); once it releases, nothing, so the autopilot's own offboard-loss
@@ -28,19 +28,19 @@ pub mod timesync;
 use std::time::Duration;
 
 use anyhow::Result;
-use emtrack_bus::event_loop::{Doorbell, EventLoop, Flow, Wake};
+use emtrack_bus::event_loop::Doorbell;
 use emtrack_bus::monotonic_ns;
-use emtrack_core::frames::CameraMount;
 use emtrack_core::geometry::Vec3;
+use emtrack_msgs::counters::vehicle::Mavlink as Counters;
 use emtrack_msgs::process_state;
+use emtrack_pursuit::Setpoint;
 use mavlink::dialects::common::{MavMessage, MavResult};
 use serde::Deserialize;
 
-use crate::gate::{CommandGate, Setpoint};
-use crate::{Heading, Ports, VehicleConfig, YawMode, sensor_pose};
+use crate::link::{Io, LinkSources, LinkWake};
 use decode::{AutopilotKind, Decoded, Decoder, Rejection};
 use link::{Link, Received};
-use timesync::{Reply, TimeSync};
+use timesync::TimeSync;
 
 /// `[mavlink]`: the autopilot link.
 #[derive(Debug, Clone, Deserialize)]
@@ -137,72 +137,15 @@ impl MavlinkConfig {
     }
 }
 
-/// What the link did, for the counter board (every name ≤ 23 characters).
-#[derive(Debug, Default)]
-struct Tally {
-    /// Sensor poses published.
-    poses: u64,
-    /// Planner commands received.
-    commands: u64,
-    /// Velocity setpoints sent, and those of them that were zero (holding).
-    setpoints: u64,
-    setpoints_zero: u64,
-    /// Autopilot heartbeats received, and times the heartbeat was lost.
-    heartbeats: u64,
-    heartbeat_losses: u64,
-    /// Pose messages (ODOMETRY, ATTITUDE_QUATERNION, LOCAL_POSITION_NED) from the autopilot.
-    pose_messages: u64,
-    /// Messages rejected, by cause (see [`decode`]); poses while the heartbeat was lost and
-    /// before the clocks were synchronised.
-    foreign: u64,
-    nonfinite: u64,
-    quaternion: u64,
-    time_backwards: u64,
-    unusable: u64,
-    no_heartbeat: u64,
-    unsynced: u64,
-    /// Bytes that were no message of the common dialect.
-    garbled: u64,
-}
-
-impl Tally {
-    fn reject(&mut self, r: Rejection) {
-        *match r {
-            Rejection::ForeignSource => &mut self.foreign,
-            Rejection::NonFinite => &mut self.nonfinite,
-            Rejection::Quaternion => &mut self.quaternion,
-            Rejection::TimeBackwards => &mut self.time_backwards,
-            Rejection::Unusable => &mut self.unusable,
-        } += 1;
-    }
-
-    fn counters(&self, gate: &CommandGate, sync: &TimeSync) -> Vec<(&'static str, u64)> {
-        let offset = sync.offset_ns().unwrap_or(0) / 1_000;
-        let mut c = crate::base_counters(self.poses, self.commands, gate);
-        c.extend([
-            ("setpoints", self.setpoints),
-            ("setpoints_zero", self.setpoints_zero),
-            ("heartbeats", self.heartbeats),
-            ("heartbeat_losses", self.heartbeat_losses),
-            ("pose_messages", self.pose_messages),
-            ("rejected_foreign", self.foreign),
-            ("rejected_nonfinite", self.nonfinite),
-            ("rejected_quaternion", self.quaternion),
-            ("rejected_time_backwards", self.time_backwards),
-            ("rejected_unusable", self.unusable),
-            ("rejected_no_heartbeat", self.no_heartbeat),
-            ("rejected_unsynced", self.unsynced),
-            ("garbled", self.garbled),
-            // Counters are unsigned: the offset's sign is in which of the two is set.
-            ("clock_ahead_us", offset.max(0) as u64),
-            ("clock_behind_us", (-offset).max(0) as u64),
-            (
-                "timesync_rtt_us",
-                sync.round_trip_ns().map_or(0, |r| r / 1_000),
-            ),
-        ]);
-        c
-    }
+/// The counters of the link's rejections, by cause.
+fn reject(c: &mut Counters, r: Rejection) {
+    *match r {
+        Rejection::ForeignSource => &mut c.rejected_foreign,
+        Rejection::NonFinite => &mut c.rejected_nonfinite,
+        Rejection::Quaternion => &mut c.rejected_quaternion,
+        Rejection::TimeBackwards => &mut c.rejected_time_backwards,
+        Rejection::Unusable => &mut c.rejected_unusable,
+    } += 1;
 }
 
 /// Whether the autopilot's heartbeat is current, and the edges of that.
@@ -229,223 +172,236 @@ impl Liveness {
     }
 }
 
-/// The loop's sources.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Key {
-    Link,
-    Commands,
-    Setpoint,
-    TimeSync,
-    Second,
+/// The link's ticks, by their index in [`LinkSources::ticks`].
+const SETPOINT: usize = 0;
+const TIMESYNC: usize = 1;
+const SECOND: usize = 2;
+
+/// An autopilot flying the vehicle: its pose in, the gate's setpoints out.
+pub(crate) struct MavlinkLink {
+    link: Link,
+    doorbell: Doorbell,
+    config: MavlinkConfig,
+    pose_rate_hz: f64,
+    decoder: Decoder,
+    sync: TimeSync,
+    liveness: Liveness,
+    /// The vehicle's last position (for the heading), and the last pose's stamp.
+    position: Option<Vec3>,
+    last_stamp: u64,
+    counters: Counters,
 }
 
-/// Flies through the autopilot until SIGINT/SIGTERM or a broken link.
-pub(crate) fn fly(
-    config: &VehicleConfig,
-    mav: &MavlinkConfig,
-    ports: &Ports,
-    mount: &CameraMount,
-) -> Result<()> {
-    let Ports {
-        status,
-        commands,
-        estimates,
-        poses,
-    } = ports;
-    let doorbell = Doorbell::new()?;
-    let link = Link::open(
-        &mav.connect,
-        mav.system_id,
-        mav.own_component_id,
-        doorbell.clone(),
-    )?;
-    let target = (mav.system_id, mav.component_id);
-    let mut decoder = Decoder::new(
-        mav.autopilot,
-        mav.system_id,
-        mav.component_id,
-        mav.max_pair_gap_ms,
-    );
-    let mut sync = TimeSync::new();
-    let mut gate = CommandGate::new(config.gate, monotonic_ns());
-    let mut tally = Tally::default();
-    let mut liveness = Liveness {
-        timeout_ns: (mav.heartbeat_timeout_s * 1e9) as u64,
-        last: None,
-        up: false,
-    };
-    let mut heading = Heading::default();
-    let mut position: Option<Vec3> = None;
-    let mut last_stamp = 0;
-    tracing::info!(connect = %mav.connect, autopilot = ?mav.autopilot, "MAVLink link open");
-    // Ready: the ports are open and the loop runs. Until the autopilot's heartbeat and the
-    // first TIMESYNC reply arrive, the 1 Hz status says DEGRADED.
-    status.ready(&tally.counters(&gate, &sync))?;
-    let mut failure: Option<anyhow::Error> = None;
-    let mut events = EventLoop::new();
-    events
-        .doorbell(Key::Link, &doorbell)
-        .input(Key::Commands, commands.listener())
-        .tick(
-            Key::Setpoint,
-            Duration::from_secs_f64(1.0 / mav.setpoint_rate_hz),
-        )?
-        .tick(
-            Key::TimeSync,
-            Duration::from_secs_f64(mav.timesync_period_s),
-        )?
-        .tick(Key::Second, Duration::from_secs(1))?;
-    // A send that fails (a full socket buffer, a serial port gone) is logged and counted in
-    // the status; only a broken link ends the process.
-    let warn = |what: &str, r: Result<()>| {
-        if let Err(e) = r {
-            tracing::warn!("{what}: {e:#}");
+/// A send that fails (a full socket buffer, a serial port gone) is logged, and counted in
+/// the status; only a broken link ends the process.
+fn warn(what: &str, r: Result<()>) {
+    if let Err(e) = r {
+        tracing::warn!("{what}: {e:#}");
+    }
+}
+
+impl MavlinkLink {
+    /// Opens the link of `mav`, asking the autopilot for its pose at `pose_rate_hz`.
+    pub fn open(mav: &MavlinkConfig, pose_rate_hz: f64) -> Result<Self> {
+        let doorbell = Doorbell::new()?;
+        let link = Link::open(
+            &mav.connect,
+            mav.system_id,
+            mav.own_component_id,
+            doorbell.clone(),
+        )?;
+        tracing::info!(connect = %mav.connect, autopilot = ?mav.autopilot, "MAVLink link open");
+        Ok(Self {
+            link,
+            doorbell,
+            decoder: Decoder::new(
+                mav.autopilot,
+                mav.system_id,
+                mav.component_id,
+                mav.max_pair_gap_ms,
+            ),
+            sync: TimeSync::new(),
+            liveness: Liveness {
+                timeout_ns: (mav.heartbeat_timeout_s * 1e9) as u64,
+                last: None,
+                up: false,
+            },
+            position: None,
+            last_stamp: 0,
+            counters: Counters::default(),
+            config: mav.clone(),
+            pose_rate_hz,
+        })
+    }
+
+    fn target(&self) -> (u8, u8) {
+        (self.config.system_id, self.config.component_id)
+    }
+
+    /// Everything the reader thread queued.
+    fn received(&mut self, io: &mut Io<'_>) -> Result<()> {
+        let items: Vec<Received> = self.link.drain().collect();
+        for item in items {
+            let (header, message, at) = match item {
+                Received::Message(h, m, at) => (h, m, at),
+                Received::Garbled => {
+                    self.counters.garbled += 1;
+                    continue;
+                }
+                Received::Closed(why) => anyhow::bail!("MAVLink link closed: {why}"),
+            };
+            match self.decoder.offer(&header, &message) {
+                Decoded::Heartbeat => self.heartbeat(at),
+                Decoded::TimeSync { tc1: 0, ts1 } => {
+                    warn("answering TIMESYNC", self.link.timesync_answer(ts1, at));
+                }
+                Decoded::TimeSync { tc1, ts1 } => {
+                    self.sync.reply(tc1, ts1, at);
+                }
+                Decoded::Attitude => self.counters.pose_messages += 1,
+                Decoded::Pose(p) => {
+                    self.counters.pose_messages += 1;
+                    if !self.liveness.up {
+                        self.counters.rejected_no_heartbeat += 1;
+                        continue;
+                    }
+                    let Some(stamp) = self.sync.to_local(p.autopilot_ns) else {
+                        self.counters.rejected_unsynced += 1;
+                        continue;
+                    };
+                    if stamp <= self.last_stamp {
+                        // A new clock offset moved this pose before the last one.
+                        self.counters.rejected_time_backwards += 1;
+                        continue;
+                    }
+                    self.last_stamp = stamp;
+                    self.position = Some(p.position);
+                    io.body(stamp, &p.position, &p.attitude);
+                }
+                Decoded::Rejected(r) => reject(&mut self.counters, r),
+                Decoded::Other => {
+                    if let MavMessage::COMMAND_ACK(ack) = &*message
+                        && ack.result != MavResult::MAV_RESULT_ACCEPTED
+                    {
+                        tracing::warn!("the autopilot refused {:?}: {:?}", ack.command, ack.result);
+                    }
+                }
+            }
         }
-    };
-    events.run(|wake| {
-        let now = monotonic_ns();
-        if liveness.check(now) {
-            tally.heartbeat_losses += 1;
+        Ok(())
+    }
+
+    /// The autopilot's heartbeat at `at`: on the edge where it (re)appears, the pose streams
+    /// are asked for and the clocks synchronised afresh.
+    fn heartbeat(&mut self, at: u64) {
+        self.counters.heartbeats += 1;
+        if !self.liveness.beat(at) {
+            return;
+        }
+        if self.counters.heartbeats > 1 {
+            // Back after a loss: perhaps rebooted, its clock restarted.
+            self.decoder.reset();
+            self.sync.reset();
+        }
+        tracing::info!("autopilot heartbeat: asking for the pose streams");
+        for id in self.config.autopilot.pose_message_ids() {
+            warn(
+                "asking for a pose stream",
+                self.link
+                    .request_interval(self.target(), *id, self.pose_rate_hz),
+            );
+        }
+        warn("TIMESYNC", self.link.timesync_request(monotonic_ns()));
+    }
+
+    /// The gate's setpoint, sent while the autopilot's heartbeat is current (no heartbeat: no
+    /// setpoint, nothing is listening or something is wrong).
+    fn setpoint(&mut self, io: &mut Io<'_>) {
+        let yaw = match self.position {
+            Some(p) => io.face(&p),
+            None => None,
+        };
+        if !self.liveness.up {
+            return;
+        }
+        let time_boot_ms = self
+            .sync
+            .to_autopilot(io.now)
+            .map_or(0, |t| (t / 1_000_000) as u32);
+        let target = self.target();
+        let sent = match io.gate.setpoint(io.now) {
+            Setpoint::Velocity(v) => {
+                Some(self.link.velocity_setpoint(target, time_boot_ms, &v, yaw))
+            }
+            Setpoint::Hold => {
+                self.counters.setpoints_zero += 1;
+                // Still facing the last estimate, as the sim's hover does: the camera keeps the
+                // emitter in view for the track to come back.
+                Some(
+                    self.link
+                        .velocity_setpoint(target, time_boot_ms, &Vec3::zeros(), yaw),
+                )
+            }
+            Setpoint::Release => None,
+        };
+        if let Some(r) = sent {
+            self.counters.setpoints += 1;
+            warn("sending a setpoint", r);
+        }
+    }
+}
+
+impl crate::link::Link for MavlinkLink {
+    fn sources(&mut self) -> LinkSources {
+        let mut ticks = vec![Duration::ZERO; 3];
+        ticks[SETPOINT] = Duration::from_secs_f64(1.0 / self.config.setpoint_rate_hz);
+        ticks[TIMESYNC] = Duration::from_secs_f64(self.config.timesync_period_s);
+        ticks[SECOND] = Duration::from_secs(1);
+        LinkSources {
+            doorbell: Some(self.doorbell.clone()),
+            ticks,
+        }
+    }
+
+    fn wake(&mut self, wake: LinkWake, io: &mut Io<'_>) -> Result<()> {
+        if self.liveness.check(io.now) {
+            self.counters.heartbeat_losses += 1;
             tracing::warn!("autopilot heartbeat lost: no setpoints and no poses until it is back");
         }
         match wake {
-            Wake::Input(Key::Link) => {
-                for item in link.drain() {
-                    let (header, message, at) = match item {
-                        Received::Message(h, m, at) => (h, m, at),
-                        Received::Garbled => {
-                            tally.garbled += 1;
-                            continue;
-                        }
-                        Received::Closed(why) => {
-                            failure = Some(anyhow::anyhow!("MAVLink link closed: {why}"));
-                            break;
-                        }
-                    };
-                    match decoder.offer(&header, &message) {
-                        Decoded::Heartbeat => {
-                            tally.heartbeats += 1;
-                            if liveness.beat(at) {
-                                if tally.heartbeats > 1 {
-                                    // Back after a loss: perhaps rebooted, its clock restarted.
-                                    decoder.reset();
-                                    sync.reset();
-                                }
-                                tracing::info!("autopilot heartbeat: asking for the pose streams");
-                                for id in mav.autopilot.pose_message_ids() {
-                                    warn(
-                                        "asking for a pose stream",
-                                        link.request_interval(target, *id, config.pose_rate_hz),
-                                    );
-                                }
-                                warn("TIMESYNC", link.timesync_request(monotonic_ns()));
-                            }
-                        }
-                        Decoded::TimeSync { tc1: 0, ts1 } => {
-                            warn("answering TIMESYNC", link.timesync_answer(ts1, at));
-                        }
-                        Decoded::TimeSync { tc1, ts1 } => {
-                            if let Reply::Used { .. } = sync.reply(tc1, ts1, at) {
-                                status.record(&tally.counters(&gate, &sync));
-                            }
-                        }
-                        Decoded::Attitude => tally.pose_messages += 1,
-                        Decoded::Pose(p) => {
-                            tally.pose_messages += 1;
-                            if !liveness.up {
-                                tally.no_heartbeat += 1;
-                                continue;
-                            }
-                            let Some(stamp) = sync.to_local(p.autopilot_ns) else {
-                                tally.unsynced += 1;
-                                continue;
-                            };
-                            if stamp <= last_stamp {
-                                // A new clock offset moved this pose before the last one.
-                                tally.time_backwards += 1;
-                                continue;
-                            }
-                            last_stamp = stamp;
-                            position = Some(p.position);
-                            let pose =
-                                sensor_pose(mount, tally.poses, stamp, &p.position, &p.attitude);
-                            match poses.send(pose) {
-                                Ok(_) => tally.poses += 1,
-                                Err(e) => failure = Some(e.into()),
-                            }
-                        }
-                        Decoded::Rejected(r) => tally.reject(r),
-                        Decoded::Other => {
-                            if let MavMessage::COMMAND_ACK(ack) = &*message
-                                && ack.result != MavResult::MAV_RESULT_ACCEPTED
-                            {
-                                tracing::warn!(
-                                    "the autopilot refused {:?}: {:?}",
-                                    ack.command,
-                                    ack.result
-                                );
-                            }
-                        }
-                    }
-                }
-                status.record(&tally.counters(&gate, &sync));
-            }
-            Wake::Input(_) => {
-                if let Err(e) = ports.offer_commands(&mut gate, now, &mut tally.commands) {
-                    failure = Some(e.into());
+            LinkWake::Doorbell => self.received(io)?,
+            LinkWake::Tick(SETPOINT) => self.setpoint(io),
+            LinkWake::Tick(TIMESYNC) => {
+                if self.liveness.up {
+                    warn("TIMESYNC", self.link.timesync_request(monotonic_ns()));
                 }
             }
-            Wake::Tick(Key::Setpoint) => {
-                if let Some(p) = &position
-                    && config.yaw == YawMode::TowardEstimate
-                {
-                    heading.update(estimates, p);
-                }
-                // No heartbeat, no setpoints: nothing is listening, or something is wrong.
-                if liveness.up {
-                    let time_boot_ms = sync.to_autopilot(now).map_or(0, |t| (t / 1_000_000) as u32);
-                    let yaw = match config.yaw {
-                        YawMode::TowardEstimate => heading.get(),
-                        YawMode::Fixed => None,
-                    };
-                    let sent = match gate.setpoint(now) {
-                        Setpoint::Velocity(v) => {
-                            Some(link.velocity_setpoint(target, time_boot_ms, &v, yaw))
-                        }
-                        Setpoint::Hold => {
-                            tally.setpoints_zero += 1;
-                            // Still facing the last estimate, as the sim's hover does: the
-                            // camera keeps the emitter in view for the track to come back.
-                            Some(link.velocity_setpoint(target, time_boot_ms, &Vec3::zeros(), yaw))
-                        }
-                        Setpoint::Release => None,
-                    };
-                    if let Some(r) = sent {
-                        tally.setpoints += 1;
-                        warn("sending a setpoint", r);
-                    }
-                }
-                status.record(&tally.counters(&gate, &sync));
-            }
-            Wake::Tick(Key::TimeSync) => {
-                if liveness.up {
-                    warn("TIMESYNC", link.timesync_request(monotonic_ns()));
-                }
-            }
-            Wake::Tick(_) | Wake::Silent(_) | Wake::ChildExited(_) => {
-                warn("sending our heartbeat", link.heartbeat());
-                let state = if liveness.up && sync.offset_ns().is_some() {
-                    process_state::READY
-                } else {
-                    process_state::DEGRADED
-                };
-                status.heartbeat(state, &tally.counters(&gate, &sync));
-            }
+            LinkWake::Tick(_) => warn("sending our heartbeat", self.link.heartbeat()),
         }
-        Flow::stop_if(failure.is_some())
-    })?;
-    status.stopped(&tally.counters(&gate, &sync))?;
-    failure.map_or(Ok(()), Err)
+        Ok(())
+    }
+
+    fn counters(&self) -> Vec<(&'static str, u64)> {
+        let offset = self.sync.offset_ns().unwrap_or(0) / 1_000;
+        Counters {
+            // Counters are unsigned: the offset's sign is in which of the two is set.
+            clock_ahead_us: offset.max(0) as u64,
+            clock_behind_us: (-offset).max(0) as u64,
+            timesync_rtt_us: self.sync.round_trip_ns().map_or(0, |r| r / 1_000),
+            ..self.counters
+        }
+        .list()
+        .to_vec()
+    }
+
+    /// Until the autopilot's heartbeat and the first TIMESYNC reply arrive, DEGRADED.
+    fn state(&self, _now_ns: u64) -> u32 {
+        if self.liveness.up && self.sync.offset_ns().is_some() {
+            process_state::READY
+        } else {
+            process_state::DEGRADED
+        }
+    }
 }
 
 #[cfg(test)]

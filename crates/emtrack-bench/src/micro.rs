@@ -1,0 +1,172 @@
+//! In-process timings: the detector against its same-run memory floor, and every estimator's
+//! predict + update. Each figure is the median over many batches of the time per iteration; the
+//! detector and its floor are timed in alternating batches so that a noisy neighbour (this is a
+//! 2-core machine) hits both alike and their ratio stays meaningful.
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use emtrack_core::filter::fixture::{FRAME_NS, converged_prior, measurement};
+use emtrack_core::filter::{FilterKind, FilterOptions, new_estimator};
+use emtrack_detect::{DetectorConfig, Frame, benchmark_frame, detect};
+use serde::Serialize;
+
+use emtrack_core::stats::median;
+
+/// Iterations per batch so that a batch takes about `batch`: timer overhead stays negligible.
+fn calibrate(f: &mut impl FnMut(), batch: Duration) -> u64 {
+    let mut n = 1u64;
+    loop {
+        let t = Instant::now();
+        for _ in 0..n {
+            f();
+        }
+        let elapsed = t.elapsed();
+        if elapsed >= batch / 4 || n >= 1 << 30 {
+            let per = elapsed.as_secs_f64() / n as f64;
+            return ((batch.as_secs_f64() / per.max(1e-12)) as u64).max(1);
+        }
+        n *= 4;
+    }
+}
+
+/// Time per iteration of one batch of `n`, ns.
+fn batch_ns(f: &mut impl FnMut(), n: u64) -> f64 {
+    let t = Instant::now();
+    for _ in 0..n {
+        f();
+    }
+    t.elapsed().as_nanos() as f64 / n as f64
+}
+
+/// Detector figures on a 640×480 frame, ns per frame (medians over batches).
+#[derive(Debug, Clone, Serialize)]
+pub struct DetectorFigures {
+    /// Full detection: argmax, window background, centroid, flux.
+    pub ns_per_frame: f64,
+    /// The memory floor: one vectorized max fold over the same frame.
+    pub floor_ns_per_frame: f64,
+    /// The brightest pixel alone (fold + memchr in the winning block).
+    pub argmax_ns_per_frame: f64,
+    /// `ns_per_frame / floor_ns_per_frame`.
+    pub ratio_to_floor: f64,
+    /// Frame size, pixels.
+    pub width: usize,
+    /// Frame size, pixels.
+    pub height: usize,
+    /// Batches per figure.
+    pub batches: usize,
+}
+
+/// Times the detector for about `budget`.
+pub fn detector(budget: Duration) -> Result<DetectorFigures> {
+    let (width, height) = (640, 480);
+    let data = benchmark_frame(width, height);
+    let frame = Frame::new(&data, width, height, width).context("benchmark frame")?;
+    let config = DetectorConfig::default();
+    let mut floor = || {
+        black_box(black_box(&frame).max_value());
+    };
+    let mut argmax = || {
+        black_box(black_box(&frame).argmax());
+    };
+    let mut full = || {
+        black_box(detect(black_box(&frame), &config));
+    };
+    let batch = Duration::from_millis(2);
+    let (nf, na, nd) = (
+        calibrate(&mut floor, batch),
+        calibrate(&mut argmax, batch),
+        calibrate(&mut full, batch),
+    );
+    let (mut f, mut a, mut d) = (Vec::new(), Vec::new(), Vec::new());
+    let end = Instant::now() + budget;
+    while Instant::now() < end || f.len() < 5 {
+        f.push(batch_ns(&mut floor, nf));
+        a.push(batch_ns(&mut argmax, na));
+        d.push(batch_ns(&mut full, nd));
+    }
+    let (floor_ns, full_ns) = (median(&f), median(&d));
+    Ok(DetectorFigures {
+        ns_per_frame: full_ns,
+        floor_ns_per_frame: floor_ns,
+        argmax_ns_per_frame: median(&a),
+        ratio_to_floor: full_ns / floor_ns,
+        width,
+        height,
+        batches: f.len(),
+    })
+}
+
+/// Estimator figures: ns per predict + update on `filter::fixture`'s converged track.
+#[derive(Debug, Clone, Serialize)]
+pub struct FilterFigures {
+    /// The default estimator's figure.
+    pub ns_per_update: f64,
+    /// Name of the default estimator.
+    pub default: &'static str,
+    /// Every estimator by name.
+    pub by_name: std::collections::BTreeMap<&'static str, f64>,
+}
+
+/// Times every estimator, about `budget` each.
+pub fn filters(budget: Duration) -> Result<FilterFigures> {
+    let mut by_name = std::collections::BTreeMap::new();
+    for kind in FilterKind::ALL {
+        let mut filter = new_estimator(kind, &converged_prior(), FilterOptions::paper())
+            .with_context(|| format!("creating {}", kind.name()))?;
+        let mut stamp = 0u64;
+        let mut failures = 0u64;
+        let mut step = || {
+            stamp += FRAME_NS;
+            if filter.predict(black_box(stamp)).is_err()
+                || filter.update(black_box(&measurement(stamp))).is_err()
+            {
+                failures += 1;
+            }
+        };
+        let n = calibrate(&mut step, Duration::from_millis(2));
+        let mut samples = Vec::new();
+        let end = Instant::now() + budget;
+        while Instant::now() < end || samples.len() < 5 {
+            samples.push(batch_ns(&mut step, n));
+        }
+        anyhow::ensure!(
+            failures == 0,
+            "{}: {failures} predict/update steps failed on the benchmark track",
+            kind.name()
+        );
+        by_name.insert(kind.name(), median(&samples));
+    }
+    let default = FilterKind::DEFAULT.name();
+    Ok(FilterFigures {
+        ns_per_update: by_name[default],
+        default,
+        by_name,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn figures_are_positive_and_named() {
+        let d = detector(Duration::from_millis(20)).expect("detector");
+        assert!(d.floor_ns_per_frame > 0.0 && d.ns_per_frame > 0.0 && d.batches >= 5);
+        assert!(d.argmax_ns_per_frame > 0.0 && d.ratio_to_floor.is_finite());
+        let f = filters(Duration::from_millis(5)).expect("filters");
+        // Every estimator timed under its own name (the names the estimator's config takes).
+        let names: Vec<&str> = f.by_name.keys().copied().collect();
+        let mut expected: Vec<&str> = FilterKind::ALL.iter().map(|k| k.name()).collect();
+        expected.sort_unstable();
+        assert_eq!(names, expected);
+        assert!(
+            f.by_name.values().all(|v| v.is_finite() && *v > 0.0),
+            "{:?}",
+            f.by_name
+        );
+        assert_eq!(FilterKind::parse(f.default).ok(), Some(FilterKind::DEFAULT));
+    }
+}

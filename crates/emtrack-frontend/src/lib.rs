@@ -1,0 +1,429 @@
+//! A front end's per-frame logic in the wire types: a [`FrameHeader`] and its pixels in,
+//! exactly one [`Measurement`] out — a bearing in the camera's optical frame (through the
+//! camera model) and a strength, or `detected = false`, or the reason the frame was refused —
+//! so every frame is accounted for downstream.
+//!
+//! Frames are read in place: [`FrameDetector::measure`] takes the `&[u8]` borrowed from the
+//! shared-memory sample, never a copy, and proves it by checking, through `/proc/self/maps`,
+//! that the pixels lie in a `/dev/shm` mapping (counted as `zero_copy_frames`).
+//!
+//! `emtrack-detector` runs this above its ports; the fuzz targets run it on hostile frames.
+
+#![forbid(unsafe_code)]
+
+use emtrack_core::camera::CameraModel;
+use emtrack_detect::{Detection, DetectorConfig, Frame, detect};
+use emtrack_msgs::counters::detector::Detector;
+use emtrack_msgs::counters::front_end::FrontEnd;
+use emtrack_msgs::{
+    EXPOSURE_AUTO, Failures, FrameHeader, Measurement, SequenceGaps, VERSION,
+    measurement_flags as mf, pixel_format, reject_reason,
+};
+
+/// What a [`FrameDetector`] counts: every front end's counters and the detector's own.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct Counters {
+    /// Frames in, measurements out (what the launcher reconciles).
+    pub front_end: FrontEnd,
+    /// Refusals by cause, and what the detector noticed.
+    pub detector: Detector,
+}
+
+impl Counters {
+    /// Every counter under its board name.
+    pub fn list(&self) -> impl Iterator<Item = (&'static str, u64)> {
+        self.front_end
+            .list()
+            .into_iter()
+            .chain(self.detector.list())
+    }
+
+    fn reject(&mut self, reason: u32) {
+        self.front_end.rejected += 1;
+        match reason {
+            reject_reason::WRONG_SIZE => self.detector.rejected_wrong_size += 1,
+            reject_reason::UNKNOWN_FORMAT => self.detector.rejected_unknown_format += 1,
+            reject_reason::WRONG_VERSION => self.detector.rejected_wrong_version += 1,
+            _ => self.detector.rejected_stamp_backwards += 1,
+        }
+    }
+}
+
+/// Turns each frame into its one measurement, and counts what it did.
+pub struct FrameDetector {
+    camera: CameraModel,
+    config: DetectorConfig,
+    /// `(seq, stamp)` of the last frame received and of the last one accepted.
+    last: Option<(u64, u64)>,
+    /// The frames the camera sent that never arrived.
+    gaps: SequenceGaps,
+    shm_range: Option<(usize, usize)>,
+    /// A MONO16 frame's pixels, when its payload cannot be read in place as `u16`.
+    realigned: Vec<u16>,
+    /// Counters so far.
+    pub counters: Counters,
+    /// The first refused frame and the first pixel without a bearing are logged; all counted.
+    logged_refusal: Failures,
+    logged_bearing: Failures,
+}
+
+fn rejected(header: &FrameHeader, reason: u32, missed: u64) -> Measurement {
+    Measurement {
+        flags: mf::FRAME_REJECTED,
+        reject_reason: reason,
+        frames_missed_before: missed,
+        frame_publish_ns: header.publish_ns,
+        ..Measurement::undetected(header.seq, header.stamp_ns)
+    }
+}
+
+impl FrameDetector {
+    /// A detector for `camera`.
+    pub fn new(camera: CameraModel, config: DetectorConfig) -> Self {
+        Self {
+            camera,
+            config,
+            last: None,
+            gaps: SequenceGaps::new(false),
+            shm_range: None,
+            realigned: Vec::new(),
+            counters: Counters::default(),
+            logged_refusal: Failures::default(),
+            logged_bearing: Failures::default(),
+        }
+    }
+
+    /// Counts the frames before the first one received as dropped too: for a detector started
+    /// before its camera (the first incarnation, as `emtrack run` starts them), whose camera's
+    /// frames from 0 on were all sent to it.
+    pub fn counting_from_frame_zero(mut self, yes: bool) -> Self {
+        self.gaps = SequenceGaps::new(yes);
+        self
+    }
+
+    /// The measurement answering one frame (always exactly one), counted as received and
+    /// published, with the next measurement `seq` of this detector.
+    pub fn measure(&mut self, header: &FrameHeader, pixels: &[u8]) -> Measurement {
+        let mut m = self.detect(header, pixels);
+        m.seq = self.counters.front_end.measurements;
+        self.counters.front_end.measurements += 1;
+        m
+    }
+
+    /// The test fault of [`TestFaults::skip_uncounted_every`]: the frame moves the sequence on
+    /// as if it had been handled, and nothing counts it.
+    pub fn skip_uncounted(&mut self, header: &FrameHeader) {
+        self.last = Some((header.seq, header.stamp_ns));
+        self.gaps.see(header.seq);
+        self.counters.front_end.next_frame_seq = self.gaps.next();
+    }
+
+    fn detect(&mut self, header: &FrameHeader, pixels: &[u8]) -> Measurement {
+        self.counters.front_end.frames += 1;
+        if self.in_shared_memory(pixels) {
+            self.counters.detector.zero_copy_frames += 1;
+        }
+        let missed = self.gaps.see(header.seq);
+        self.counters.front_end.dropped = self.gaps.missed();
+        self.counters.front_end.next_frame_seq = self.gaps.next();
+        let reason = self.check(header, pixels.len());
+        let detection = (reason == reject_reason::NONE)
+            .then(|| self.detect_pixels(header, pixels))
+            .flatten();
+        let Some(mut d) = detection else {
+            let reason = if reason == reject_reason::NONE {
+                reject_reason::WRONG_SIZE
+            } else {
+                reason
+            };
+            self.counters.reject(reason);
+            if self.logged_refusal.count() {
+                tracing::warn!(
+                    seq = header.seq,
+                    reason,
+                    ?header,
+                    "frame refused; further refusals are counted (`rejected`)"
+                );
+            }
+            // The sequence moves on; the stamp to beat stays the last accepted frame's.
+            self.last = Some((header.seq, self.last.map_or(0, |l| l.1)));
+            return rejected(header, reason, missed);
+        };
+        self.last = Some((header.seq, header.stamp_ns));
+        if header.exposure_us == EXPOSURE_AUTO && d.strength_valid {
+            d.strength_valid = false;
+            self.counters.detector.strength_auto_exposure += 1;
+        }
+        let mut flags = 0;
+        let mut bearing = [0.0; 3];
+        if d.detected {
+            match self.camera.pixel_to_bearing(d.centroid.0, d.centroid.1) {
+                Ok(g) => {
+                    flags |= mf::DETECTED;
+                    bearing = g.into();
+                    self.counters.front_end.detections += 1;
+                }
+                Err(e) => {
+                    self.counters.detector.bearing_failures += 1;
+                    if self.logged_bearing.count() {
+                        tracing::warn!(
+                            seq = header.seq,
+                            "no bearing: {e}; further ones are counted (`bearing_failures`)"
+                        );
+                    }
+                }
+            }
+        }
+        if flags & mf::DETECTED != 0 && d.strength_valid {
+            flags |= mf::STRENGTH_VALID;
+        }
+        if d.saturated_pixels > 0 {
+            flags |= mf::SATURATED;
+        }
+        Measurement {
+            version: VERSION,
+            flags,
+            seq: 0,
+            frame_seq: header.seq,
+            stamp_ns: header.stamp_ns,
+            bearing,
+            pixel: [d.centroid.0, d.centroid.1],
+            strength: d.strength,
+            strength_sigma: d.strength_sigma,
+            peak: d.peak,
+            flux: d.flux,
+            background: d.background,
+            saturated_pixels: d.saturated_pixels,
+            reject_reason: reject_reason::NONE,
+            frames_missed_before: missed,
+            frame_publish_ns: header.publish_ns,
+        }
+    }
+
+    /// Detects on a checked frame of either depth; `None` if its geometry does not hold.
+    fn detect_pixels(&mut self, h: &FrameHeader, pixels: &[u8]) -> Option<Detection> {
+        let (w, ht, stride) = (h.width as usize, h.height as usize, h.stride as usize);
+        if h.pixel_format != pixel_format::MONO16 {
+            let frame = Frame::new(pixels, w, ht, stride).ok()?;
+            return Some(detect(&frame, &self.config));
+        }
+        // An even number of bytes: the geometry check asked for whole 16-bit pixels.
+        let bytes = &pixels[..pixels.len() & !1];
+        let words: &[u16] = match in_place_u16(bytes) {
+            Some(words) => words,
+            None => {
+                self.counters.detector.frames_realigned += 1;
+                self.realigned.clear();
+                self.realigned.extend(
+                    bytes
+                        .chunks_exact(2)
+                        .map(|b| u16::from_le_bytes([b[0], b[1]])),
+                );
+                &self.realigned
+            }
+        };
+        let frame = Frame::new(words, w, ht, stride / 2).ok()?;
+        Some(detect(&frame, &self.config))
+    }
+
+    fn check(&self, h: &FrameHeader, len: usize) -> u32 {
+        if h.version != VERSION {
+            return reject_reason::WRONG_VERSION;
+        }
+        let Some(bpp) = pixel_format::bytes_per_pixel(h.pixel_format) else {
+            return reject_reason::UNKNOWN_FORMAT;
+        };
+        let (w, ht, s) = (h.width as usize, h.height as usize, h.stride as usize);
+        if h.width != self.camera.width
+            || h.height != self.camera.height
+            || s < w * bpp
+            || !s.is_multiple_of(bpp)
+            || ht == 0
+            || s * (ht - 1) + w * bpp > len
+        {
+            return reject_reason::WRONG_SIZE;
+        }
+        if self
+            .last
+            .is_some_and(|(seq, stamp)| h.seq > seq && h.stamp_ns <= stamp)
+        {
+            return reject_reason::STAMP_BACKWARDS;
+        }
+        reject_reason::NONE
+    }
+
+    /// Whether `pixels` lies in a `/dev/shm` mapping of this process (the zero-copy check).
+    /// The mapping found is cached; `/proc/self/maps` is read again only on a miss.
+    fn in_shared_memory(&mut self, pixels: &[u8]) -> bool {
+        let (start, end) = (
+            pixels.as_ptr() as usize,
+            pixels.as_ptr() as usize + pixels.len(),
+        );
+        if let Some((lo, hi)) = self.shm_range
+            && start >= lo
+            && end <= hi
+        {
+            return true;
+        }
+        self.shm_range = shm_mapping_containing(start, end);
+        self.shm_range.is_some()
+    }
+}
+
+/// A little-endian MONO16 payload read in place as `u16`: `None` when it is not 2-byte aligned
+/// in memory, or on a big-endian host (where the bytes must be swapped).
+fn in_place_u16(bytes: &[u8]) -> Option<&[u16]> {
+    if cfg!(target_endian = "little") {
+        bytemuck::try_cast_slice(bytes).ok()
+    } else {
+        None
+    }
+}
+
+/// The `/dev/shm` mapping of this process that holds `[start, end)`, from `/proc/self/maps`.
+pub fn shm_mapping_containing(start: usize, end: usize) -> Option<(usize, usize)> {
+    let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
+    maps.lines().find_map(|line| {
+        let mut fields = line.split_whitespace();
+        let range = fields.next()?;
+        let path = fields.nth(4)?;
+        let (lo, hi) = range.split_once('-')?;
+        let (lo, hi) = (
+            usize::from_str_radix(lo, 16).ok()?,
+            usize::from_str_radix(hi, 16).ok()?,
+        );
+        (path.starts_with("/dev/shm/") && start >= lo && end <= hi).then_some((lo, hi))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera() -> CameraModel {
+        CameraModel::pinhole_from_fov("t", 64, 48, 90f64.to_radians()).expect("valid")
+    }
+
+    fn header(seq: u64, stamp_ns: u64) -> FrameHeader {
+        FrameHeader {
+            version: VERSION,
+            pixel_format: pixel_format::MONO8,
+            seq,
+            stamp_ns,
+            width: 64,
+            height: 48,
+            stride: 64,
+            exposure_us: 0,
+            publish_ns: 0,
+        }
+    }
+
+    fn frame_with_spot(x: usize, y: usize) -> Vec<u8> {
+        let mut px = vec![10u8; 64 * 48];
+        px[y * 64 + x] = 200;
+        px[y * 64 + x + 1] = 120;
+        px
+    }
+
+    #[test]
+    fn every_frame_gets_one_measurement_and_bad_ones_say_why() {
+        let mut d = FrameDetector::new(camera(), DetectorConfig::default());
+        let good = frame_with_spot(40, 20);
+        let m = d.measure(&header(0, 100), &good);
+        assert!(m.has(mf::DETECTED) && !m.has(mf::FRAME_REJECTED));
+        assert!((norm(m.bearing) - 1.0).abs() < 1e-12);
+        assert!(
+            m.bearing[0] > 0.0 && m.bearing[1] < 0.0,
+            "right of and above the centre"
+        );
+        let cases = [
+            (
+                FrameHeader {
+                    width: 65,
+                    ..header(1, 200)
+                },
+                reject_reason::WRONG_SIZE,
+            ),
+            (
+                FrameHeader {
+                    stride: 63,
+                    ..header(2, 300)
+                },
+                reject_reason::WRONG_SIZE,
+            ),
+            (
+                FrameHeader {
+                    pixel_format: 99,
+                    ..header(3, 400)
+                },
+                reject_reason::UNKNOWN_FORMAT,
+            ),
+            (
+                FrameHeader {
+                    version: 7,
+                    ..header(4, 500)
+                },
+                reject_reason::WRONG_VERSION,
+            ),
+            (header(5, 50), reject_reason::STAMP_BACKWARDS),
+        ];
+        for (h, why) in cases {
+            let m = d.measure(&h, &good);
+            assert!(m.has(mf::FRAME_REJECTED), "{h:?}");
+            assert_eq!(m.reject_reason, why, "{h:?}");
+            assert_eq!(m.frame_seq, h.seq);
+        }
+        // A short payload is refused, not read out of bounds.
+        let m = d.measure(&header(6, 600), &good[..100]);
+        assert_eq!(m.reject_reason, reject_reason::WRONG_SIZE);
+        assert_eq!(d.counters.front_end.measurements, 7);
+        assert_eq!(d.counters.front_end.frames, 7);
+        assert_eq!(d.counters.front_end.rejected, 6);
+        assert_eq!(
+            (
+                d.counters.detector.rejected_wrong_size,
+                d.counters.detector.rejected_unknown_format,
+                d.counters.detector.rejected_wrong_version,
+                d.counters.detector.rejected_stamp_backwards
+            ),
+            (3, 1, 1, 1)
+        );
+        assert_eq!(d.counters.front_end.next_frame_seq, 7);
+        // A heap buffer is not shared memory.
+        assert_eq!(d.counters.detector.zero_copy_frames, 0);
+    }
+
+    #[test]
+    fn sequence_gaps_are_counted_as_dropped_frames() {
+        let mut d = FrameDetector::new(camera(), DetectorConfig::default());
+        let px = frame_with_spot(10, 10);
+        d.measure(&header(0, 1), &px);
+        let m = d.measure(&header(4, 5), &px);
+        assert_eq!(m.frames_missed_before, 3);
+        assert_eq!(d.counters.front_end.dropped, 3);
+        // The camera restarted: seq back to 0 is no gap, and back to 2 is its frames 0 and 1
+        // this detector was listening for and never got.
+        let m = d.measure(&header(0, 10), &px);
+        assert_eq!(m.frames_missed_before, 0);
+        assert_eq!(d.counters.front_end.dropped, 3);
+        let mut fresh = FrameDetector::new(camera(), DetectorConfig::default());
+        fresh.measure(&header(5, 1), &px);
+        fresh.measure(&header(2, 2), &px);
+        assert_eq!(
+            fresh.counters.front_end.dropped, 2,
+            "not the 5 before its first frame: it joined late"
+        );
+        // A detector started before its camera: what came before its first frame was lost to it.
+        let mut first =
+            FrameDetector::new(camera(), DetectorConfig::default()).counting_from_frame_zero(true);
+        first.measure(&header(3, 1), &px);
+        assert_eq!(first.counters.front_end.dropped, 3);
+        // Measurements are numbered by the detector, whatever the frames' numbering did.
+        assert_eq!(m.seq, 2);
+        assert_eq!(d.counters.front_end.next_frame_seq, 1);
+    }
+
+    fn norm(v: [f64; 3]) -> f64 {
+        (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+    }
+}

@@ -1,0 +1,34 @@
+//! emtrack's launcher, as a library: what `emtrack run`, `emtrack replay`, `emtrack bench` and
+//! the test suite share.
+//!
+//! - [`check`]: every process's table checked by its own service before anything starts
+//!   (`SERVICE --check`), errors at the line of the user's file; the services it knows are
+//!   the [`registry`].
+//! - [`execute`]: the run under supervision (`emtrack_supervisor`), its event loop, the
+//!   processes' config files and log level, and the clean-up of the run's iceoryx2 files.
+//! - [`accounting`]: every frame the camera sent reconciled from the processes' own typed
+//!   counts (`emtrack_msgs::counters`), kills included.
+//! - [`score`]: the estimates against a simulated run's truth, the progress lines, resumption
+//!   after restarts; [`pursuit`]: how close a pursuit came.
+//! - [`summary`]: the run's summary (the JSON of `--summary FILE`) and its closing lines.
+//! - [`recorder`]: the flight recorder `--record` adds; [`replay`]: a recorded flight through
+//!   the real detector and estimator again.
+//!
+//! The launcher links no service crate: it starts them as processes and asks them.
+
+#![forbid(unsafe_code)]
+
+pub mod accounting;
+pub mod check;
+pub mod execute;
+pub mod pursuit;
+pub mod recorder;
+pub mod registry;
+pub mod replay;
+pub mod score;
+pub mod summary;
+
+pub use check::check_tables;
+pub use execute::{Launch, check_scheduling, execute};
+pub use recorder::add_recorder;
+pub use summary::{Summary, finish};
