@@ -134,8 +134,10 @@ pub fn process<'a>(config: &'a mut toml::Table, name: &str) -> &'a mut toml::Tab
 
 /// Bound on the final position error of a clean live run (the Rust or the Python detector,
 /// poses from the simulator or from ROS 2): one suite run's "run figures" lines gave
-/// 0.002–0.02 m, the Monte Carlo's final RMSE on the same sweep is 0.014 m. A filter that
-/// never leaves its prior is metres off, a 5-pixel centroid bias about 0.1 m.
+/// 0.002–0.02 m, the Monte Carlo's final RMSE on the same sweep is 0.014 m. Tried once: the
+/// sensor position taken 0.15 m off (a mount's lever arm forgotten) ends the demo 0.150 m off
+/// and fails it, where the earlier 0.2 m bound passed. (A 5-pixel centroid bias does not: the
+/// demo ends 1 m from the emitter, where it is millimetres.)
 pub const CLEAN_RUN_ERROR_M: f64 = 0.1;
 
 /// Bound on the final position error of a run through a fault (a process killed, hung or

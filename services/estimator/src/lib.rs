@@ -105,9 +105,7 @@ pub enum Key {
 /// The estimator process.
 pub struct Estimator {
     fusion: Fusion,
-    /// No measurement for a coasting period: coasting, reported degraded. Starts true: before
-    /// the first measurement there is no track to coast, and the estimator starts before the
-    /// camera, so a silence then is the run starting, not a warning.
+    /// No measurement for a coasting period: coasting, reported degraded.
     silent: bool,
     coast_period_ms: u64,
 }
@@ -194,7 +192,7 @@ impl Service for Estimator {
             ports,
             Self {
                 fusion,
-                silent: true,
+                silent: false,
                 coast_period_ms: config.coast_period_ms,
             },
         ))
@@ -241,7 +239,9 @@ impl Service for Estimator {
                     }
                     return Ok(Flow::Continue);
                 }
-                if !self.silent {
+                // Before the first measurement there is no track to coast, and the estimator
+                // starts before the camera: that silence is the run starting, not a warning.
+                if !self.silent && self.fusion.counters().measurements > 0 {
                     tracing::warn!(ms = self.coast_period_ms, "no measurement: coasting");
                 }
                 self.silent = true;
