@@ -34,17 +34,6 @@ struct Samplers {
     truth: Sampler<Truth>,
 }
 
-/// Prints `e` as one JSON line on stdout (`--events`).
-pub(crate) fn emit_json(e: &Event) {
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    let written = serde_json::to_string(e)
-        .map_err(std::io::Error::other)
-        .and_then(|line| writeln!(out, "{line}"));
-    // A closed stdout (the reader went away) must not stop the supervision.
-    let _ = written.and_then(|()| out.flush());
-}
-
 /// Where the events go: human lines, or JSON lines on stdout.
 struct Output {
     json: bool,
@@ -53,7 +42,7 @@ struct Output {
 impl Output {
     fn emit(&self, e: &Event) {
         if self.json {
-            emit_json(e);
+            crate::emit_json(e);
             return;
         }
         if let Some(line) = e.human() {

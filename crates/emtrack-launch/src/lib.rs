@@ -28,6 +28,18 @@ pub mod replay;
 pub mod score;
 pub mod summary;
 
+/// Prints `e` as one JSON line on stdout (`--events`): the run's events (`execute`) and its
+/// summary (`summary`) both, so it sits above the two and neither imports the other.
+pub(crate) fn emit_json(e: &emtrack_supervisor::Event) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let written = serde_json::to_string(e)
+        .map_err(std::io::Error::other)
+        .and_then(|line| writeln!(out, "{line}"));
+    // A closed stdout (the reader went away) must not stop the supervision.
+    let _ = written.and_then(|()| out.flush());
+}
+
 pub use check::check_tables;
 pub use execute::{Launch, check_scheduling, execute};
 pub use recorder::add_recorder;

@@ -254,7 +254,7 @@ pub fn finish(
             .with_context(|| format!("writing {}", path.display()))?;
     }
     if events {
-        crate::execute::emit_json(&emtrack_supervisor::Event::Summary { summary: value });
+        crate::emit_json(&emtrack_supervisor::Event::Summary { summary: value });
     } else {
         for line in closing_lines(summary, path) {
             println!("{line}");
