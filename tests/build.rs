@@ -14,7 +14,8 @@ const PROGRAMS: [(&str, &str); 5] = [
     ("openssl", "makes the certificates of the TLS test"),
     (
         "prlimit",
-        "takes the launcher's real-time permission away in the scheduling test",
+        "takes the launcher's real-time permission away in the scheduling test (and the \
+         recorder test that limits the recorder's file size with it)",
     ),
     (
         "setpriv",

@@ -166,6 +166,16 @@ impl std::ops::DerefMut for Pipeline {
 }
 
 impl Pipeline {
+    /// `config/demo.toml`, isolated ([`demo_config`]), started for `duration_s` and past
+    /// readiness: for a test that needs neither the config nor its isolation afterwards (the
+    /// run keeps its own prefix, for [`harness::Run::leftovers`]).
+    pub fn demo(duration_s: f64) -> Self {
+        let (config, isolation) = demo_config();
+        let mut run = Self::start(&config, &isolation, duration_s);
+        run.ready();
+        run
+    }
+
     /// Starts `emtrack run` on `config` for `duration_s`.
     pub fn start(config: &toml::Table, isolation: &Isolation, duration_s: f64) -> Self {
         Self::start_with_args(config, isolation, duration_s, &[])
@@ -236,6 +246,20 @@ impl Pipeline {
             summary["final_status"]
         );
         (status, summary)
+    }
+
+    /// [`Pipeline::finish`] of a run that must end cleanly: its summary, or a panic (at the
+    /// caller) with what the launcher said and why the run was unhealthy.
+    #[track_caller]
+    pub fn finish_ok(&mut self, timeout: Duration) -> serde_json::Value {
+        let (status, summary) = self.finish(timeout);
+        assert!(
+            status.success(),
+            "{}\n{:#}",
+            self.run.output(),
+            summary["unhealthy"]
+        );
+        summary
     }
 }
 
@@ -519,6 +543,14 @@ pub mod summary {
         summary["counters"][process][name]
             .as_u64()
             .unwrap_or_else(|| panic!("no counter {process}.{name}"))
+    }
+
+    /// The report of process `name` in `summary["processes"]`.
+    pub fn process<'a>(summary: &'a Value, name: &str) -> &'a Value {
+        summary["processes"]
+            .as_array()
+            .and_then(|ps| ps.iter().find(|p| p["name"] == name))
+            .unwrap_or_else(|| panic!("no process `{name}` in {summary:#}"))
     }
 
     /// The frame accounting reconciled (the launcher's check that every frame sent is an

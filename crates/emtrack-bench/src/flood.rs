@@ -109,8 +109,12 @@ pub fn run(args: &FloodArgs) -> Result<()> {
     if !(args.seconds.is_finite() && args.seconds > 0.0) {
         anyhow::bail!("--seconds must be > 0");
     }
-    let anonymous = client_config(None, std::slice::from_ref(&args.public))?;
-    let authenticated = client_config(Some(&args.operator), std::slice::from_ref(&args.command))?;
+    let anonymous = client_config(None, std::slice::from_ref(&args.public), &[])?;
+    let authenticated = client_config(
+        Some(&args.operator),
+        std::slice::from_ref(&args.command),
+        &[],
+    )?;
     let window = Duration::from_secs_f64(args.seconds);
     let key = args.key.as_str();
     let report = emtrack_remote::runtime()?.block_on(async {

@@ -26,11 +26,11 @@
 #![forbid(unsafe_code)]
 
 pub mod flood;
-pub mod hop;
+mod hop;
 pub mod load;
-pub mod micro;
-pub mod pipeline;
-pub mod record;
+mod micro;
+mod pipeline;
+mod record;
 pub mod soak;
 
 use std::path::PathBuf;

@@ -199,9 +199,11 @@ pub trait Service: Sized {
     /// Everything it counts, under the board names (`emtrack_msgs::counters`).
     fn counters(&self) -> Vec<(&'static str, u64)>;
 
-    /// Its state for the heartbeat: [`process_state::READY`] or [`process_state::DEGRADED`].
-    fn state(&self) -> u32 {
-        process_state::READY
+    /// Whether it is degraded (running, but not doing its whole work: an input silent, a
+    /// file that failed); the heartbeat reports it as [`process_state::DEGRADED`], else
+    /// [`process_state::READY`]. A bool, so that the mapping to the state is made once, here.
+    fn degraded(&self) -> bool {
+        false
     }
 
     /// The last work on the way out of the loop (what producers sent before they stopped,
@@ -287,7 +289,12 @@ pub fn run<S: Service>(config_path: &Path, name: &str) -> anyhow::Result<()> {
     events.run(|wake| {
         let wake = match wake {
             Wake::Tick(LoopKey::Heartbeat) => {
-                status.heartbeat(service.state(), service.counters());
+                let state = if service.degraded() {
+                    process_state::DEGRADED
+                } else {
+                    process_state::READY
+                };
+                status.heartbeat(state, service.counters());
                 return Flow::Continue;
             }
             Wake::Input(LoopKey::Service(k)) => Wake::Input(k),

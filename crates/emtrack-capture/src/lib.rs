@@ -24,8 +24,10 @@ pub trait Capture: Send + 'static {
     /// `stop` was raised while waiting. An error ends the capture (and the camera process,
     /// which the launcher restarts).
     fn next(&mut self, pixels: &mut [u8], stop: &AtomicBool) -> Result<Option<u64>>;
-    /// The capture's own counters (driver drops, restarts, stamps taken on read).
-    fn counters(&self) -> Vec<(&'static str, u64)>;
+    /// The capture's own counters (driver drops, restarts, stamps taken on read), written into
+    /// `out` (cleared first): the camera reads them after every frame, under the lock of the
+    /// frame's slot, so the list is written into a buffer it keeps instead of a new `Vec`.
+    fn counters(&self, out: &mut Vec<(&'static str, u64)>);
     /// What ends a [`Capture::next`] blocked in a read, called from another thread when the
     /// source stops (a pipe's command is terminated); `None` when `next` wakes by itself
     /// often enough to see `stop`.

@@ -225,12 +225,13 @@ impl Capture for PipeCapture {
         }))
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        vec![
+    fn counters(&self, out: &mut Vec<(&'static str, u64)>) {
+        out.clear();
+        out.extend([
             ("pipe_starts", self.starts),
             ("pipe_restarts", self.restarts),
             ("pipe_partial_bytes", self.partial_bytes),
             ("pipe_convert_failures", self.convert_failures),
-        ]
+        ]);
     }
 }

@@ -300,7 +300,9 @@ fn a_pipe_reads_whole_frames_stamps_them_and_restarts_a_command_that_exits() {
         .expect("read")
         .expect("a frame");
     assert_eq!(px, [1, 2, 3, 4, 5, 6, 7, 8], "from the restarted command");
-    let c: std::collections::BTreeMap<_, _> = capture.counters().into_iter().collect();
+    let mut c = Vec::new();
+    capture.counters(&mut c);
+    let c: std::collections::BTreeMap<_, _> = c.into_iter().collect();
     assert_eq!((c["pipe_starts"], c["pipe_restarts"]), (2, 1));
     assert_eq!(c["pipe_partial_bytes"], 0);
 }
@@ -326,7 +328,9 @@ fn a_command_that_dies_mid_frame_loses_that_frame_counted() {
         [1, 2, 3, 4, 5, 6, 7, 8],
         "the partial frame was dropped"
     );
-    let c: std::collections::BTreeMap<_, _> = capture.counters().into_iter().collect();
+    let mut c = Vec::new();
+    capture.counters(&mut c);
+    let c: std::collections::BTreeMap<_, _> = c.into_iter().collect();
     assert_eq!(c["pipe_partial_bytes"], 4);
     assert_eq!(c["pipe_restarts"], 1);
 }

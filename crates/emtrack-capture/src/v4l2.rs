@@ -206,7 +206,7 @@ impl crate::Capture for V4l2Capture {
         match *self {}
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
+    fn counters(&self, _out: &mut Vec<(&'static str, u64)>) {
         match *self {}
     }
 }

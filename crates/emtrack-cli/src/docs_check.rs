@@ -1,23 +1,19 @@
 //! Every `emtrack …` command line the docs show parses with the real argument parser: a
 //! renamed or removed flag fails here, naming the document and the line.
 
-use clap::Parser;
+use clap::{CommandFactory, Parser};
 
 use crate::Cli;
 
-/// The subcommands a documented command line starts with.
-const COMMANDS: [&str; 10] = [
-    "run",
-    "sim",
-    "watch",
-    "view",
-    "query",
-    "camera-check",
-    "report",
-    "replay",
-    "bench",
-    "soak",
-];
+/// The subcommands a documented command line starts with: the parser's own, less the hidden
+/// ones (`emtrack --help` lists the same), so a new subcommand's lines are checked too.
+fn commands() -> Vec<String> {
+    Cli::command()
+        .get_subcommands()
+        .filter(|c| !c.is_hide_set())
+        .map(|c| c.get_name().to_owned())
+        .collect()
+}
 
 /// Splits a shell word list, honouring single and double quotes.
 fn words(line: &str) -> Vec<String> {
@@ -51,6 +47,7 @@ fn words(line: &str) -> Vec<String> {
 /// <subcommand>` to the end of the code span, the line (a `\` or a code span left open
 /// continues it), or a shell operator.
 fn command_lines(text: &str) -> Vec<(usize, Vec<String>)> {
+    let commands = commands();
     let mut joined = Vec::new();
     let mut pending: Option<(usize, String)> = None;
     let mut fenced = false;
@@ -85,7 +82,7 @@ fn command_lines(text: &str) -> Vec<(usize, Vec<String>)> {
                 .min(rest.find("&&").unwrap_or(usize::MAX));
             let args = words(&rest[..end]);
             let Some(first) = args.first() else { continue };
-            if !COMMANDS.contains(&first.as_str()) {
+            if !commands.contains(first) {
                 continue;
             }
             // A pattern, not a command: `emtrack sim --filters …`, `--config <file>`.
@@ -107,7 +104,9 @@ fn every_command_line_in_the_docs_parses() {
     let mut parsed = 0;
     for doc in emtrack_tests::documents() {
         let text = std::fs::read_to_string(&doc).unwrap_or_else(|e| panic!("{doc:?}: {e}"));
-        let name = doc.file_name().map(|n| n.to_string_lossy().into_owned());
+        // Relative to the repository: README.md and services/README.md are two documents.
+        let repo = emtrack_tests::repo_dir();
+        let name = doc.strip_prefix(&repo).unwrap_or(&doc);
         for (line, args) in command_lines(&text) {
             parsed += 1;
             let argv = std::iter::once("emtrack".to_owned()).chain(args.iter().cloned());
@@ -128,7 +127,7 @@ fn every_command_line_in_the_docs_parses() {
             if !mention {
                 failed.push(format!(
                     "{}:{line}: emtrack {}: {}",
-                    name.as_deref().unwrap_or("?"),
+                    name.display(),
                     args.join(" "),
                     e.kind()
                 ));

@@ -84,7 +84,8 @@ fn default_log(command: &Command) -> &'static str {
         Command::Run(_) | Command::Replay(_) | Command::Bench(_) | Command::Soak(_) => {
             emtrack_launch::execute::QUIET_LOG
         }
-        _ => "info,zenoh=warn,zenoh::net::routing::hat::peer=error",
+        // The remote tools and the rest log at `--verbose`'s level.
+        _ => emtrack_launch::execute::VERBOSE_LOG,
     }
 }
 

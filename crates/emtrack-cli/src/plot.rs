@@ -43,6 +43,14 @@ pub(crate) fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("{e:?}")
 }
 
+/// The white canvas of a PNG of `size` pixels at `path`, every plot's start; the caller draws
+/// on it and presents it (which writes the file).
+pub(crate) fn png(path: &Path, size: (u32, u32)) -> Result<DrawingArea<BitMapBackend<'_>, Shift>> {
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    Ok(root)
+}
+
 /// How a curve is drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Stroke {
@@ -110,8 +118,7 @@ impl Panel<'_> {
 
     /// Writes the panel alone as a PNG of `size` pixels at `path`.
     pub(crate) fn write(&self, path: &Path, size: (u32, u32), t_end: f64) -> Result<Skip> {
-        let root = BitMapBackend::new(path, size).into_drawing_area();
-        root.fill(&WHITE).map_err(err)?;
+        let root = png(path, size)?;
         self.draw(&root, t_end)?;
         root.present().map_err(err)?;
         Ok(Ok(()))

@@ -70,7 +70,7 @@ impl Link {
         } else {
             &[]
         };
-        Ok(client_config(self.config.as_deref(), endpoints)?)
+        Ok(client_config(self.config.as_deref(), endpoints, &[])?)
     }
 }
 

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 use emtrack_launch::Launch;
-use emtrack_launch::replay::{Request, replay, speed};
+use emtrack_launch::replay::{Request, replay};
 
 /// Arguments of `emtrack replay`.
 #[derive(Debug, Args)]
@@ -56,7 +56,7 @@ impl ReplayArgs {
 
 /// Runs `emtrack replay`.
 pub fn run(args: &ReplayArgs) -> Result<()> {
-    speed(&args.speed)?;
+    // `replay` checks `--speed` first thing, before anything starts.
     replay(&Request {
         file: args.file.clone(),
         config: args.config.clone(),

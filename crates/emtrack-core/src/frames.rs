@@ -51,15 +51,21 @@ pub fn attitude_enu_flu_to_ned_frd(q_enu_flu: &UnitQuaternion<f64>) -> UnitQuate
     enu_from_ned() * q_enu_flu * frd_from_flu()
 }
 
-/// A heading counter-clockwise from east (ENU yaw) as MAVLink's yaw: clockwise from north
-/// (NED), wrapped into (−π, π].
-pub fn yaw_enu_to_ned(yaw_enu_rad: f64) -> f64 {
-    let d = (std::f64::consts::FRAC_PI_2 - yaw_enu_rad).rem_euclid(std::f64::consts::TAU);
+/// An angle wrapped into (−π, π]: the one definition of the wrap, shared by the heading
+/// conversion here and the pursuit's heading differences, so the two cannot drift apart.
+pub fn wrap_angle(rad: f64) -> f64 {
+    let d = rad.rem_euclid(std::f64::consts::TAU);
     if d > std::f64::consts::PI {
         d - std::f64::consts::TAU
     } else {
         d
     }
+}
+
+/// A heading counter-clockwise from east (ENU yaw) as MAVLink's yaw: clockwise from north
+/// (NED), wrapped into (−π, π].
+pub fn yaw_enu_to_ned(yaw_enu_rad: f64) -> f64 {
+    wrap_angle(std::f64::consts::FRAC_PI_2 - yaw_enu_rad)
 }
 
 /// A body attitude in ENU/FLU from a heading: yaw about up, counter-clockwise from east

@@ -38,14 +38,16 @@ impl Counters {
             .chain(self.detector.list())
     }
 
-    fn reject(&mut self, reason: u32) {
-        self.front_end.rejected += 1;
+    /// Counts a refused frame, in all and by cause; returns whether it is the first refused
+    /// (the one to log: [`Failures::first`] on `rejected`, counted here and nowhere else).
+    fn reject(&mut self, reason: u32) -> bool {
         match reason {
             reject_reason::WRONG_SIZE => self.detector.rejected_wrong_size += 1,
             reject_reason::UNKNOWN_FORMAT => self.detector.rejected_unknown_format += 1,
             reject_reason::WRONG_VERSION => self.detector.rejected_wrong_version += 1,
             _ => self.detector.rejected_stamp_backwards += 1,
         }
+        Failures::first(&mut self.front_end.rejected)
     }
 }
 
@@ -60,11 +62,10 @@ pub struct FrameDetector {
     shm_range: Option<(usize, usize)>,
     /// A MONO16 frame's pixels, when its payload cannot be read in place as `u16`.
     realigned: Vec<u16>,
-    /// Counters so far.
+    /// Counters so far. The first refused frame and the first pixel without a bearing are
+    /// logged, all counted: `rejected` and `bearing_failures` say which is the first
+    /// ([`Failures::first`]).
     pub counters: Counters,
-    /// The first refused frame and the first pixel without a bearing are logged; all counted.
-    logged_refusal: Failures,
-    logged_bearing: Failures,
 }
 
 fn rejected(header: &FrameHeader, reason: u32, missed: u64) -> Measurement {
@@ -88,8 +89,6 @@ impl FrameDetector {
             shm_range: None,
             realigned: Vec::new(),
             counters: Counters::default(),
-            logged_refusal: Failures::default(),
-            logged_bearing: Failures::default(),
         }
     }
 
@@ -136,8 +135,7 @@ impl FrameDetector {
             } else {
                 reason
             };
-            self.counters.reject(reason);
-            if self.logged_refusal.count() {
+            if self.counters.reject(reason) {
                 tracing::warn!(
                     seq = header.seq,
                     reason,
@@ -164,8 +162,7 @@ impl FrameDetector {
                     self.counters.front_end.detections += 1;
                 }
                 Err(e) => {
-                    self.counters.detector.bearing_failures += 1;
-                    if self.logged_bearing.count() {
+                    if Failures::first(&mut self.counters.detector.bearing_failures) {
                         tracing::warn!(
                             seq = header.seq,
                             "no bearing: {e}; further ones are counted (`bearing_failures`)"

@@ -76,12 +76,12 @@ pub struct Fusion {
     logged: Logged,
 }
 
-/// The first of each kind of refusal is logged.
+/// The first of each kind of refusal is logged. A refused pose and a measurement without a pose
+/// are told apart by their own counters (`poses_rejected`, `no_pose`: [`Failures::first`]);
+/// the two kinds below share `invalid`, so each needs its own count to be logged once.
 #[derive(Debug, Default)]
 struct Logged {
-    poses: Failures,
     versions: Failures,
-    no_pose: Failures,
     refused: Failures,
 }
 
@@ -132,7 +132,9 @@ impl Fusion {
         self.poses_drained += 1;
         let accepted = (p.version == VERSION)
             .then(|| quaternion_from_wxyz(p.orientation_wxyz))
-            .ok_or(emtrack_core::Error::InvalidParameter {
+            // Lazily: the error's message is formatted only for a pose refused, not for each
+            // of the 200 a second accepted.
+            .ok_or_else(|| emtrack_core::Error::InvalidParameter {
                 name: "pose version",
                 reason: format!("{} is not {VERSION}", p.version),
             })
@@ -149,8 +151,7 @@ impl Fusion {
         match accepted {
             Ok(()) => self.counters.poses += 1,
             Err(e) => {
-                self.counters.poses_rejected += 1;
-                if self.logged.poses.count() {
+                if Failures::first(&mut self.counters.poses_rejected) {
                     tracing::warn!(
                         seq = p.seq,
                         stamp_ns = p.stamp_ns,
@@ -182,8 +183,7 @@ impl Fusion {
         let pose = match self.poses.at(m.stamp_ns, &self.limits) {
             Ok(p) => p,
             Err(e) => {
-                self.counters.no_pose += 1;
-                if self.logged.no_pose.count() {
+                if Failures::first(&mut self.counters.no_pose) {
                     tracing::warn!(
                         seq = m.frame_seq,
                         "no pose for the measurement: {e}; further ones are counted (`no_pose`)"

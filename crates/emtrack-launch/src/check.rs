@@ -11,18 +11,18 @@
 //! (a detector in another language) are not checked: they report their own errors when they
 //! start.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 
 use anyhow::{Context, Result, bail};
 use emtrack_supervisor::RunConfig;
 
-use crate::registry;
+use crate::{TempFile, registry};
 
 /// The problems of every registered process's table of `config`, one line each
 /// (`FILE:LINE: process `NAME`, [TABLE]: MESSAGE`, FILE as the user named it: `shown`), in the
 /// order of the processes.
-pub fn check(config: &RunConfig, shown: &Path) -> Result<Vec<String>> {
+fn check(config: &RunConfig, shown: &Path) -> Result<Vec<String>> {
     // The services read the run config from a file: the user's when it still holds the text
     // the launcher has (a recording's embedded config may not), else a copy, whose name in
     // the services' answers is replaced by the user's.
@@ -42,13 +42,8 @@ pub fn check(config: &RunConfig, shown: &Path) -> Result<Vec<String>> {
             continue;
         }
         let exe = config.executable(spec);
-        let child = Command::new(&exe)
-            .args(["--check", "--config"])
-            .arg(file)
+        let child = check_command(&exe, file, &config.dir)
             .args(["--process", &spec.name])
-            .current_dir(&config.dir)
-            .env("RUST_LOG", "error")
-            .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
@@ -84,7 +79,7 @@ pub fn check(config: &RunConfig, shown: &Path) -> Result<Vec<String>> {
     Ok(problems)
 }
 
-/// Checks every process's table ([`check`]), printing each problem on stderr against the file
+/// Checks every process's table (`check`), printing each problem on stderr against the file
 /// as the user named it (`shown`); an error when there is one, so nothing starts.
 pub fn check_tables(config: &RunConfig, shown: &Path) -> Result<()> {
     let problems = check(config, shown)?;
@@ -105,12 +100,7 @@ pub fn check_tables(config: &RunConfig, shown: &Path) -> Result<()> {
 /// recorder) with its service's own check, relative paths against `dir`.
 pub fn check_table(executable: &Path, table: &toml::Table, dir: &Path, what: &str) -> Result<()> {
     let file = TempFile::write("table.toml", &toml::to_string(table)?)?;
-    let out = Command::new(executable)
-        .args(["--check", "--config"])
-        .arg(&file.0)
-        .current_dir(dir)
-        .env("RUST_LOG", "error")
-        .stdin(Stdio::null())
+    let out = check_command(executable, &file.0, dir)
         .output()
         .with_context(|| format!("{what}: running {} to check it", executable.display()))?;
     if out.status.success() {
@@ -124,22 +114,16 @@ pub fn check_table(executable: &Path, table: &toml::Table, dir: &Path, what: &st
     );
 }
 
-/// A file in the temp directory, removed when dropped.
-struct TempFile(PathBuf);
-
-impl TempFile {
-    fn write(name: &str, text: &str) -> Result<Self> {
-        static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let path =
-            std::env::temp_dir().join(format!("emtrack-check-{}-{n}-{name}", std::process::id()));
-        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
-        Ok(Self(path))
-    }
-}
-
-impl Drop for TempFile {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
+/// `EXECUTABLE --check --config FILE` run from `dir`, logging only errors (its answer is its
+/// stderr) and reading nothing: what both checks ask a service, before their own arguments and
+/// where its output goes.
+fn check_command(executable: &Path, file: &Path, dir: &Path) -> Command {
+    let mut command = Command::new(executable);
+    command
+        .args(["--check", "--config"])
+        .arg(file)
+        .current_dir(dir)
+        .env("RUST_LOG", "error")
+        .stdin(Stdio::null());
+    command
 }

@@ -46,10 +46,7 @@ impl Output {
             return;
         }
         if let Some(line) = e.human() {
-            use std::io::Write;
-            let mut out = std::io::stdout().lock();
-            // A closed stdout (the reader went away) must not stop the supervision.
-            let _ = writeln!(out, "{line}").and_then(|()| out.flush());
+            crate::print_line(&line);
         }
     }
 }

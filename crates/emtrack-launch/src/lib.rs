@@ -31,13 +31,42 @@ pub mod summary;
 /// Prints `e` as one JSON line on stdout (`--events`): the run's events (`execute`) and its
 /// summary (`summary`) both, so it sits above the two and neither imports the other.
 pub(crate) fn emit_json(e: &emtrack_supervisor::Event) {
+    // An event that does not serialize prints nothing.
+    if let Ok(line) = serde_json::to_string(e) {
+        print_line(&line);
+    }
+}
+
+/// Prints `line` on stdout and flushes it, for a reader following the run line by line (the
+/// JSON events and the human ones alike). A closed stdout (the reader went away) is ignored:
+/// it must not stop the supervision.
+pub(crate) fn print_line(line: &str) {
     use std::io::Write;
     let mut out = std::io::stdout().lock();
-    let written = serde_json::to_string(e)
-        .map_err(std::io::Error::other)
-        .and_then(|line| writeln!(out, "{line}"));
-    // A closed stdout (the reader went away) must not stop the supervision.
-    let _ = written.and_then(|()| out.flush());
+    let _ = writeln!(out, "{line}").and_then(|()| out.flush());
+}
+
+/// A file in the temp directory, removed when dropped: the run-config copies and tables
+/// `check` hands the services, and the recording a replay keeps only for its comparison.
+pub(crate) struct TempFile(pub(crate) std::path::PathBuf);
+
+impl TempFile {
+    /// Writes `text` to a file of its own named after `name` (unique within the process).
+    pub(crate) fn write(name: &str, text: &str) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path =
+            std::env::temp_dir().join(format!("emtrack-check-{}-{n}-{name}", std::process::id()));
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+        Ok(Self(path))
+    }
+}
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
 }
 
 pub use check::check_tables;

@@ -24,7 +24,7 @@ use serde::Serialize;
 
 use crate::execute::{Launch, execute};
 use crate::recorder::add_recorder;
-use crate::registry;
+use crate::{TempFile, registry};
 
 /// What `emtrack replay` was asked.
 #[derive(Debug, Clone)]
@@ -56,7 +56,7 @@ const LEFT_OUT: [&str; 4] = [
 ];
 
 /// The `speed` of the replay's camera, checked.
-pub fn speed(text: &str) -> Result<toml::Value> {
+fn speed(text: &str) -> Result<toml::Value> {
     if text == "max" {
         return Ok("max".into());
     }
@@ -296,17 +296,6 @@ struct ReplaySection {
     estimates: Comparison,
 }
 
-/// Removes a temporary recording on drop.
-struct Temporary(Option<PathBuf>);
-
-impl Drop for Temporary {
-    fn drop(&mut self) {
-        if let Some(p) = &self.0 {
-            let _ = std::fs::remove_file(p);
-        }
-    }
-}
-
 /// Runs `emtrack replay`.
 pub fn replay(args: &Request) -> Result<()> {
     let started = std::time::Instant::now();
@@ -318,12 +307,13 @@ pub fn replay(args: &Request) -> Result<()> {
     crate::check::check_tables(&config, &config_path)?;
     derive(&mut config, &args.file, speed_value, args.wait_ms)?;
     let (out, _temporary) = match &args.record {
-        Some(p) => (p.clone(), Temporary(None)),
+        Some(p) => (p.clone(), None),
         None => {
             let p =
                 std::env::temp_dir().join(format!("emtrack-replay-{}.mcap", std::process::id()));
             let _ = std::fs::remove_file(&p);
-            (p.clone(), Temporary(Some(p)))
+            // Removed when the replay is done with it.
+            (p.clone(), Some(TempFile(p)))
         }
     };
     let mut settings = toml::Table::new();

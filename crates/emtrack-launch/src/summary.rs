@@ -268,7 +268,7 @@ pub fn finish(
 
 /// What a person reads at the end of a run: whether it was healthy, the frames' accounting,
 /// the track, the processes, and where the whole summary is.
-pub fn closing_lines(s: &Summary, path: Option<&Path>) -> Vec<String> {
+fn closing_lines(s: &Summary, path: Option<&Path>) -> Vec<String> {
     let a = &s.accounting;
     let mut lines = vec![if s.healthy {
         "healthy: yes".to_owned()

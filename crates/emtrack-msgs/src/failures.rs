@@ -12,16 +12,30 @@ pub struct Failures {
 }
 
 impl Failures {
+    /// Counts one in `count`; returns whether it is the first (the one to log).
+    ///
+    /// For a failure that already has a counter of its own (a published one, say), incremented
+    /// at this one site: that counter says whether this is the first, so no [`Failures`] has to
+    /// count the same event beside it. A counter that two log sites share needs a [`Failures`]
+    /// per site instead, or only one of them would ever log. An associated function so that it
+    /// is reached through the `Failures` the crate exports.
+    pub fn first(count: &mut u64) -> bool {
+        *count += 1;
+        *count == 1
+    }
+
     /// Counts one; returns whether this is the first (the one to log).
     pub fn count(&mut self) -> bool {
-        self.count += 1;
-        self.count == 1
+        Self::first(&mut self.count)
     }
 
     /// `result`'s value; its error counted, and logged with `what` only the first time.
+    ///
+    /// `what` is anything displayable, so a caller on a hot path can pass `format_args!(..)`:
+    /// the message is formatted only when it is logged, not for every result checked.
     pub fn check<T, E: std::fmt::Display>(
         &mut self,
-        what: &str,
+        what: impl std::fmt::Display,
         result: Result<T, E>,
     ) -> Option<T> {
         match result {
@@ -72,5 +86,13 @@ mod tests {
         s.record("x", "down");
         s.record("x", "down");
         assert_eq!(s.get(), 2);
+    }
+
+    #[test]
+    fn a_counter_of_its_own_says_which_failure_is_the_first() {
+        let mut count = 0;
+        assert!(Failures::first(&mut count));
+        assert!(!Failures::first(&mut count));
+        assert_eq!(count, 2);
     }
 }

@@ -9,7 +9,7 @@
 //! would pitch with every manoeuvre; the pose would then carry that pitch and nothing else
 //! would change).
 
-use emtrack_core::frames::attitude_from_yaw;
+use emtrack_core::frames::{attitude_from_yaw, wrap_angle};
 use emtrack_core::geometry::Vec3;
 use nalgebra::UnitQuaternion;
 use serde::Deserialize;
@@ -135,14 +135,9 @@ fn clamp_norm(v: Vec3, max: f64) -> Vec3 {
     if n > max { v * (max / n) } else { v }
 }
 
-/// `a − b` wrapped into (−π, π].
+/// `a − b` wrapped into (−π, π] ([`wrap_angle`], the wrap of the vehicle's frames).
 pub fn angle_difference(a: f64, b: f64) -> f64 {
-    let d = (a - b).rem_euclid(std::f64::consts::TAU);
-    if d > std::f64::consts::PI {
-        d - std::f64::consts::TAU
-    } else {
-        d
-    }
+    wrap_angle(a - b)
 }
 
 impl Multirotor {

@@ -243,20 +243,31 @@ pub async fn open_waiting(
         .map_err(|e| Error::zenoh(format!("connecting to {what}"), e))
 }
 
-/// A Zenoh client config: `file` (if any), and when `endpoints` is not empty, client mode
-/// connecting to them with multicast scouting off (a ground tool, a peer of the bench).
+/// A Zenoh client config: `file` (if any); when `endpoints` is not empty, client mode
+/// connecting to them with multicast scouting off (a ground tool, a peer of the bench); then,
+/// when `listen` is not empty, peer mode listening on it with multicast scouting off (a remote
+/// planner the gateway connects to). Both given: a peer (the later override) that connects
+/// and listens.
 pub fn client_config(
     file: Option<&std::path::Path>,
     endpoints: &[String],
+    listen: &[String],
 ) -> Result<zenoh::Config> {
+    let json = |key: &str, list: &[String]| {
+        serde_json::to_string(list).map_err(|e| Error::Config {
+            file: format!("<{key}>"),
+            message: e.to_string(),
+        })
+    };
     let mut overrides = Vec::new();
     if !endpoints.is_empty() {
-        let endpoints = serde_json::to_string(endpoints).map_err(|e| Error::Config {
-            file: "<connect/endpoints>".into(),
-            message: e.to_string(),
-        })?;
         overrides.push(("mode", "\"client\"".to_owned()));
-        overrides.push(("connect/endpoints", endpoints));
+        overrides.push(("connect/endpoints", json("connect/endpoints", endpoints)?));
+        overrides.push(("scouting/multicast/enabled", "false".to_owned()));
+    }
+    if !listen.is_empty() {
+        overrides.push(("mode", "\"peer\"".to_owned()));
+        overrides.push(("listen/endpoints", json("listen/endpoints", listen)?));
         overrides.push(("scouting/multicast/enabled", "false".to_owned()));
     }
     session_config(file, &overrides)
@@ -327,18 +338,23 @@ impl DualPublisher {
         })
     }
 
-    /// Puts `value` in both encodings; returns the JSON bytes (kept for queries).
-    pub fn put<T: Serialize>(&self, value: &T) -> Result<Vec<u8>> {
+    /// Puts `value` in both encodings.
+    pub fn put<T: Serialize>(&self, value: &T) -> Result<()> {
         let json = serde_json::to_vec(value).map_err(|e| Error::zenoh("encoding JSON", e))?;
+        self.put_bytes(json, remote::to_bincode(value))
+    }
+
+    /// Puts one datum already encoded, JSON first: for a caller that keeps the bytes (the
+    /// latest estimate, for queries), so that the datum is encoded only once.
+    pub fn put_bytes(&self, json: Vec<u8>, bincode: Vec<u8>) -> Result<()> {
         self.json
-            .put(json.clone())
+            .put(json)
             .wait()
             .map_err(|e| Error::zenoh("put JSON", e))?;
         self.bincode
-            .put(remote::to_bincode(value))
+            .put(bincode)
             .wait()
-            .map_err(|e| Error::zenoh("put bincode", e))?;
-        Ok(json)
+            .map_err(|e| Error::zenoh("put bincode", e))
     }
 }
 

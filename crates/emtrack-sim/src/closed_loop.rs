@@ -58,11 +58,13 @@ pub struct Tables<'a> {
     pub camera: &'a toml::Table,
 }
 
-/// What the closed loop reads of the planner's table: its guidance.
+/// What the closed loop reads of the planner's table: its guidance. Public so that the fuzz
+/// targets read the planner's table as this same type, not a copy of it.
 #[derive(Debug, Deserialize)]
-struct PlannerView {
+pub struct PlannerView {
+    /// The planner's guidance (`[guidance]`; its defaults when absent).
     #[serde(default)]
-    guidance: Guidance,
+    pub guidance: Guidance,
 }
 
 /// What the closed loop reads of the vehicle's table: the gate, the heading, the camera's
@@ -85,11 +87,13 @@ enum SimulatedSource {
     Sim(SimVehicleConfig),
 }
 
-/// What the closed loop reads of the camera's table: its simulated scene.
+/// What the closed loop reads of the camera's table: its simulated scene. Public so that the
+/// fuzz targets read the camera's table as this same type, not a copy of it.
 #[derive(Debug, Deserialize)]
-struct CameraView {
+pub struct CameraView {
+    /// The simulated camera (`[sim]`; its defaults when absent).
     #[serde(default)]
-    sim: SimConfig,
+    pub sim: SimConfig,
 }
 
 fn view<T: serde::de::DeserializeOwned>(table: &toml::Table, process: &str) -> Result<T> {
@@ -112,6 +116,9 @@ pub struct Setup {
     camera: CameraModel,
     image: ImageModel,
     emitter: EmitterPath,
+    /// The lap of `emitter`, s: a figure-eight's (the only path [`Setup::new`] accepts), bound
+    /// there so that a run need not check the path again.
+    lap_s: f64,
     frame_rate_hz: f64,
     duration_s: f64,
 }
@@ -130,7 +137,7 @@ impl Setup {
             ))
         })?;
         let CameraView { sim } = view(tables.camera, "camera")?;
-        let EmitterPath::FigureEight { .. } = sim.emitter else {
+        let EmitterPath::FigureEight { lap_s, .. } = sim.emitter else {
             return Err(Error::Config(
                 "the closed loop needs a moving emitter (`emitter = { path = \"figure-eight\", ... }`)".into(),
             ));
@@ -153,6 +160,7 @@ impl Setup {
             camera,
             image: sim.image,
             emitter: sim.emitter.validated()?,
+            lap_s,
             frame_rate_hz: sim.frame_rate_hz,
             duration_s,
         })
@@ -282,12 +290,7 @@ fn run_once(setup: &Setup, kind: FilterKind, seed: u64, run: usize) -> Result<Ru
     let mut fusion = Fusion::new(&fusion_config)?;
     // The scenario argument of `EmitterPath::at` is only read by `EmitterPath::Scenario`.
     let unused = Scenario::new(ScenarioKind::Radial);
-    let EmitterPath::FigureEight { lap_s, .. } = setup.emitter else {
-        return Err(Error::Config(
-            "the closed loop needs a figure-eight emitter".into(),
-        ));
-    };
-    let phase = rng.random_range(0.0..lap_s);
+    let phase = rng.random_range(0.0..setup.lap_s);
     let emitter_at = |t: f64| setup.emitter.at(&unused, phase + t);
 
     // The start: the config's distance from the emitter's start, at a random azimuth.

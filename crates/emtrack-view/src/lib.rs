@@ -408,10 +408,12 @@ pub async fn serve(settings: ViewSettings, serving: impl FnOnce(u16)) -> Result<
         tokio::select! {
             sample = rx.recv() => {
                 let Some((stream, sample)) = sample else { break };
-                let key = sample.key_expr().as_str().to_owned();
+                let key = sample.key_expr().as_str();
                 let bytes = sample.payload().to_bytes();
-                let shown = show(&mut channels, &mut counts, stream, &key, &bytes);
-                malformed.check(&format!("sample on {key} dropped"), shown);
+                let shown = show(&mut channels, &mut counts, stream, key, &bytes);
+                // `format_args!`: the message is formatted only when it is logged (the first
+                // malformed sample), not for every sample shown.
+                malformed.check(format_args!("sample on {key} dropped"), shown);
             }
             _ = clients.tick() => {
                 counts.clients_max = counts.clients_max.max(server.client_count());

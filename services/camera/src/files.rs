@@ -231,11 +231,12 @@ impl FrameSource for FilesSource {
         self.next >= self.frames.len()
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        vec![
+    fn counters(&self, out: &mut Vec<(&'static str, u64)>) {
+        out.clear();
+        out.extend([
             ("frames_unreadable", self.unreadable),
             ("frames_ahead_of_poses", self.ahead_of_poses),
-        ]
+        ]);
     }
 
     fn poses(&self) -> PoseRole {
@@ -332,7 +333,7 @@ mod tests {
         assert_eq!(out.0.len(), 3);
         assert!(s.finished());
         assert_eq!(
-            s.counters(),
+            crate::listed_counters(&s),
             [("frames_unreadable", 0), ("frames_ahead_of_poses", 1)]
         );
     }

@@ -118,9 +118,11 @@ pub trait FrameSource {
     fn finished(&self) -> bool {
         false
     }
-    /// Counters of the source itself (skipped frames, unreadable files, injected faults).
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        Vec::new()
+    /// Counters of the source itself (skipped frames, unreadable files, injected faults),
+    /// written into `out` (cleared first): the camera reads them after every `advance`, into a
+    /// buffer it keeps instead of a new `Vec` per tick.
+    fn counters(&self, out: &mut Vec<(&'static str, u64)>) {
+        out.clear();
     }
     /// Whether the camera publishes `<ns>/<sensor>/pose`, reads it, or neither.
     fn poses(&self) -> PoseRole {
@@ -439,10 +441,12 @@ impl Service for Camera {
             tick_ms = tick.map(|t| t.as_secs_f64() * 1e3),
             "camera up"
         );
+        let mut source_counters = Vec::new();
+        source.counters(&mut source_counters);
         Ok((
             ports,
             Self {
-                source_counters: source.counters(),
+                source_counters,
                 source,
                 counters: CameraCounters::default(),
             },
@@ -482,7 +486,7 @@ impl Service for Camera {
             source_counters: &self.source_counters,
         };
         let advanced = self.source.advance(monotonic_ns(), &mut out);
-        self.source_counters = self.source.counters();
+        self.source.counters(&mut self.source_counters);
         advanced?;
         if self.source.finished() {
             tracing::info!("source finished");
@@ -494,6 +498,14 @@ impl Service for Camera {
     fn counters(&self) -> Vec<(&'static str, u64)> {
         all_counters(&self.counters, &self.source_counters).collect()
     }
+}
+
+/// A source's counters as a list of their own (what the tests compare).
+#[cfg(test)]
+fn listed_counters(source: &dyn FrameSource) -> Vec<(&'static str, u64)> {
+    let mut out = Vec::new();
+    source.counters(&mut out);
+    out
 }
 
 /// The clock tick: the frame period of the simulated source (each tick emits the poses due,

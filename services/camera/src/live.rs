@@ -96,9 +96,11 @@ fn lock(slot: &Mutex<Slot>) -> MutexGuard<'_, Slot> {
 impl LiveSource {
     /// Starts the thread that runs `capture`.
     pub fn start(format: LiveFormat, capture: impl Capture) -> Result<Self> {
+        let mut counters = Vec::new();
+        capture.counters(&mut counters);
         let slot = Arc::new(Mutex::new(Slot {
             pixels: vec![0; format.frame_bytes()],
-            counters: capture.counters(),
+            counters,
             ..Slot::default()
         }));
         let doorbell = Doorbell::new()?;
@@ -122,7 +124,8 @@ impl LiveSource {
                     loop {
                         let next = capture.next(&mut pixels, &stop);
                         let mut s = lock(&slot);
-                        s.counters = capture.counters();
+                        // Into the slot's own list: no allocation per frame under the lock.
+                        capture.counters(&mut s.counters);
                         match next {
                             Ok(Some(stamp_ns)) => {
                                 std::mem::swap(&mut s.pixels, &mut pixels);
@@ -209,14 +212,14 @@ impl FrameSource for LiveSource {
         out.frame(header, &mut |dst| dst.copy_from_slice(pixels), None)
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
+    fn counters(&self, out: &mut Vec<(&'static str, u64)>) {
         let s = lock(&self.slot);
-        let mut c = vec![
+        out.clear();
+        out.extend([
             ("frames_captured", s.captured),
             ("frames_replaced", s.replaced),
-        ];
-        c.extend(s.counters.iter().copied());
-        c
+        ]);
+        out.extend(s.counters.iter().copied());
     }
 
     fn poses(&self) -> PoseRole {

@@ -457,8 +457,9 @@ impl FrameSource for RecordingSource {
         self.finished
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        vec![
+    fn counters(&self, out: &mut Vec<(&'static str, u64)>) {
+        out.clear();
+        out.extend([
             ("frames_replayed", self.replayed),
             ("frames_not_consumed", self.not_consumed),
             ("consumed_frames_missing", self.missing),
@@ -467,7 +468,7 @@ impl FrameSource for RecordingSource {
             ("consumption_timeouts", self.timeouts),
             ("frames_unreadable", self.unreadable),
             ("exact_plan", u64::from(self.plan.exact)),
-        ]
+        ]);
     }
 
     fn poses(&self) -> PoseRole {

@@ -303,16 +303,16 @@ impl FrameSource for SimSource {
         Ok(())
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        let mut c = vec![
+    fn counters(&self, out: &mut Vec<(&'static str, u64)>) {
+        out.clear();
+        out.extend([
             ("skipped_poses", self.skipped_poses),
             ("faults_injected", self.faults_injected),
-        ];
+        ]);
         if let Some(v) = &self.vehicle {
-            c.push(("vehicle_poses_rejected", v.rejected));
-            c.push(("frames_without_pose", v.without_pose));
+            out.push(("vehicle_poses_rejected", v.rejected));
+            out.push(("frames_without_pose", v.without_pose));
         }
-        c
     }
 
     fn poses(&self) -> PoseRole {
@@ -438,7 +438,7 @@ mod tests {
             out.poses.len()
         );
         assert!(
-            s.counters()
+            crate::listed_counters(&s)
                 .iter()
                 .any(|(n, v)| *n == "skipped_poses" && *v >= 390)
         );
@@ -458,7 +458,7 @@ mod tests {
     }
 
     fn counter(s: &SimSource, name: &str) -> u64 {
-        s.counters()
+        crate::listed_counters(s)
             .iter()
             .find(|(n, _)| *n == name)
             .map_or(u64::MAX, |(_, v)| *v)
@@ -494,7 +494,12 @@ mod tests {
         }
         assert_eq!(out.frames.len(), 1);
         // Due at 1.02 … 1.20 s, each dropped 100 ms after its stamp.
-        assert_eq!(counter(&s, "frames_without_pose"), 10, "{:?}", s.counters());
+        assert_eq!(
+            counter(&s, "frames_without_pose"),
+            10,
+            "{:?}",
+            crate::listed_counters(&s)
+        );
         // A pose going back in time, or with NaN, is refused and counted.
         s.offer_pose(&vehicle_pose(999_000_000, 6.0));
         let mut nan = vehicle_pose(1_400_000_000, 6.0);

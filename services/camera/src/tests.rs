@@ -79,8 +79,9 @@ impl Capture for Scripted {
         }
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        vec![("scripted", 7)]
+    fn counters(&self, out: &mut Vec<(&'static str, u64)>) {
+        out.clear();
+        out.push(("scripted", 7));
     }
 }
 
@@ -147,7 +148,7 @@ fn a_live_source_publishes_the_newest_frame_and_counts_the_one_it_replaced() {
     assert_eq!((h.stamp_ns, h.stride, h.exposure_us), (20, 4, 1_000));
     assert_eq!(h.pixel_format, pixel_format::MONO8);
     assert_eq!(px, &[2u8; 8]);
-    let c: std::collections::BTreeMap<_, _> = source.counters().into_iter().collect();
+    let c: std::collections::BTreeMap<_, _> = crate::listed_counters(&source).into_iter().collect();
     assert_eq!(
         (c["frames_captured"], c["frames_replaced"], c["scripted"]),
         (2, 1, 7)

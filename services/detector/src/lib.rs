@@ -16,7 +16,7 @@ use emtrack_bus::service::{Context, Service, Sources};
 use emtrack_bus::{BusConfig, FrameReceiver, Qos, Sender, StatusReporter, load_camera_info};
 use emtrack_detect::DetectorConfig;
 use emtrack_frontend::FrameDetector;
-use emtrack_msgs::{ImagePatch, Measurement, process_state, reject_reason};
+use emtrack_msgs::{ImagePatch, Measurement, reject_reason};
 use serde::Deserialize;
 
 /// The detector process's configuration.
@@ -80,7 +80,6 @@ pub struct Detector {
     skip_every: u64,
     received: u64,
     degraded: bool,
-    deadline_ms: u64,
 }
 
 impl Detector {
@@ -175,7 +174,6 @@ impl Service for Detector {
                 skip_every,
                 received: 0,
                 degraded: false,
-                deadline_ms: config.frame_deadline_ms,
             },
         ))
     }
@@ -207,7 +205,8 @@ impl Service for Detector {
                     return Ok(Flow::Continue);
                 }
                 if !self.degraded {
-                    tracing::warn!(ms = self.deadline_ms, "no frame within the deadline");
+                    let ms = ports.deadline.as_millis() as u64;
+                    tracing::warn!(ms, "no frame within the deadline");
                 }
                 self.degraded = true;
             }
@@ -220,12 +219,8 @@ impl Service for Detector {
         self.detector.counters.list().collect()
     }
 
-    fn state(&self) -> u32 {
-        if self.degraded {
-            process_state::DEGRADED
-        } else {
-            process_state::READY
-        }
+    fn degraded(&self) -> bool {
+        self.degraded
     }
 
     /// What the camera sent last before it stopped (it stops first) is still in the queue.

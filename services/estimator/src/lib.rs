@@ -19,9 +19,7 @@ use emtrack_bus::service::{Context, Service, Sources};
 use emtrack_bus::{BusConfig, Qos, Receiver, Sampler, Sender, StatusReporter, monotonic_ns};
 use emtrack_core::tracker::TrackerConfig;
 use emtrack_fusion::{Fusion, FusionConfig};
-use emtrack_msgs::{
-    CommandAck, Estimate, EstimatorInput, Measurement, SensorPose, TrackerCommand, process_state,
-};
+use emtrack_msgs::{CommandAck, Estimate, EstimatorInput, Measurement, SensorPose, TrackerCommand};
 use serde::Deserialize;
 
 /// The estimator process's configuration.
@@ -107,7 +105,6 @@ pub struct Estimator {
     fusion: Fusion,
     /// No measurement for a coasting period: coasting, reported degraded.
     silent: bool,
-    coast_period_ms: u64,
 }
 
 impl Estimator {
@@ -193,7 +190,6 @@ impl Service for Estimator {
             Self {
                 fusion,
                 silent: false,
-                coast_period_ms: config.coast_period_ms,
             },
         ))
     }
@@ -242,7 +238,8 @@ impl Service for Estimator {
                 // Before the first measurement there is no track to coast, and the estimator
                 // starts before the camera: that silence is the run starting, not a warning.
                 if !self.silent && self.fusion.counters().measurements > 0 {
-                    tracing::warn!(ms = self.coast_period_ms, "no measurement: coasting");
+                    let ms = ports.coast_period.as_millis() as u64;
+                    tracing::warn!(ms, "no measurement: coasting");
                 }
                 self.silent = true;
                 if let Some(e) = self.fusion.coast(monotonic_ns()) {
@@ -258,12 +255,8 @@ impl Service for Estimator {
         self.fusion.counters().list().to_vec()
     }
 
-    fn state(&self) -> u32 {
-        if self.silent {
-            process_state::DEGRADED
-        } else {
-            process_state::READY
-        }
+    fn degraded(&self) -> bool {
+        self.silent
     }
 
     /// The front end stops first: what it sent last is still in the queue.

@@ -44,8 +44,8 @@ pub mod ros2;
 pub mod state;
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::Ordering;
+use std::sync::{Arc, PoisonError};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result};
@@ -61,7 +61,6 @@ use emtrack_remote::Keys;
 pub use emtrack_remote::ZenohSession;
 use serde::Deserialize;
 use state::{Admission, CommandDesk, Liveliness};
-use zenoh::Wait;
 use zenoh::query::Query;
 
 use outlets::ZenohOut;
@@ -225,6 +224,10 @@ pub struct Gateway {
     desk: CommandDesk<Query>,
     command_key: String,
     liveliness: Liveliness,
+    /// Whether what the health answer is made of (a status, a token) changed since it was
+    /// stored: rebuilding it allocates per process and per counter, and housekeeping runs at
+    /// 20 Hz while statuses come at about 1 Hz per process.
+    health_changed: bool,
     tokens: Vec<Option<zenoh::liveliness::LivelinessToken>>,
     _own_token: zenoh::liveliness::LivelinessToken,
     counters: Counters,
@@ -310,21 +313,16 @@ impl Service for Gateway {
             config_text,
             command_endpoint,
         )?;
-        let own_token = public
-            .liveliness()
-            .declare_token(keys.alive(cx.name))
-            .wait()
-            .map_err(|e| anyhow::anyhow!("declaring the gateway's liveliness token: {e}"))?;
+        let own_token = emtrack_remote::declare_token(&public, &keys.alive(cx.name))
+            .context("declaring the gateway's liveliness token")?;
         let command_link = match &config.command {
             Some(link) => Some(CommandLink::open(link, &keys, &config.target)?),
             None => None,
         };
-        let (timeout, rate) = config
-            .command
-            .as_ref()
-            .map_or((Duration::from_millis(500), 5.0), |c| {
-                (Duration::from_millis(c.timeout_ms), c.max_per_second)
-            });
+        let (timeout, rate) = config.command.as_ref().map_or(
+            (Duration::from_millis(default_timeout()), default_rate()),
+            |c| (Duration::from_millis(c.timeout_ms), c.max_per_second),
+        );
         tracing::info!(vehicle = %config.vehicle, target = %config.target, commands = command_link.is_some(), "gateway up");
         Ok((
             ports,
@@ -341,6 +339,7 @@ impl Service for Gateway {
                 command_link,
                 desk: CommandDesk::new(rate, timeout, Instant::now()),
                 liveliness,
+                health_changed: false,
                 _own_token: own_token,
                 counters: Counters::default(),
                 failed: Failed::default(),
@@ -511,16 +510,12 @@ impl Gateway {
             self.failed
                 .puts
                 .check("status not published", self.out.status(i, s));
+            self.health_changed = true;
             if !self.liveliness.on_status(i, s, now, pid_alive) {
                 continue;
             }
             let name = self.liveliness.name(i).to_owned();
-            match self
-                .public
-                .liveliness()
-                .declare_token(self.keys.alive(&name))
-                .wait()
-            {
+            match emtrack_remote::declare_token(&self.public, &self.keys.alive(&name)) {
                 Ok(t) => {
                     self.counters.tokens_declared += 1;
                     tracing::info!(process = %name, "alive");
@@ -529,7 +524,7 @@ impl Gateway {
                 }
                 Err(e) => {
                     if self.failed.tokens.count() {
-                        tracing::warn!(process = %name, "liveliness token: {e}");
+                        tracing::warn!(process = %name, "{e}");
                     }
                 }
             }
@@ -537,9 +532,12 @@ impl Gateway {
     }
 
     /// 20 Hz: withdraws the token of a process that died, stopped or went silent; updates the
-    /// health answer; takes the authenticated link's commands; times out unanswered ones.
+    /// health answer if a status or a token changed (here, after the withdrawals, so that an
+    /// answer never holds a stopped process's status beside its token); takes the
+    /// authenticated link's commands; times out unanswered ones.
     fn housekeeping(&mut self, ports: &Ports, now: Instant) {
         for i in self.liveliness.expire(now, pid_alive) {
+            self.health_changed = true;
             if self.tokens[i].take().is_some() {
                 self.counters.tokens_withdrawn += 1;
                 // A process that said it stopped is the end of a run or a planned restart, not
@@ -553,8 +551,11 @@ impl Gateway {
                 }
             }
         }
-        if let Ok(mut h) = self.answers.health.lock() {
+        if self.health_changed
+            && let Ok(mut h) = self.answers.health.lock()
+        {
             *h = self.liveliness.health(&self.vehicle);
+            self.health_changed = false;
         }
         while let Some(query) = self.command_link.as_ref().and_then(CommandLink::take) {
             self.command(ports, query, now);
@@ -599,9 +600,21 @@ impl Gateway {
         }
     }
 
+    /// The ROS 2 diagnostics, of the processes' health as it is now: the stored answer, unless
+    /// a status was heard since housekeeping last stored it.
     fn diagnostics(&mut self) {
         if let Some(ros2) = self.ros2.as_mut() {
-            let put = ros2.diagnostics(&self.liveliness.health(&self.vehicle));
+            let put = if self.health_changed {
+                ros2.diagnostics(&self.liveliness.health(&self.vehicle))
+            } else {
+                // Unchanged since it was stored, even if a panicking reader poisoned it.
+                let h = self
+                    .answers
+                    .health
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner);
+                ros2.diagnostics(&h)
+            };
             if self
                 .failed
                 .puts

@@ -80,25 +80,26 @@ impl ZenohOut {
 
     /// Publishes a sensor pose.
     pub fn pose(&self, p: &SensorPose) -> Result<(), emtrack_remote::Error> {
-        self.pose
-            .put(&RemotePose {
-                stamp_ns: p.stamp_ns,
-                position: p.position,
-                orientation_wxyz: p.orientation_wxyz,
-            })
-            .map(|_| ())
+        self.pose.put(&RemotePose {
+            stamp_ns: p.stamp_ns,
+            position: p.position,
+            orientation_wxyz: p.orientation_wxyz,
+        })
     }
 
     /// Publishes a truth.
     pub fn truth(&self, t: &Truth) -> Result<(), emtrack_remote::Error> {
-        self.truth.put(&RemoteTruth::from(t)).map(|_| ())
+        self.truth.put(&RemoteTruth::from(t))
     }
 
     /// Publishes an estimate; its JSON and bincode, for the latest-estimate queryables.
     pub fn estimate(&self, e: &Estimate) -> Result<(Vec<u8>, Vec<u8>), emtrack_remote::Error> {
         let remote = RemoteEstimate::from(e);
-        let json = self.estimate.put(&remote)?;
-        Ok((json, emtrack_msgs::remote::to_bincode(&remote)))
+        let json = serde_json::to_vec(&remote)
+            .map_err(|e| emtrack_remote::Error::zenoh("encoding JSON", e))?;
+        let bincode = emtrack_msgs::remote::to_bincode(&remote);
+        self.estimate.put_bytes(json.clone(), bincode.clone())?;
+        Ok((json, bincode))
     }
 
     /// Publishes a patch; `Ok(false)` for a patch with no remote form (a kind or pixel format of
@@ -115,6 +116,6 @@ impl ZenohOut {
 
     /// Publishes the status of watched process `i`.
     pub fn status(&self, i: usize, s: &Status) -> Result<(), emtrack_remote::Error> {
-        self.statuses[i].put(&RemoteStatus::from(s)).map(|_| ())
+        self.statuses[i].put(&RemoteStatus::from(s))
     }
 }

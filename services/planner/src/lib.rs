@@ -185,18 +185,11 @@ impl Service for Planner {
 /// (bounded by `remote.wait_s`) and riding through a restart of its gateway.
 pub fn run_remote(config: &PlannerConfig, remote: &RemoteSource) -> Result<()> {
     use emtrack_msgs::remote::{RemoteEstimate, RemotePose, RemoteVelocityCommand, from_bincode};
-    let mut overrides = Vec::new();
-    if !remote.connect.is_empty() {
-        overrides.push(("mode", "\"client\"".to_owned()));
-        overrides.push(("connect/endpoints", serde_json::to_string(&remote.connect)?));
-        overrides.push(("scouting/multicast/enabled", "false".to_owned()));
-    }
-    if !remote.listen.is_empty() {
-        overrides.push(("mode", "\"peer\"".to_owned()));
-        overrides.push(("listen/endpoints", serde_json::to_string(&remote.listen)?));
-        overrides.push(("scouting/multicast/enabled", "false".to_owned()));
-    }
-    let zenoh_config = emtrack_remote::session_config(remote.zenoh_config.as_deref(), &overrides)?;
+    let zenoh_config = emtrack_remote::client_config(
+        remote.zenoh_config.as_deref(),
+        &remote.connect,
+        &remote.listen,
+    )?;
     let keys = emtrack_remote::Keys::new(&remote.vehicle);
     emtrack_remote::runtime()?.block_on(async {
         let wait = remote.wait_s.map(std::time::Duration::from_secs_f64);

@@ -44,7 +44,6 @@ use emtrack_msgs::SequenceGaps;
 use emtrack_msgs::counters::recorder::Recorder as Counters;
 use emtrack_msgs::{
     Estimate, EstimatorInput, FrameHeader, Measurement, SensorPose, Truth, VelocityCommand,
-    process_state,
 };
 use foxglove::messages::{
     CameraCalibration, FrameTransform, ImageAnnotations, PoseInFrame, RawImage, SceneUpdate,
@@ -472,7 +471,7 @@ impl Recorder {
     pub fn pose(&mut self, pose: &SensorPose) {
         let now = monotonic_ns();
         self.poses.gaps.see(pose.seq);
-        self.native(Which::Poses, now, pose.stamp_ns, bytemuck::bytes_of(pose));
+        native(&mut self.file, &mut self.poses, now, pose.stamp_ns, pose);
         let shown = match self.last_view_pose_ns {
             // A stamp before the last one shown (a restarted pose source): shown, and the
             // interval counts from it.
@@ -501,7 +500,7 @@ impl Recorder {
     pub fn measurement(&mut self, m: &Measurement) {
         let now = monotonic_ns();
         self.measurements.gaps.see(m.seq);
-        self.native(Which::Measurements, now, m.stamp_ns, bytemuck::bytes_of(m));
+        native(&mut self.file, &mut self.measurements, now, m.stamp_ns, m);
         self.file.write_view(
             self.view.detection,
             now,
@@ -514,7 +513,7 @@ impl Recorder {
     pub fn estimate(&mut self, e: &Estimate) {
         let now = monotonic_ns();
         self.estimates.gaps.see(e.seq);
-        self.native(Which::Estimates, now, e.stamp_ns, bytemuck::bytes_of(e));
+        native(&mut self.file, &mut self.estimates, now, e.stamp_ns, e);
         let scene = emtrack_foxglove::scene(e, self.last_truth.as_ref(), &self.ids);
         self.file
             .write_view(self.view.scene, now, e.stamp_ns, &scene);
@@ -524,36 +523,21 @@ impl Recorder {
     pub fn input(&mut self, i: &EstimatorInput) {
         let now = monotonic_ns();
         self.inputs.gaps.see(i.estimate_seq);
-        self.native(Which::Inputs, now, i.stamp_ns, bytemuck::bytes_of(i));
+        native(&mut self.file, &mut self.inputs, now, i.stamp_ns, i);
     }
 
     /// The simulation's truth (one per frame): native; the scene shows the latest.
     pub fn truth(&mut self, t: &Truth) {
         let now = monotonic_ns();
         self.truths.gaps.see(t.frame_seq);
-        self.native(Which::Truths, now, t.stamp_ns, bytemuck::bytes_of(t));
+        native(&mut self.file, &mut self.truths, now, t.stamp_ns, t);
         self.last_truth = Some(*t);
     }
 
     /// A velocity command (a latest-value topic, not numbered: losses are not counted).
     pub fn command(&mut self, c: &VelocityCommand) {
         let now = monotonic_ns();
-        self.native(Which::Commands, now, c.stamp_ns, bytemuck::bytes_of(c));
-    }
-
-    fn native(&mut self, which: Which, now: u64, stamp_ns: u64, bytes: &[u8]) {
-        let stream = match which {
-            Which::Poses => &mut self.poses,
-            Which::Measurements => &mut self.measurements,
-            Which::Estimates => &mut self.estimates,
-            Which::Inputs => &mut self.inputs,
-            Which::Truths => &mut self.truths,
-            Which::Commands => &mut self.commands,
-        };
-        stream.recorded += 1;
-        if let Some(channel) = stream.channel {
-            self.file.write(channel, now, stamp_ns, &[bytes]);
-        }
+        native(&mut self.file, &mut self.commands, now, c.stamp_ns, c);
     }
 
     /// Completes the open chunk (see [`Recording::flush`]).
@@ -600,14 +584,19 @@ impl Recorder {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-enum Which {
-    Poses,
-    Measurements,
-    Estimates,
-    Inputs,
-    Truths,
-    Commands,
+/// One message of `stream`, native, in `file` (a free function: the caller lends two fields of
+/// the recorder at once, the file and one of its streams).
+fn native<T: bytemuck::NoUninit>(
+    file: &mut Recording,
+    stream: &mut Stream,
+    now: u64,
+    stamp_ns: u64,
+    message: &T,
+) {
+    stream.recorded += 1;
+    if let Some(channel) = stream.channel {
+        file.write(channel, now, stamp_ns, &[bytemuck::bytes_of(message)]);
+    }
 }
 
 /// The recorder's loop sources.
@@ -750,12 +739,8 @@ impl Service for RecorderService {
         self.rec.counters().list().to_vec()
     }
 
-    fn state(&self) -> u32 {
-        if self.rec.failure().is_some() {
-            process_state::DEGRADED
-        } else {
-            process_state::READY
-        }
+    fn degraded(&self) -> bool {
+        self.rec.failure().is_some()
     }
 
     /// The producers stopped first: what they sent last is still queued; then the footer,

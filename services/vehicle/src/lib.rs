@@ -79,6 +79,13 @@ impl Source {
             Source::Ros2(_) => "ros2",
         }
     }
+
+    /// Whether its poses may carry the `[faults]` of a test: simulated and replayed poses
+    /// only, never an autopilot's or a motion-capture system's (a test must not spoil a real
+    /// vehicle's pose).
+    pub fn takes_faults(&self) -> bool {
+        matches!(self, Source::Sim(_) | Source::Script(_) | Source::Files(_))
+    }
 }
 
 /// The vehicle process's configuration.
@@ -138,10 +145,7 @@ pub fn check(config: &VehicleConfig, dir: &Path) -> Result<()> {
         Source::Ros2(ros2) => ros2.validated(dir)?,
     }
     anyhow::ensure!(
-        matches!(
-            config.source,
-            Source::Sim(_) | Source::Script(_) | Source::Files(_)
-        ) || config.faults == PoseFaults::default(),
+        config.source.takes_faults() || config.faults == PoseFaults::default(),
         "`[faults]` are injected into simulated and replayed poses only, never those of \
          `[source.{}]`",
         config.source.name()
@@ -248,7 +252,8 @@ impl Service for Vehicle {
             source = config.source.name(),
             "vehicle up"
         );
-        let faults = link
+        let faults = config
+            .source
             .takes_faults()
             .then(|| FaultInjector::new(config.faults));
         Ok((
@@ -325,8 +330,8 @@ impl Service for Vehicle {
         c
     }
 
-    fn state(&self) -> u32 {
-        self.link.state(monotonic_ns())
+    fn degraded(&self) -> bool {
+        self.link.degraded(monotonic_ns())
     }
 }
 

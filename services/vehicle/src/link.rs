@@ -11,7 +11,7 @@ use emtrack_bus::Sampler;
 use emtrack_bus::event_loop::Doorbell;
 use emtrack_core::frames::CameraMount;
 use emtrack_core::geometry::{Vec3, quaternion_to_wxyz};
-use emtrack_msgs::{Estimate, SensorPose, process_state};
+use emtrack_msgs::{Estimate, SensorPose};
 use emtrack_pursuit::{CommandGate, YawMode, heading_to};
 use nalgebra::UnitQuaternion;
 
@@ -42,14 +42,9 @@ pub(crate) trait Link {
     fn wake(&mut self, wake: LinkWake, io: &mut Io<'_>) -> Result<()>;
     /// Its counters (`emtrack_msgs::counters::vehicle`).
     fn counters(&self) -> Vec<(&'static str, u64)>;
-    /// Its state at `now_ns` for the heartbeat: DEGRADED while its autopilot or its pose
-    /// stream is silent.
-    fn state(&self, _now_ns: u64) -> u32 {
-        process_state::READY
-    }
-    /// Whether its poses may carry the `[faults]` of a test (simulated and replayed poses only,
-    /// never an autopilot's).
-    fn takes_faults(&self) -> bool {
+    /// Whether it is degraded at `now_ns` (the heartbeat's DEGRADED): while its autopilot or
+    /// its pose stream is silent.
+    fn degraded(&self, _now_ns: u64) -> bool {
         false
     }
 }

@@ -128,39 +128,17 @@ pub enum Refusal {
     Backwards,
 }
 
-/// What the source counts.
-#[derive(Debug, Default, Clone, PartialEq, Eq)]
-pub struct Counts {
-    /// Samples received.
-    pub samples: u64,
-    /// Refused, by cause.
-    pub type_hash: u64,
-    /// See [`Refusal::Attachment`].
-    pub attachment: u64,
-    /// See [`Refusal::Cdr`].
-    pub cdr: u64,
-    /// See [`Refusal::FrameId`].
-    pub frame_id: u64,
-    /// See [`Refusal::Invalid`].
-    pub invalid: u64,
-    /// See [`Refusal::Stale`].
-    pub stale: u64,
-    /// See [`Refusal::Backwards`].
-    pub backwards: u64,
-}
-
-impl Counts {
-    fn refuse(&mut self, r: Refusal) {
-        *match r {
-            Refusal::TypeHash => &mut self.type_hash,
-            Refusal::Attachment => &mut self.attachment,
-            Refusal::Cdr => &mut self.cdr,
-            Refusal::FrameId => &mut self.frame_id,
-            Refusal::Invalid => &mut self.invalid,
-            Refusal::Stale => &mut self.stale,
-            Refusal::Backwards => &mut self.backwards,
-        } += 1;
-    }
+/// The counters of the source's refusals, by cause.
+fn refuse(c: &mut Ros2Counters, r: Refusal) {
+    *match r {
+        Refusal::TypeHash => &mut c.ros2_refused_type_hash,
+        Refusal::Attachment => &mut c.ros2_refused_attachment,
+        Refusal::Cdr => &mut c.ros2_refused_cdr,
+        Refusal::FrameId => &mut c.ros2_refused_frame_id,
+        Refusal::Invalid => &mut c.ros2_refused_invalid,
+        Refusal::Stale => &mut c.ros2_refused_stale,
+        Refusal::Backwards => &mut c.ros2_refused_backwards,
+    } += 1;
 }
 
 /// A pose the source accepted: stamp (CLOCK_MONOTONIC), position and attitude in the world.
@@ -295,7 +273,8 @@ pub(crate) struct Ros2Link {
     timeout_ns: u64,
     last_accepted: Option<u64>,
     refusals: Failures,
-    counts: Counts,
+    /// Its counters but `ros2_queue_full` (the callback's, in `dropped`).
+    counters: Ros2Counters,
 }
 
 impl Ros2Link {
@@ -348,7 +327,7 @@ impl Ros2Link {
             timeout_ns: ros2.timeout_ms * 1_000_000,
             last_accepted: None,
             refusals: Failures::default(),
-            counts: Counts::default(),
+            counters: Ros2Counters::default(),
         })
     }
 }
@@ -365,7 +344,7 @@ impl Link for Ros2Link {
     /// judged by the gate, never flown: a motion-capture source has no autopilot to fly them.
     fn wake(&mut self, _: LinkWake, io: &mut Io<'_>) -> Result<()> {
         while let Ok((key, payload, attachment)) = self.queue.try_recv() {
-            self.counts.samples += 1;
+            self.counters.ros2_samples += 1;
             let offset = emtrack_bus::realtime_minus_monotonic_ns();
             match self
                 .filter
@@ -386,7 +365,7 @@ impl Link for Ros2Link {
                     if self.refusals.count() {
                         tracing::warn!(key = %key, "ROS 2 pose refused: {r:?}; further refusals are counted");
                     }
-                    self.counts.refuse(r);
+                    refuse(&mut self.counters, r);
                 }
             }
         }
@@ -394,32 +373,20 @@ impl Link for Ros2Link {
     }
 
     fn counters(&self) -> Vec<(&'static str, u64)> {
-        let c = &self.counts;
         Ros2Counters {
-            ros2_samples: c.samples,
-            ros2_refused_type_hash: c.type_hash,
-            ros2_refused_attachment: c.attachment,
-            ros2_refused_cdr: c.cdr,
-            ros2_refused_frame_id: c.frame_id,
-            ros2_refused_invalid: c.invalid,
-            ros2_refused_stale: c.stale,
-            ros2_refused_backwards: c.backwards,
             ros2_queue_full: self.dropped.load(Ordering::Relaxed),
+            ..self.counters
         }
         .list()
         .to_vec()
     }
 
-    /// DEGRADED when no pose was accepted for `timeout_ms`.
-    fn state(&self, now_ns: u64) -> u32 {
+    /// Degraded when no pose was accepted for `timeout_ms`.
+    fn degraded(&self, now_ns: u64) -> bool {
         let fresh = self
             .last_accepted
             .is_some_and(|t| now_ns.saturating_sub(t) <= self.timeout_ns);
-        if fresh {
-            emtrack_msgs::process_state::READY
-        } else {
-            emtrack_msgs::process_state::DEGRADED
-        }
+        !fresh
     }
 }
 

@@ -140,10 +140,6 @@ impl Link for SimLink {
     fn counters(&self) -> Vec<(&'static str, u64)> {
         self.counters.list().to_vec()
     }
-
-    fn takes_faults(&self) -> bool {
-        true
-    }
 }
 
 /// A scenario's scripted camera path, in time since the run's start: the commands are read and
@@ -190,10 +186,6 @@ impl Link for ScriptLink {
     fn counters(&self) -> Vec<(&'static str, u64)> {
         self.counters.list().to_vec()
     }
-
-    fn takes_faults(&self) -> bool {
-        true
-    }
 }
 
 /// A recorded pose list replayed at its rate: the commands are judged, never flown.
@@ -232,10 +224,6 @@ impl Link for FilesLink {
 
     fn counters(&self) -> Vec<(&'static str, u64)> {
         self.counters.list().to_vec()
-    }
-
-    fn takes_faults(&self) -> bool {
-        true
     }
 }
 

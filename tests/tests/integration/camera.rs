@@ -33,9 +33,9 @@ enum Drawer {
     Ffmpeg,
 }
 
-/// config/pipe-demo.toml, isolated, its frames drawn by `drawer` (`sixteen_bit`: the same
-/// scene in `gray16le`, read as V4L2 `Y16`, published MONO16), then its camera's `[pipe]` table
-/// edited by `edit`.
+/// config/pipe-demo.toml, isolated, its frames drawn by `drawer` (`sixteen_bit`, the generator
+/// only: the same scene in `gray16le`, read as V4L2 `Y16`, published MONO16), then its camera's
+/// `[pipe]` table edited by `edit`.
 fn pipe_demo(
     drawer: Drawer,
     sixteen_bit: bool,
@@ -58,20 +58,8 @@ fn pipe_demo(
                 if sixteen_bit { "gray16le" } else { "gray" }.into(),
             ];
         }
-        Drawer::Ffmpeg if sixteen_bit => {
-            for arg in command.iter_mut() {
-                let a = arg.as_str().expect("a string").to_owned();
-                let a = a
-                    .replace("format=gray,", "format=gray16le,")
-                    .replace("lum='12+180*", "lum='3084+46260*");
-                *arg = if a == "gray" {
-                    "gray16le".into()
-                } else {
-                    a.into()
-                };
-            }
-        }
-        Drawer::Ffmpeg => {}
+        // As config/pipe-demo.toml has it. (No test draws 16-bit frames with ffmpeg.)
+        Drawer::Ffmpeg => assert!(!sixteen_bit, "16-bit frames are drawn by the generator"),
     }
     edit(pipe);
     (config, iso)
@@ -122,8 +110,7 @@ fn run_pipe_demo(
         })
         .expect("event loop");
     assert!(failed.is_none(), "{failed:?}");
-    let (status, s) = run.finish(Duration::from_secs(30));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(30));
     (seen, s)
 }
 
@@ -329,8 +316,7 @@ fn a_pipe_command_that_dies_is_restarted_and_counted_and_none_outlives_the_camer
     let successor = children_of(camera_pid);
     assert_eq!(successor.len(), 1, "the command again: {successor:?}");
     assert_ne!(successor, command);
-    let (status, s) = run.finish(Duration::from_secs(30));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(30));
     assert_eq!(counter(&s, "camera", "pipe_restarts"), 1);
     assert_eq!(counter(&s, "camera", "pipe_starts"), 2);
     assert!(reconciled(&s).is_empty(), "{:#}", s["accounting"]);

@@ -4,14 +4,16 @@
 //! argument parser in the `emtrack` binary's own tests (`crates/emtrack-cli/src/docs_check.rs`).
 
 use std::collections::BTreeSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use emtrack_bus::{Qos, frame_qos};
 use emtrack_msgs::counters::front_end::FrontEnd;
 use emtrack_tests::{documents, repo_dir};
 
-/// The top-level folders a repository path in the docs starts with.
-const ROOTS: [&str; 9] = [
+/// The top-level folders a repository path in the docs starts with. Not `target/`: it holds
+/// what a build makes, not what the repository has.
+const ROOTS: [&str; 8] = [
     "crates/",
     "services/",
     "config/",
@@ -20,7 +22,6 @@ const ROOTS: [&str; 9] = [
     "examples/",
     "bench/",
     ".ci/",
-    "target/",
 ];
 
 /// The repository paths named in `text`: words starting with one of [`ROOTS`] or naming a
@@ -50,8 +51,7 @@ fn paths_named(text: &str) -> BTreeSet<String> {
                 continue;
             }
             let path = rest[..end].trim_end_matches(['.', '/', '-']);
-            // `target/` holds what a build makes, not what the repository has.
-            if root == "target/" || path.len() <= root.len() {
+            if path.len() <= root.len() {
                 continue;
             }
             found.insert(path.to_owned());
@@ -60,19 +60,34 @@ fn paths_named(text: &str) -> BTreeSet<String> {
     found
 }
 
+/// Every document ([`documents`]) with the repository paths it names ([`paths_named`]): read
+/// and scanned once for the tests that use them.
+fn named_paths() -> &'static [(PathBuf, BTreeSet<String>)] {
+    static NAMED: OnceLock<Vec<(PathBuf, BTreeSet<String>)>> = OnceLock::new();
+    NAMED.get_or_init(|| {
+        documents()
+            .into_iter()
+            .map(|doc| {
+                let text = std::fs::read_to_string(&doc).unwrap_or_else(|e| panic!("{doc:?}: {e}"));
+                let paths = paths_named(&text);
+                (doc, paths)
+            })
+            .collect()
+    })
+}
+
 #[test]
 fn every_path_the_docs_name_exists() {
     let root = repo_dir();
     let mut missing = Vec::new();
     let mut checked = 0;
-    for doc in documents() {
-        let text = std::fs::read_to_string(&doc).unwrap_or_else(|e| panic!("{doc:?}: {e}"));
-        for path in paths_named(&text) {
+    for (doc, paths) in named_paths() {
+        for path in paths {
             checked += 1;
-            if !root.join(&path).exists() {
+            if !root.join(path).exists() {
                 missing.push(format!(
                     "{}: `{path}`",
-                    doc.strip_prefix(&root).unwrap_or(&doc).display()
+                    doc.strip_prefix(&root).unwrap_or(doc).display()
                 ));
             }
         }
@@ -101,14 +116,24 @@ fn the_path_scan_finds_what_it_should_and_skips_patterns() {
     assert_eq!(found, want);
 }
 
+/// docs/messages.md, read once for the tests that hold it against the code.
+fn messages_md() -> &'static str {
+    static TEXT: OnceLock<String> = OnceLock::new();
+    TEXT.get_or_init(|| {
+        std::fs::read_to_string(repo_dir().join("docs/messages.md")).expect("messages.md")
+    })
+}
+
+/// The part of docs/messages.md after the first `start`, up to the next `start`, and, if
+/// `end` is given, up to the first `end` in it.
+fn section(start: &str, end: Option<&str>) -> Option<&'static str> {
+    let after = messages_md().split(start).nth(1)?;
+    Some(end.map_or(after, |end| after.split(end).next().unwrap_or(after)))
+}
+
 /// The rows of the "Services" table of docs/messages.md: service → its QoS column.
 fn service_table() -> Vec<(String, String)> {
-    let text = std::fs::read_to_string(repo_dir().join("docs/messages.md")).expect("messages.md");
-    let section = text
-        .split("## Services")
-        .nth(1)
-        .and_then(|s| s.split("\n## ").next())
-        .expect("a Services section");
+    let section = section("## Services", Some("\n## ")).expect("a Services section");
     section
         .lines()
         .filter(|l| l.starts_with("| `<ns>"))
@@ -157,11 +182,7 @@ fn the_services_table_and_the_checklist_give_the_codes_qos() {
         "every data service compared: {table:?}"
     );
     // The checklist repeats them for a front end's own services.
-    let text = std::fs::read_to_string(repo_dir().join("docs/messages.md")).expect("messages.md");
-    let checklist = text
-        .split("## Writing another front end")
-        .nth(1)
-        .expect("the checklist");
+    let checklist = section("## Writing another front end", None).expect("the checklist");
     // As read, not as wrapped.
     let checklist = checklist.split_whitespace().collect::<Vec<_>>().join(" ");
     let frame = frame_qos();
@@ -195,11 +216,7 @@ fn the_services_table_and_the_checklist_give_the_codes_qos() {
 
 /// The counters between the checklist's `<!-- front-end counters -->` and `<!-- end -->`.
 fn checklist_counters() -> Vec<String> {
-    let text = std::fs::read_to_string(repo_dir().join("docs/messages.md")).expect("messages.md");
-    let list = text
-        .split("<!-- front-end counters -->")
-        .nth(1)
-        .and_then(|s| s.split("<!-- end -->").next())
+    let list = section("<!-- front-end counters -->", Some("<!-- end -->"))
         .expect("the checklist's counter list");
     list.split('`')
         .skip(1)
@@ -230,21 +247,15 @@ fn the_checklist_and_the_python_front_end_name_the_front_end_counters() {
 #[test]
 fn every_config_the_docs_name_is_a_run_config_that_loads() {
     let root = repo_dir();
-    let mut named = BTreeSet::new();
-    for doc in documents() {
-        let text = std::fs::read_to_string(&doc).expect("a doc");
-        named.extend(
-            paths_named(&text)
-                .into_iter()
-                .filter(|p| p.starts_with("config/") && p.ends_with(".toml")),
-        );
-    }
+    let named: BTreeSet<&str> = named_paths()
+        .iter()
+        .flat_map(|(_, paths)| paths)
+        .map(String::as_str)
+        .filter(|p| p.starts_with("config/") && p.ends_with(".toml"))
+        .collect();
     assert!(named.contains("config/demo.toml"), "{named:?}");
     for file in &named {
         let path: &Path = &root.join(file);
-        if file.starts_with("config/zenoh/") {
-            continue;
-        }
         emtrack_supervisor::RunConfig::load(path).unwrap_or_else(|e| panic!("{file}: {e:#}"));
     }
 }

@@ -6,16 +6,11 @@
 
 use std::time::Duration;
 
+use emtrack_tests::summary::number as f;
 use emtrack_tests::{
     Event, Isolation, Pipeline, TempDir, isolated_config, one_at_a_time, process, repo_dir,
 };
 use serde_json::Value;
-
-fn f(v: &Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("`{key}` is not a number: {v}"))
-}
 
 /// `pursuit-mavlink.toml` isolated, on a free UDP port, with the fake autopilot run by the
 /// test's Python (with pymavlink) writing its report into `dir`; `edit` changes the vehicle's
@@ -203,10 +198,7 @@ fn an_ardupilot_style_autopilot_with_faults_yields_only_valid_poses() {
     assert!((1.0..=5.0).contains(&after_s), "degraded for {after_s} s");
     let (status, summary) = run.finish(Duration::from_secs(60));
     assert!(status.success(), "{status}: {:#}", summary["unhealthy"]);
-    let vehicle = summary["processes"]
-        .as_array()
-        .and_then(|p| p.iter().find(|p| p["name"] == "vehicle"))
-        .expect("the vehicle's report");
+    let vehicle = emtrack_tests::summary::process(&summary, "vehicle");
     assert!(f(vehicle, "degraded_spells") >= 1.0, "{vehicle}");
     assert!(f(vehicle, "degraded_s") >= after_s, "{vehicle}");
     let r = report(&dir);

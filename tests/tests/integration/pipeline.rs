@@ -10,7 +10,9 @@
 use std::time::Duration;
 
 use emtrack_supervisor::scheduling::{CAP_IPC_LOCK, CAP_SYS_NICE, InEffect, has_capability};
-use emtrack_tests::summary::{count as u, counter, number as f, reconciled};
+use emtrack_tests::summary::{
+    count as u, counter, number as f, process as process_report, reconciled,
+};
 use emtrack_tests::{
     CLEAN_RUN_ERROR_M, DEGRADED_RUN_ERROR_M, Event, Pipeline, alive, binary, config_dir,
     demo_config, one_at_a_time, process, signal,
@@ -27,13 +29,6 @@ const DEMO_PROCESSES: [&str; 6] = [
     "gateway",
     "vehicle",
 ];
-
-fn process_report<'a>(summary: &'a Value, name: &str) -> &'a Value {
-    summary["processes"]
-        .as_array()
-        .and_then(|ps| ps.iter().find(|p| p["name"] == name))
-        .unwrap_or_else(|| panic!("no process `{name}` in {summary:#}"))
-}
 
 /// Sets `[run] key = value` in a run config.
 fn set_run(config: &mut toml::Table, key: &str, value: impl Into<toml::Value>) {
@@ -52,9 +47,7 @@ fn cause(lost: &serde_json::Map<String, Value>, cause: &str) -> u64 {
 #[test]
 fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind() {
     let _one = one_at_a_time();
-    let (config, iso) = demo_config();
-    let mut run = Pipeline::start(&config, &iso, 20.0);
-    run.ready();
+    let mut run = Pipeline::demo(20.0);
     // Every shared-memory segment, event socket and service file of the run is readable and
     // writable by its owner only: another user on the vehicle can neither read the frames nor
     // publish into the pipeline.
@@ -63,12 +56,14 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
     assert_eq!(nice(run.pid("gateway").expect("gateway")), 10);
     assert_eq!(nice(run.pid("estimator").expect("estimator")), 0);
     // The hot path runs SCHED_FIFO, upstream higher, with its memory locked (where this
-    // machine lets the launcher: see `without_permission_...` for where it does not).
-    if emtrack_tests::capable(
+    // machine lets the launcher: see `without_permission_...` for where it does not). Asked
+    // once: the answer holds for the whole test, and a skip is said once.
+    let real_time = emtrack_tests::capable(
         has_capability(CAP_SYS_NICE) && has_capability(CAP_IPC_LOCK),
         "no CAP_SYS_NICE or CAP_IPC_LOCK: the demo's real-time settings are refused here, and \
          the part of the demo test that checks them",
-    ) {
+    );
+    if real_time {
         for (name, priority) in [
             ("vehicle", 48),
             ("camera", 46),
@@ -102,8 +97,7 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
             mode & 0o777
         );
     }
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     assert_eq!(s["healthy"], true, "{s:#}");
 
     let frames = u(&s, "frames");
@@ -121,11 +115,7 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
         assert_eq!(p["restarts"], 0, "{name}");
         assert_eq!(p["exit"], "exit code 0", "{name}");
     }
-    if emtrack_tests::capable(
-        has_capability(CAP_SYS_NICE) && has_capability(CAP_IPC_LOCK),
-        "no CAP_SYS_NICE or CAP_IPC_LOCK: the demo's real-time settings are refused here, and \
-         the part of the demo test that checks them",
-    ) {
+    if real_time {
         assert_eq!(
             s["scheduling"]["without_policy"],
             serde_json::json!({}),
@@ -209,8 +199,7 @@ fn a_different_detector_executable_is_swapped_in_by_config() {
     .expect("valid");
     detector.insert("config".into(), toml::Value::Table(table));
     let mut run = Pipeline::start(&config, &iso, 12.0);
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     let frames = u(&s, "frames");
     assert!(frames >= 500);
     reconciled(&s);
@@ -248,8 +237,7 @@ fn the_python_detector_replaces_the_rust_one_in_the_demo() {
         .into(),
     );
     let mut run = Pipeline::start(&config, &iso, 20.0);
-    let (status, s) = run.finish(Duration::from_secs(90));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(90));
     let frames = u(&s, "frames");
     assert!(frames >= 900, "{frames} frames in 20 s");
     let lost = reconciled(&s);
@@ -299,14 +287,11 @@ fn kill_and_await_restart(run: &mut Pipeline, name: &str) -> (u32, u32) {
 #[test]
 fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
     let _one = one_at_a_time();
-    let (config, iso) = demo_config();
-    let mut run = Pipeline::start(&config, &iso, 14.0);
-    run.ready();
+    let mut run = Pipeline::demo(14.0);
     // Five seconds of tracking before the kill.
     run.seconds(5);
     let (first, second) = kill_and_await_restart(&mut run, "detector");
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     assert_eq!(process_report(&s, "detector")["restarts"], 1);
     assert!(
         counter(&s, "estimator", "coasted") >= 1,
@@ -338,17 +323,14 @@ fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
 /// `resume_s` shows it.)
 fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize)) -> Value {
     let _one = one_at_a_time();
-    let (config, iso) = demo_config();
-    let mut run = Pipeline::start(&config, &iso, duration_s);
-    run.ready();
+    let mut run = Pipeline::demo(duration_s);
     let mut pids = Vec::new();
     for (name, wait) in [first, second] {
         run.seconds(wait);
         let (old, new) = kill_and_await_restart(&mut run, name);
         pids.extend([old, new]);
     }
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     for name in DEMO_PROCESSES {
         let expected = u64::from(name == first.0 || name == second.0);
         let report = process_report(&s, name);
@@ -496,7 +478,7 @@ fn a_process_that_keeps_crashing_makes_the_run_unhealthy() {
 fn the_main_job_prints_progress_and_a_short_closing_summary() {
     let _one = one_at_a_time();
     let dir = emtrack_tests::TempDir::new("terminal");
-    let (config, iso) = demo_config();
+    let (config, _) = demo_config();
     let file = dir.path().join("demo.toml");
     std::fs::write(&file, toml::to_string(&config).expect("toml")).expect("write");
     let run = |extra: &[&str]| {
@@ -553,9 +535,8 @@ fn the_main_job_prints_progress_and_a_short_closing_summary() {
             "`{expected}` not in the closing summary:\n{text}"
         );
     }
-    drop(iso);
     // `--verbose`: the processes say when they are up and ready.
-    let (config, iso) = demo_config();
+    let (config, _) = demo_config();
     std::fs::write(&file, toml::to_string(&config).expect("toml")).expect("write");
     let (status, text, _) = run(&["--verbose"]);
     assert!(status.success(), "{text}");
@@ -563,7 +544,6 @@ fn the_main_job_prints_progress_and_a_short_closing_summary() {
         text.lines().any(|l| l.contains(" INFO ")),
         "--verbose: no info line:\n{text}"
     );
-    drop(iso);
 }
 
 /// `emtrack run --check` (and every `emtrack run`) refuses a config with a typo before any
@@ -656,8 +636,7 @@ fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
         .expect("[config]")
         .insert("faults".into(), faults("bad_pose_every = 40"));
     let mut run = Pipeline::start(&config, &iso, 8.0);
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     let frames = u(&s, "frames");
     let rejected = counter(&s, "detector", "rejected");
     assert!(
@@ -770,8 +749,7 @@ fn a_recording_is_replayed_through_the_pipeline() {
         matches!(&camera_end, Event::Exited { status, restart_in_ms: None, .. } if status == "exit code 0"),
         "{camera_end:?}"
     );
-    let (status, s) = run.finish(Duration::from_secs(30));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(30));
     assert_eq!(u(&s, "frames"), 100);
     assert_eq!(u(&s, "measurements"), 100);
     assert_eq!(u(&s, "detections"), 100);
@@ -797,13 +775,10 @@ fn a_recording_is_replayed_through_the_pipeline() {
 #[test]
 fn sigint_stops_every_process_cleanly() {
     let _one = one_at_a_time();
-    let (config, iso) = demo_config();
-    let mut run = Pipeline::start(&config, &iso, 60.0);
-    run.ready();
+    let mut run = Pipeline::demo(60.0);
     run.seconds(2);
     run.interrupt();
-    let (status, s) = run.finish(Duration::from_secs(30));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(30));
     assert!(
         run.seen
             .iter()
@@ -849,13 +824,10 @@ fn rates_around_a_stop(
 #[test]
 fn a_consumer_that_stops_reading_never_blocks_its_producer() {
     let _one = one_at_a_time();
-    let (config, iso) = demo_config();
-    let mut run = Pipeline::start(&config, &iso, 16.0);
-    run.ready();
+    let mut run = Pipeline::demo(16.0);
     let frames = rates_around_a_stop(&mut run, "detector", |p| p.1);
     let estimates = rates_around_a_stop(&mut run, "planner", |p| p.2);
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     // A blocked producer would fall toward 0 while its consumer is stopped; one that is not
     // blocked keeps the rate it had just before.
     assert!(
@@ -902,9 +874,7 @@ fn a_consumer_that_stops_reading_never_blocks_its_producer() {
 #[test]
 fn a_stopped_and_continued_process_carries_on_without_a_restart() {
     let _one = one_at_a_time();
-    let (config, iso) = demo_config();
-    let mut run = Pipeline::start(&config, &iso, 12.0);
-    run.ready();
+    let mut run = Pipeline::demo(12.0);
     let names = ["estimator", "detector", "gateway", "camera"];
     let pids: Vec<u32> = names.iter().map(|n| run.pid(n).expect("started")).collect();
     for &pid in &pids {
@@ -913,8 +883,7 @@ fn a_stopped_and_continued_process_carries_on_without_a_restart() {
         run.seconds(1);
         signal(pid, Signal::SIGCONT);
     }
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     for (name, pid) in names.iter().zip(&pids) {
         let report = process_report(&s, name);
         assert_eq!(report["restarts"], 0, "{name}: {report}");
@@ -964,10 +933,10 @@ fn without_permission_for_real_time_the_run_goes_on_at_normal_priority_and_says_
     }
     let _one = one_at_a_time();
     let (config, iso) = demo_config();
-    let mut run = Pipeline::start_wrapped(&unprivileged(), &config, &iso, 6.0, &[]);
+    let wrapper = unprivileged();
+    let mut run = Pipeline::start_wrapped(&wrapper, &config, &iso, 6.0, &[]);
     run.ready();
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     assert!(u(&s, "estimates") >= 200, "{s:#}");
     let hot = ["camera", "detector", "estimator", "vehicle"];
     let refusals: Vec<(String, String, String, String)> = run
@@ -1035,13 +1004,13 @@ fn without_permission_for_real_time_the_run_goes_on_at_normal_priority_and_says_
     );
 
     // Asked to be an error, the same refusal starts nothing.
-    let (mut strict, iso) = demo_config();
+    let (mut strict, _) = demo_config();
     set_run(&mut strict, "require_scheduling", true);
     let dir = emtrack_tests::TempDir::new("strict");
     let path = dir.path().join("run.toml");
     std::fs::write(&path, toml::to_string(&strict).expect("toml")).expect("written");
-    let out = std::process::Command::new(&unprivileged()[0])
-        .args(&unprivileged()[1..])
+    let out = std::process::Command::new(&wrapper[0])
+        .args(&wrapper[1..])
         .arg(binary("emtrack"))
         .arg("run")
         .arg(&path)
@@ -1056,8 +1025,8 @@ fn without_permission_for_real_time_the_run_goes_on_at_normal_priority_and_says_
     );
     assert!(!stderr.contains("started "), "nothing may start: {stderr}");
     // `--check` says so before a flight, from the launcher's own permissions.
-    let check = std::process::Command::new(&unprivileged()[0])
-        .args(&unprivileged()[1..])
+    let check = std::process::Command::new(&wrapper[0])
+        .args(&wrapper[1..])
         .arg(binary("emtrack"))
         .args(["run", "--check"])
         .arg(&path)
@@ -1073,7 +1042,6 @@ fn without_permission_for_real_time_the_run_goes_on_at_normal_priority_and_says_
         ),
         "{said}"
     );
-    drop(iso);
 }
 
 /// A real-time process stuck in a loop on every core (`emtrack spin`, SCHED_FIFO 40, two

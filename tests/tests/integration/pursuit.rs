@@ -4,15 +4,10 @@
 
 use std::time::Duration;
 
+use emtrack_tests::summary::number as f;
 use emtrack_tests::{Pipeline, isolated_config, one_at_a_time, process, signal};
 use nix::sys::signal::Signal;
 use serde_json::Value;
-
-fn f(v: &Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("`{key}` is not a number: {v}"))
-}
 
 /// The closest approach recomputed from the summary's own 10 Hz paths.
 fn closest_from_paths(pursuit: &Value) -> f64 {

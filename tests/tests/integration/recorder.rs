@@ -30,8 +30,7 @@ fn a_recorded_demo_opens_in_an_independent_reader_with_every_count_of_the_run() 
     let (config, iso) = demo_config();
     let args = [OsString::from("--record"), file.clone().into()];
     let mut run = Pipeline::start_with_args(&config, &iso, 10.0, &args);
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     assert!(reconciled(&s).is_empty(), "{:#}", s["accounting"]);
     let r = read(&file, false);
     assert_eq!(r["complete"], true, "a clean stop writes the summary");
@@ -228,8 +227,7 @@ fn a_killed_recorder_leaves_a_file_readable_to_its_last_chunk_and_a_restart_reco
         "the recorder was not restarted:\n{}",
         run.output()
     );
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     assert!(
         reconciled(&s).is_empty(),
         "the flight does not notice: {:#}",
@@ -276,8 +274,7 @@ fn a_stopped_recorder_loses_only_its_own_samples_and_counts_them() {
     // 2 s: 100 frames against the recorder's 5-frame queue, under the watchdog's 5 s.
     run.seconds(2);
     emtrack_tests::signal(pid, nix::sys::signal::Signal::SIGCONT);
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     // The pipeline did not wait for it: every frame of the flight accounted, none dropped.
     assert!(reconciled(&s).is_empty(), "{:#}", s["accounting"]);
     assert_eq!(counter(&s, "detector", "dropped"), 0);
@@ -331,8 +328,7 @@ fn a_file_that_stops_taking_data_degrades_the_recorder_not_the_flight() {
         ]),
     );
     let mut run = Pipeline::start(&config, &iso, 8.0);
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     assert!(reconciled(&s).is_empty(), "{:#}", s["accounting"]);
     assert_eq!(counter(&s, "recorder", "write_failures"), 1);
     assert_eq!(

@@ -6,6 +6,7 @@ use std::io::{BufRead, BufReader};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use emtrack_tests::summary::counter;
 use emtrack_tests::{
     Event, Pipeline, binary, client_config, config_dir, demo_config, one_at_a_time, process, signal,
 };
@@ -23,6 +24,18 @@ fn emtrack(args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("emtrack runs")
+}
+
+/// [`emtrack`] that must succeed; else a panic (at the caller) with what it said on stderr.
+#[track_caller]
+fn emtrack_ok(args: &[&str]) -> Output {
+    let out = emtrack(args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
 }
 
 /// Runs `tests/python/<script>` with `args` in the test venv; the JSON figures it prints last.
@@ -95,7 +108,7 @@ fn estimates_reach_a_remote_subscriber_at_the_full_rate() {
     let mut demo = Demo::start(14.0);
     let (vehicle, public) = (demo.vehicle.clone(), demo.public.clone());
     let key = format!("emtrack/{vehicle}/target0/estimate");
-    let out = emtrack(&[
+    let out = emtrack_ok(&[
         "watch",
         "--connect",
         &public,
@@ -106,11 +119,6 @@ fn estimates_reach_a_remote_subscriber_at_the_full_rate() {
         "--json",
         "--latency",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let mut samples = lines(&out);
     let summary = samples.pop().expect("a summary line");
     // The full rate is every estimate: from the first one seen to the last, none missing
@@ -168,12 +176,7 @@ fn estimates_reach_a_remote_subscriber_at_the_full_rate() {
 fn a_get_returns_the_latest_estimate_the_health_and_the_config() {
     let mut demo = Demo::start(12.0);
     let (vehicle, public) = (demo.vehicle.clone(), demo.public.clone());
-    let out = emtrack(&["query", "emtrack/**", "--connect", &public]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = emtrack_ok(&["query", "emtrack/**", "--connect", &public]);
     let replies = lines(&out);
     let by_key = |key: String| {
         replies
@@ -276,10 +279,7 @@ fn a_killed_process_loses_its_liveliness_token_and_regains_it_on_restart() {
     );
     let _ = watch.wait();
     let s = demo.finish();
-    let planner = s["processes"]
-        .as_array()
-        .and_then(|ps| ps.iter().find(|p| p["name"] == "planner"))
-        .expect("planner");
+    let planner = emtrack_tests::summary::process(&s, "planner");
     assert_eq!(planner["restarts"], 1);
 }
 
@@ -360,7 +360,7 @@ fn commands_need_credentials_and_authorization_and_bad_ones_do_not_disturb_the_p
         Some(("operator", "demo-operator-password")),
     );
     let operator = operator.to_str().expect("utf8");
-    let out = emtrack(&[
+    let out = emtrack_ok(&[
         "query",
         &key,
         "--payload",
@@ -368,11 +368,6 @@ fn commands_need_credentials_and_authorization_and_bad_ones_do_not_disturb_the_p
         "--config",
         operator,
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     assert_eq!(lines(&out)[0]["payload"]["applied"], true);
     let out = emtrack(&[
         "query",
@@ -396,15 +391,10 @@ fn commands_need_credentials_and_authorization_and_bad_ones_do_not_disturb_the_p
         assert_eq!(lines(&out)[0]["ok"], false);
     }
     let s = demo.finish();
-    let counter = |p: &str, c: &str| {
-        s["counters"][p][c]
-            .as_u64()
-            .unwrap_or_else(|| panic!("{p}.{c}"))
-    };
-    assert_eq!(counter("estimator", "commands"), 2);
-    assert_eq!(counter("gateway", "commands_applied"), 2);
-    assert!(counter("gateway", "commands_refused") >= 4);
-    assert!(counter("gateway", "commands_unauthenticated") >= 1);
+    assert_eq!(counter(&s, "estimator", "commands"), 2);
+    assert_eq!(counter(&s, "gateway", "commands_applied"), 2);
+    assert!(counter(&s, "gateway", "commands_refused") >= 4);
+    assert!(counter(&s, "gateway", "commands_unauthenticated") >= 1);
     for p in s["processes"].as_array().expect("processes") {
         assert_eq!(p["restarts"], 0, "{p}");
     }
@@ -670,7 +660,7 @@ fn estimates_reach_a_client_over_tls_and_plain_tcp_is_refused() {
     )
     .expect("client config");
     let client = client.display().to_string();
-    let out = emtrack(&[
+    let out = emtrack_ok(&[
         "watch",
         "--config",
         &client,
@@ -680,11 +670,6 @@ fn estimates_reach_a_client_over_tls_and_plain_tcp_is_refused() {
         "8",
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let estimates = lines(&out)
         .iter()
         .filter(|l| l["key"].as_str().is_some_and(|k| k.ends_with("/estimate")))
@@ -747,16 +732,23 @@ impl View {
         view
     }
 
-    /// Waits (bounded) for the view to exit by itself, which it must do cleanly; its counts.
-    fn finish(mut self, summary: &std::path::Path) -> Value {
-        let end = Instant::now() + Duration::from_secs(30);
-        let status = loop {
+    /// Waits at most `timeout` (looking every `poll`) for the view to exit by itself; its
+    /// status, or a panic (at the caller).
+    #[track_caller]
+    fn wait_exit(&mut self, timeout: Duration, poll: Duration) -> std::process::ExitStatus {
+        let end = Instant::now() + timeout;
+        loop {
             if let Some(status) = self.child.try_wait().expect("wait") {
                 break status;
             }
             assert!(Instant::now() < end, "the view did not stop by itself");
-            std::thread::sleep(Duration::from_millis(50));
-        };
+            std::thread::sleep(poll);
+        }
+    }
+
+    /// Waits (bounded) for the view to exit by itself, which it must do cleanly; its counts.
+    fn finish(mut self, summary: &std::path::Path) -> Value {
+        let status = self.wait_exit(Duration::from_secs(30), Duration::from_millis(50));
         assert!(status.success(), "emtrack view: {status}");
         let text = std::fs::read_to_string(summary).expect("the view's summary");
         serde_json::from_str(&text).expect("JSON counts")
@@ -878,8 +870,8 @@ fn foxglove_shows_the_live_track_the_view_serves_from_zenoh() {
     );
     assert!(scored * 100 >= shown * 98, "{counts}");
     let summary = demo.finish();
-    let detector_patches = emtrack_tests::summary::counter(&summary, "detector", "patches");
-    let gateway_patches = emtrack_tests::summary::counter(&summary, "gateway", "patches");
+    let detector_patches = counter(&summary, "detector", "patches");
+    let gateway_patches = counter(&summary, "gateway", "patches");
     // 16 s at 2 Hz, by frame stamps; every one the detector cut went out.
     assert!((28..=34).contains(&detector_patches), "{detector_patches}");
     assert_eq!(gateway_patches, detector_patches);
@@ -897,19 +889,24 @@ fn the_view_waits_for_the_vehicle_and_rides_through_a_gateway_restart() {
     let dir = emtrack_tests::TempDir::new("view-first");
     let summary = dir.path().join("view.json");
     let stderr = dir.path().join("view.err");
-    let mut view = Command::new(binary("emtrack"))
-        .args(["view", "--connect", &g.public, "--vehicle", &g.vehicle])
-        .args(["--listen", "127.0.0.1:0", "--seconds", "36"])
-        .arg("--summary")
-        .arg(&summary)
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&stderr).expect("stderr file"))
-        .spawn()
-        .expect("emtrack view starts");
+    // Killed and reaped if the test ends early, as every view is; its port is not read here
+    // (nothing connects to it).
+    let mut view = View {
+        child: Command::new(binary("emtrack"))
+            .args(["view", "--connect", &g.public, "--vehicle", &g.vehicle])
+            .args(["--listen", "127.0.0.1:0", "--seconds", "36"])
+            .arg("--summary")
+            .arg(&summary)
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&stderr).expect("stderr file"))
+            .spawn()
+            .expect("emtrack view starts"),
+        port: 0,
+    };
     // The ground station up first: the scenario's ten seconds, not a synchronisation.
     std::thread::sleep(Duration::from_secs(10));
     assert!(
-        view.try_wait().expect("wait").is_none(),
+        view.child.try_wait().expect("wait").is_none(),
         "the view gave up before the vehicle came: {}",
         std::fs::read_to_string(&stderr).unwrap_or_default()
     );
@@ -927,17 +924,9 @@ fn the_view_waits_for_the_vehicle_and_rides_through_a_gateway_restart() {
     let first = counters["estimates"];
     run.wait_restart("gateway", Duration::from_secs(10))
         .expect("the gateway restarted");
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    let s = run.finish_ok(Duration::from_secs(60));
     drop(one);
-    let end = Instant::now() + Duration::from_secs(40);
-    let exit = loop {
-        if let Some(status) = view.try_wait().expect("wait") {
-            break status;
-        }
-        assert!(Instant::now() < end, "the view did not stop by itself");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let exit = view.wait_exit(Duration::from_secs(40), Duration::from_millis(100));
     let said = std::fs::read_to_string(&stderr).unwrap_or_default();
     assert!(exit.success(), "emtrack view: {exit}\n{said}");
     assert_eq!(
@@ -948,7 +937,7 @@ fn the_view_waits_for_the_vehicle_and_rides_through_a_gateway_restart() {
     let counts: Value =
         serde_json::from_str(&std::fs::read_to_string(&summary).expect("the view's summary"))
             .expect("JSON counts");
-    let total = emtrack_tests::summary::counter(&s, "gateway", "estimates");
+    let total = counter(&s, "gateway", "estimates");
     let second = total - first;
     let shown = counts["estimates"].as_u64().expect("estimates");
     eprintln!(
@@ -1068,21 +1057,17 @@ fn ros_2_decodes_the_estimates_from_the_rmw_zenoh_topics() {
     assert!(r["tf_matched"].as_u64().expect("tf") >= 50, "{r}");
     assert_eq!(r["tokens"]["nodes"][0], "/emtrack/gateway", "{r}");
     let s = demo.finish();
-    let counter = |c: &str| {
-        s["counters"]["gateway"][c]
-            .as_u64()
-            .unwrap_or_else(|| panic!("gateway.{c}"))
-    };
+    let gateway = |c: &str| counter(&s, "gateway", c);
     // Every estimate the gateway forwarded went out on ROS 2, or had no state to put there.
     assert_eq!(
-        counter("ros2_estimates") + counter("ros2_no_state"),
-        counter("estimates"),
+        gateway("ros2_estimates") + gateway("ros2_no_state"),
+        gateway("estimates"),
         "{}",
         s["counters"]["gateway"]
     );
-    assert!(counter("ros2_estimates") > 0);
-    assert!(counter("ros2_transforms") > 0);
-    assert_eq!(counter("puts_failed"), 0);
+    assert!(gateway("ros2_estimates") > 0);
+    assert!(gateway("ros2_transforms") > 0);
+    assert_eq!(gateway("puts_failed"), 0);
 }
 
 /// The vehicle's pose from a ROS 2 motion-capture topic: a Python publisher (rosbags' CDR,
@@ -1150,24 +1135,19 @@ mode = '"peer"'
     );
     demo.run.interrupt();
     let s = demo.finish();
-    let counter = |c: &str| {
-        s["counters"]["vehicle"][c]
-            .as_u64()
-            .unwrap_or_else(|| panic!("vehicle.{c}: {}", s["counters"]["vehicle"]))
-    };
+    let vehicle = |c: &str| counter(&s, "vehicle", c);
     eprintln!("sent {sent}; vehicle {}", s["counters"]["vehicle"]);
     assert_eq!(sent["good"], 2400, "{sent}");
-    assert_eq!(counter("poses"), 2400, "every good pose published");
-    assert_eq!(counter("ros2_refused_type_hash"), 3);
-    assert_eq!(counter("ros2_refused_attachment"), 3);
-    assert_eq!(counter("ros2_refused_cdr"), 3);
-    assert_eq!(counter("ros2_samples"), 2400 + 9);
+    assert_eq!(vehicle("poses"), 2400, "every good pose published");
+    assert_eq!(vehicle("ros2_refused_type_hash"), 3);
+    assert_eq!(vehicle("ros2_refused_attachment"), 3);
+    assert_eq!(vehicle("ros2_refused_cdr"), 3);
+    assert_eq!(vehicle("ros2_samples"), 2400 + 9);
     for c in ["stale", "backwards", "invalid", "frame_id"] {
-        assert_eq!(counter(&format!("ros2_refused_{c}")), 0, "{c}");
+        assert_eq!(vehicle(&format!("ros2_refused_{c}")), 0, "{c}");
     }
-    assert_eq!(counter("ros2_queue_full"), 0);
+    assert_eq!(vehicle("ros2_queue_full"), 0);
     let error = s["final_position_error_m"].as_f64().expect("error");
-    eprintln!("final error {error} m tracking from the ROS 2 poses");
     assert!(
         error < emtrack_tests::CLEAN_RUN_ERROR_M,
         "final error {error} m tracking from the ROS 2 poses"

@@ -46,13 +46,7 @@ fn a_replayed_flight_reproduces_its_estimates_bit_for_bit_and_another_config_dep
     let args = [OsString::from("--record"), file.clone().into()];
     // Kept until the replays are done: the recording names the run config this run wrote.
     let mut run = Pipeline::start_with_args(&config, &iso, 8.0, &args);
-    let (status, live) = run.finish(Duration::from_secs(60));
-    assert!(
-        status.success(),
-        "{}\n{:#}",
-        run.output(),
-        live["unhealthy"]
-    );
+    let live = run.finish_ok(Duration::from_secs(60));
     reconciled(&live);
     let measured = counter(&live, "estimator", "measurements");
     assert!(measured >= 300, "{measured} measurements in 8 s");
@@ -161,8 +155,7 @@ fn a_recording(dir: &Path) -> std::path::PathBuf {
     let (config, iso) = demo_config();
     let args = [OsString::from("--record"), file.clone().into()];
     let mut run = Pipeline::start_with_args(&config, &iso, 2.0, &args);
-    let (status, s) = run.finish(Duration::from_secs(60));
-    assert!(status.success(), "{}\n{:#}", run.output(), s["unhealthy"]);
+    run.finish_ok(Duration::from_secs(60));
     file
 }
 

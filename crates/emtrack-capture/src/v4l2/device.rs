@@ -244,13 +244,14 @@ impl Capture for V4l2Capture {
         }
     }
 
-    fn counters(&self) -> Vec<(&'static str, u64)> {
-        vec![
+    fn counters(&self, out: &mut Vec<(&'static str, u64)>) {
+        out.clear();
+        out.extend([
             ("dropped_at_driver", self.sequence.dropped),
             ("driver_sequence_resets", self.sequence.resets),
             ("driver_error_buffers", self.error_buffers),
             ("stamped_on_dequeue", self.stamped_on_dequeue),
             ("convert_failures", self.convert_failures),
-        ]
+        ]);
     }
 }

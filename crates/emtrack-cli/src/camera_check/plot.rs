@@ -6,14 +6,13 @@ use anyhow::Result;
 use plotters::prelude::*;
 
 use super::LinearityReport;
-use crate::plot::{PALETTE, draw_legend, err, register_font};
+use crate::plot::{PALETTE, draw_legend, err, png, register_font};
 
 /// Writes `emtrack camera-check`'s PNG: each step's mean strength (±1σ over its frames) against
 /// the stepped quantity, the line fitted below the knee, and saturated steps marked.
 pub fn linearity(path: &Path, report: &LinearityReport) -> Result<()> {
     register_font()?;
-    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
+    let root = png(path, (900, 600))?;
     let x_hi = report.steps.iter().map(|s| s.x).fold(0.0, f64::max) * 1.05;
     let y_hi = report
         .steps

@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use emtrack_core::stats::{chi2_quantile, fit_line};
+use emtrack_core::stats::{chi2_quantile, fit_line, median};
 use emtrack_flight::Flight;
 use emtrack_msgs::{
     Estimate, Measurement, SensorPose, Truth, estimate_flags as ef, measurement_flags as mf,
@@ -277,12 +277,11 @@ pub fn report(file: &Path, flight: &Flight) -> (Report, Series) {
         sqrt_power_estimate: with_state.last().map(|e| e.sqrt_power),
         sqrt_power_truth: flight.truths.last().map(|t| t.sqrt_power),
     });
-    let mut observability: Vec<f64> = with_state
+    let observability: Vec<f64> = with_state
         .iter()
         .map(|e| e.observability)
         .filter(|o| o.is_finite())
         .collect();
-    observability.sort_by(f64::total_cmp);
     let span = match (flight.estimates.first(), flight.estimates.last()) {
         (Some(a), Some(b)) => b.stamp_ns.saturating_sub(a.stamp_ns) as f64 / 1e9,
         _ => 0.0,
@@ -302,7 +301,8 @@ pub fn report(file: &Path, flight: &Flight) -> (Report, Series) {
         final_position_error_m: scored.last().map(Scored::norm),
         rmse_last_half_m: rmse_last_half(&scored),
         nis: nis_figures(&flight.estimates),
-        observability_median: observability.get(observability.len() / 2).copied(),
+        // The stats median (nearest rank) is NaN for no samples: the report says None instead.
+        observability_median: (!observability.is_empty()).then(|| median(&observability)),
         observable_fraction: (!with_state.is_empty()).then(|| {
             with_state.iter().filter(|e| e.has(ef::OBSERVABLE)).count() as f64
                 / with_state.len() as f64

@@ -7,7 +7,7 @@ use anyhow::Result;
 use plotters::prelude::*;
 
 use crate::plot::{
-    Curve, GREY, PALETTE, Panel, Skip, Stroke, draw_legend, err, register_font, significant,
+    Curve, GREY, PALETTE, Panel, Skip, Stroke, draw_legend, err, png, register_font, significant,
 };
 
 /// Writes `emtrack report`'s PNGs into `dir`: each plot's name with `Ok` or `Err(why not)`.
@@ -100,8 +100,7 @@ fn path_plot(path: &Path, flight: &emtrack_flight::Flight) -> Result<Skip> {
     // Equal scales: a square view around the middle.
     let half = 0.5 * (x1 - x0).max(y1 - y0).max(1.0) * 1.15;
     let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
-    let root = BitMapBackend::new(path, (900, 900)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
+    let root = png(path, (900, 900))?;
     let mut chart = ChartBuilder::on(&root)
         .caption(
             "top-down path (ENU), 3σ ellipses once a second",
@@ -170,8 +169,7 @@ fn error_plot(
             "no truth in the recording (a simulation records it)".into()
         ));
     }
-    let root = BitMapBackend::new(path, (1200, 1100)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
+    let root = png(path, (1200, 1100))?;
     for (axis, area) in ["east", "north", "up"]
         .iter()
         .zip(root.split_evenly((3, 1)))
@@ -316,8 +314,7 @@ fn strength_plot(path: &Path, points: &[(f64, f64)], report: &super::Report) -> 
         .fold((f64::MAX, f64::MIN, f64::MAX, f64::MIN), |b, (r, s)| {
             (b.0.min(*r), b.1.max(*r), b.2.min(*s), b.3.max(*s))
         });
-    let root = BitMapBackend::new(path, (1000, 700)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
+    let root = png(path, (1000, 700))?;
     // Log-log on linear axes of log10 values: plotters' logarithmic axes label only powers of
     // ten, and a flight's ranges often span less than a decade.
     let log = |(r, s): (f64, f64)| (r.log10(), s.log10());

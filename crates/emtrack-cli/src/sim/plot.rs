@@ -8,7 +8,7 @@ use emtrack_core::stats::mean_chi2_band;
 use emtrack_sim::MonteCarloReport;
 use plotters::prelude::*;
 
-use crate::plot::{Curve, GREY, PALETTE, Panel, Stroke, err, register_font};
+use crate::plot::{Curve, GREY, PALETTE, Panel, Stroke, err, png, register_font};
 
 /// Writes the two-panel PNG for `report`, labelling series with `labels`.
 pub fn write(path: &Path, report: &MonteCarloReport, labels: &[&str]) -> Result<()> {
@@ -79,8 +79,7 @@ pub fn write(path: &Path, report: &MonteCarloReport, labels: &[&str]) -> Result<
         ));
     }
 
-    let root = BitMapBackend::new(path, (1200, 950)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
+    let root = png(path, (1200, 950))?;
     let (upper, lower) = root.split_vertically(500);
     Panel {
         caption: format!(

@@ -11,8 +11,8 @@ use emtrack_frontend::FrameDetector;
 use emtrack_fusion::{Fusion, FusionConfig};
 use emtrack_msgs::{FrameHeader, VERSION, pixel_format};
 use emtrack_pursuit::multirotor::SimVehicleConfig;
-use emtrack_pursuit::{CommandGate, GateConfig, Guidance, Setpoint};
-use emtrack_sim::camera::SimConfig;
+use emtrack_pursuit::{CommandGate, GateConfig, Setpoint};
+use emtrack_sim::closed_loop::{CameraView, PlannerView};
 use emtrack_sim::render::{Renderer, Spot};
 use emtrack_sim::{ScriptConfig, ScriptedSensor};
 use proptest::prelude::*;
@@ -59,25 +59,14 @@ fn bases() -> &'static Vec<(String, toml::Table)> {
     })
 }
 
+// The camera's and the planner's tables are read as the closed loop of `emtrack-sim` reads them
+// (`CameraView`: the simulated camera; `PlannerView`: the guidance), the same types.
+
 /// What the detector's table holds of the library: its detection settings.
 #[derive(Debug, Deserialize)]
 struct DetectorView {
     #[serde(default)]
     detector: emtrack_detect::DetectorConfig,
-}
-
-/// What the camera's table holds of the simulator: the simulated camera.
-#[derive(Debug, Deserialize)]
-struct CameraView {
-    #[serde(default)]
-    sim: SimConfig,
-}
-
-/// What the planner's table holds of the pursuit: its guidance.
-#[derive(Debug, Deserialize)]
-struct PlannerView {
-    #[serde(default)]
-    guidance: Guidance,
 }
 
 /// What the vehicle's table holds of the libraries: the gate, the mounting, the airframe or the

@@ -32,7 +32,6 @@ use emtrack_bus::event_loop::Doorbell;
 use emtrack_bus::monotonic_ns;
 use emtrack_core::geometry::Vec3;
 use emtrack_msgs::counters::vehicle::Mavlink as Counters;
-use emtrack_msgs::process_state;
 use emtrack_pursuit::Setpoint;
 use mavlink::dialects::common::{MavMessage, MavResult};
 use serde::Deserialize;
@@ -394,13 +393,9 @@ impl crate::link::Link for MavlinkLink {
         .to_vec()
     }
 
-    /// Until the autopilot's heartbeat and the first TIMESYNC reply arrive, DEGRADED.
-    fn state(&self, _now_ns: u64) -> u32 {
-        if self.liveness.up && self.sync.offset_ns().is_some() {
-            process_state::READY
-        } else {
-            process_state::DEGRADED
-        }
+    /// Until the autopilot's heartbeat and the first TIMESYNC reply arrive, degraded.
+    fn degraded(&self, _now_ns: u64) -> bool {
+        !(self.liveness.up && self.sync.offset_ns().is_some())
     }
 }
 
