@@ -13,7 +13,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Condvar, Mutex, PoisonError};
 use std::time::Duration;
 
 pub use emtrack_supervisor::Event;
@@ -41,14 +41,74 @@ pub fn binary(name: &str) -> PathBuf {
     path
 }
 
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+/// How many pipelines the tests of one binary run at once. Cargo runs as many tests at a time
+/// as there are cores (two here); a demo pipeline waits on its 50 Hz camera and uses about a
+/// quarter of a core (a whole suite run: 2 min 52 s of CPU in 12 min 27 s), less than the
+/// Monte Carlo test that may run beside it anyway, so two pipelines side by side leave each
+/// the time it needs. A test whose figures are the machine's own speed runs [`alone`].
+pub const PIPELINES_AT_ONCE: u32 = 2;
 
-/// Held by a test that runs a whole pipeline, so that the tests of one binary (which cargo runs
-/// in parallel) do not share this machine's two cores with each other: a pipeline starved by its
-/// neighbour loses frames, and that is a speed figure for the benchmark, not a test failure.
-/// A test that panicked while holding it does not poison the others.
-pub fn one_at_a_time() -> MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+/// The pipeline slots in use, and how many [`alone`] tests wait for all of them.
+struct Slots {
+    taken: u32,
+    alone_waiting: u32,
+}
+
+static SLOTS: Mutex<Slots> = Mutex::new(Slots {
+    taken: 0,
+    alone_waiting: 0,
+});
+static SLOT_FREED: Condvar = Condvar::new();
+
+/// A test's share of the machine's pipelines, given back when dropped (a test that panicked
+/// while holding it gives it back too, and poisons nothing).
+#[must_use = "the slot is given back when dropped"]
+pub struct PipelineSlot {
+    weight: u32,
+}
+
+impl PipelineSlot {
+    fn take(weight: u32) -> Self {
+        let mut slots = SLOTS.lock().unwrap_or_else(PoisonError::into_inner);
+        if weight == PIPELINES_AT_ONCE {
+            slots.alone_waiting += 1;
+        }
+        // A waiting `alone` test goes first: no new pipeline starts while it waits, so it is
+        // not starved by a stream of shared ones.
+        while slots.taken + weight > PIPELINES_AT_ONCE
+            || (weight < PIPELINES_AT_ONCE && slots.alone_waiting > 0)
+        {
+            slots = SLOT_FREED
+                .wait(slots)
+                .unwrap_or_else(PoisonError::into_inner);
+        }
+        if weight == PIPELINES_AT_ONCE {
+            slots.alone_waiting -= 1;
+        }
+        slots.taken += weight;
+        Self { weight }
+    }
+}
+
+impl Drop for PipelineSlot {
+    fn drop(&mut self) {
+        let mut slots = SLOTS.lock().unwrap_or_else(PoisonError::into_inner);
+        slots.taken -= self.weight;
+        SLOT_FREED.notify_all();
+    }
+}
+
+/// Held by a test that runs a whole pipeline: at most [`PIPELINES_AT_ONCE`] run at a time.
+pub fn pipeline_slot() -> PipelineSlot {
+    PipelineSlot::take(1)
+}
+
+/// Held by a test whose figures are the machine's speed (the bench, the soak, a process
+/// spinning on every core, a rate or a loss of zero that a starved pipeline would miss): no
+/// other pipeline runs beside it, since a pipeline starved by its neighbour loses frames, and
+/// that is a speed figure for the benchmark, not a test failure.
+pub fn alone() -> PipelineSlot {
+    PipelineSlot::take(PIPELINES_AT_ONCE)
 }
 
 static COUNTER: AtomicUsize = AtomicUsize::new(0);

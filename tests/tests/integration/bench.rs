@@ -6,7 +6,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use emtrack_tests::{TempDir, binary, config_dir, one_at_a_time};
+use emtrack_tests::{TempDir, alone, binary, config_dir};
 
 fn number(v: &serde_json::Value, path: &str) -> f64 {
     let mut at = v;
@@ -42,7 +42,7 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
     ) {
         return;
     }
-    let _one = one_at_a_time();
+    let _slot = alone();
     let dir = TempDir::new("bench");
     let json = dir.path().join("bench.json");
     let child = Command::new(binary("emtrack"))
@@ -221,7 +221,7 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
 /// (RELIABILITY.md).
 #[test]
 fn a_short_soak_accounts_for_every_frame_and_reports_memory() {
-    let _one = one_at_a_time();
+    let _slot = alone();
     let dir = TempDir::new("soak");
     let json = dir.path().join("soak.json");
     let out = Command::new(binary("emtrack"))

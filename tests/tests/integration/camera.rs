@@ -13,7 +13,7 @@ use emtrack_bus::event_loop::{EventLoop, Flow, Wake};
 use emtrack_bus::{Names, Qos, Receiver, create_node};
 use emtrack_msgs::{Measurement, measurement_flags};
 use emtrack_tests::summary::{counter, reconciled};
-use emtrack_tests::{Pipeline, isolated_config, one_at_a_time, process};
+use emtrack_tests::{Pipeline, isolated_config, pipeline_slot, process};
 
 /// The spot's centre at frame `n` of the drawn scene (config/pipe-demo.toml), pixels.
 fn drawn(n: u64) -> (f64, f64) {
@@ -157,7 +157,7 @@ fn check_against_the_drawn_path(seen: &[(u64, [f64; 2], u32)], s: &serde_json::V
 
 /// The spot `drawer` draws, measured on its drawn path, every frame read in place.
 fn measures_the_drawn_spot(drawer: Drawer) {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (seen, s) = run_pipe_demo(drawer, false, 10.0);
     let worst = check_against_the_drawn_path(&seen, &s);
     eprintln!(
@@ -186,7 +186,7 @@ fn the_pipe_source_measures_an_ffmpeg_spot_on_its_drawn_path() {
 
 #[test]
 fn mono16_frames_go_through_the_detector_and_the_estimator() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (seen, s) = run_pipe_demo(Drawer::Generator, true, 8.0);
     let worst = check_against_the_drawn_path(&seen, &s);
     eprintln!("MONO16: {} measurements, worst {worst:.3} px", seen.len());
@@ -203,7 +203,7 @@ fn mono16_frames_go_through_the_detector_and_the_estimator() {
 
 #[test]
 fn a_pipe_command_without_a_fixed_exposure_runs_bearing_only() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (config, iso) = pipe_demo(Drawer::Generator, false, |pipe| {
         pipe.remove("exposure_us");
     });
@@ -300,7 +300,7 @@ fn children_of(pid: u32) -> Vec<u32> {
 
 #[test]
 fn a_pipe_command_that_dies_is_restarted_and_counted_and_none_outlives_the_camera() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (config, iso) = pipe_demo(Drawer::Generator, false, |pipe| {
         pipe.insert("restart_backoff_ms".into(), 100.into());
     });

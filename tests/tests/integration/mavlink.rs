@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use emtrack_tests::summary::number as f;
 use emtrack_tests::{
-    Event, Isolation, Pipeline, TempDir, isolated_config, one_at_a_time, process, repo_dir,
+    Event, Isolation, Pipeline, TempDir, isolated_config, pipeline_slot, process, repo_dir,
 };
 use serde_json::Value;
 
@@ -75,7 +75,7 @@ fn report(dir: &TempDir) -> Value {
 /// recovered within 1 ms, and emtrack sent no command but the stream requests.
 #[test]
 fn the_pursuit_closes_in_through_mavlink_against_a_px4_style_autopilot() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let dir = TempDir::new("mavlink-px4");
     let (config, isolation) = mavlink_config(&dir, |_, _| {});
     let ahead_s = process(&mut config.clone(), "autopilot")["config"]["clock_ahead_s"]
@@ -150,7 +150,7 @@ fn the_pursuit_closes_in_through_mavlink_against_a_px4_style_autopilot() {
 /// became a pose), stops its setpoints while the heartbeat is lost, and resumes after.
 #[test]
 fn an_ardupilot_style_autopilot_with_faults_yields_only_valid_poses() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let dir = TempDir::new("mavlink-ardupilot");
     let timeout_s = 1.5;
     let (config, isolation) = mavlink_config(&dir, |vehicle, ap| {

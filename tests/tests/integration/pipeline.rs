@@ -14,8 +14,8 @@ use emtrack_tests::summary::{
     count as u, counter, number as f, process as process_report, reconciled,
 };
 use emtrack_tests::{
-    CLEAN_RUN_ERROR_M, DEGRADED_RUN_ERROR_M, Event, Pipeline, alive, binary, config_dir,
-    demo_config, one_at_a_time, process, signal,
+    CLEAN_RUN_ERROR_M, DEGRADED_RUN_ERROR_M, Event, Pipeline, alive, alone, binary, config_dir,
+    demo_config, pipeline_slot, process, signal,
 };
 use nix::sys::signal::Signal;
 use serde_json::Value;
@@ -46,7 +46,7 @@ fn cause(lost: &serde_json::Map<String, Value>, cause: &str) -> u64 {
 /// bounded shared memory, owner-only iceoryx2 files, and nothing left behind.
 #[test]
 fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let mut run = Pipeline::demo(20.0);
     // Every shared-memory segment, event socket and service file of the run is readable and
     // writable by its owner only: another user on the vehicle can neither read the frames nor
@@ -153,7 +153,7 @@ fn the_demo_converges_with_every_frame_accounted_for_and_leaves_nothing_behind()
 /// fault) makes the accounting fail: it cannot come out right by construction.
 #[test]
 fn a_detector_that_drops_frames_without_counting_them_is_caught() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (mut config, iso) = demo_config();
     let faults: toml::Table = toml::from_str("skip_uncounted_every = 25").expect("valid");
     process(&mut config, "detector")["config"]
@@ -182,7 +182,7 @@ fn a_detector_that_drops_frames_without_counting_them_is_caught() {
 /// the detector by configuration; the estimator's configuration is not touched.
 #[test]
 fn a_different_detector_executable_is_swapped_in_by_config() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (mut config, iso) = demo_config();
     let detector = process(&mut config, "detector");
     detector.insert("executable".into(), "emtrack-peak-detector".into());
@@ -222,7 +222,7 @@ fn a_different_detector_executable_is_swapped_in_by_config() {
 #[test]
 fn the_python_detector_replaces_the_rust_one_in_the_demo() {
     let python = emtrack_tests::python();
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (mut config, iso) = demo_config();
     let detector = process(&mut config, "detector");
     detector.insert("executable".into(), python.display().to_string().into());
@@ -286,7 +286,7 @@ fn kill_and_await_restart(run: &mut Pipeline, name: &str) -> (u32, u32) {
 /// kill and to the time no detector ran.
 #[test]
 fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let mut run = Pipeline::demo(14.0);
     // Five seconds of tracking before the kill.
     run.seconds(5);
@@ -322,7 +322,7 @@ fn a_killed_detector_is_restarted_and_the_estimator_coasts_then_resumes() {
 /// tracking resumes is a speed figure: `emtrack bench` does not time it yet; the summary's
 /// `resume_s` shows it.)
 fn two_kills_recover(duration_s: f64, first: (&str, usize), second: (&str, usize)) -> Value {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let mut run = Pipeline::demo(duration_s);
     let mut pids = Vec::new();
     for (name, wait) in [first, second] {
@@ -389,7 +389,7 @@ fn the_camera_and_then_the_gateway_killed_mid_run_are_restarted_and_tracking_res
 /// frames it never read while hung are put down to its kill; the run counts as unhealthy.
 #[test]
 fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (mut config, iso) = demo_config();
     set_run(&mut config, "hang_timeout_s", 2.0);
     let mut run = Pipeline::start(&config, &iso, 16.0);
@@ -441,7 +441,7 @@ fn a_hung_detector_is_caught_by_the_watchdog_and_restarted() {
 /// `run.max_restarts` make the run unhealthy and `emtrack run` exit non-zero.
 #[test]
 fn a_process_that_keeps_crashing_makes_the_run_unhealthy() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (mut config, iso) = demo_config();
     set_run(&mut config, "max_restarts", 2);
     let crasher: toml::Table = toml::from_str(
@@ -476,7 +476,7 @@ fn a_process_that_keeps_crashing_makes_the_run_unhealthy() {
 /// lines come back.
 #[test]
 fn the_main_job_prints_progress_and_a_short_closing_summary() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let dir = emtrack_tests::TempDir::new("terminal");
     let (config, _) = demo_config();
     let file = dir.path().join("demo.toml");
@@ -624,7 +624,7 @@ fn a_typo_in_a_process_table_is_reported_at_its_line_before_anything_starts() {
 /// consumer, and nothing crashes.
 #[test]
 fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (mut config, iso) = demo_config();
     let faults = |text: &str| toml::Value::Table(toml::from_str(text).expect("valid"));
     process(&mut config, "camera")["config"]["sim"]
@@ -686,7 +686,7 @@ fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
 /// finished recording ends the camera without a restart.
 #[test]
 fn a_recording_is_replayed_through_the_pipeline() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let rec = emtrack_tests::TempDir::new("recording");
     let frames_dir = rec.path().join("cam0/data");
     std::fs::create_dir_all(&frames_dir).expect("dirs");
@@ -774,7 +774,7 @@ fn a_recording_is_replayed_through_the_pipeline() {
 /// in flight are still measured, and nothing is left behind.
 #[test]
 fn sigint_stops_every_process_cleanly() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let mut run = Pipeline::demo(60.0);
     run.seconds(2);
     run.interrupt();
@@ -823,7 +823,7 @@ fn rates_around_a_stop(
 /// restarts (the stops are shorter than the watchdog's timeout), every frame accounted for.
 #[test]
 fn a_consumer_that_stops_reading_never_blocks_its_producer() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let mut run = Pipeline::demo(16.0);
     let frames = rates_around_a_stop(&mut run, "detector", |p| p.1);
     let estimates = rates_around_a_stop(&mut run, "planner", |p| p.2);
@@ -873,7 +873,7 @@ fn a_consumer_that_stops_reading_never_blocks_its_producer() {
 /// stopped detector missed are counted.
 #[test]
 fn a_stopped_and_continued_process_carries_on_without_a_restart() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let mut run = Pipeline::demo(12.0);
     let names = ["estimator", "detector", "gateway", "camera"];
     let pids: Vec<u32> = names.iter().map(|n| run.pid(n).expect("started")).collect();
@@ -931,7 +931,7 @@ fn without_permission_for_real_time_the_run_goes_on_at_normal_priority_and_says_
     {
         return;
     }
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (config, iso) = demo_config();
     let wrapper = unprivileged();
     let mut run = Pipeline::start_wrapped(&wrapper, &config, &iso, 6.0, &[]);
@@ -1051,7 +1051,7 @@ fn without_permission_for_real_time_the_run_goes_on_at_normal_priority_and_says_
 /// tracking. The restarted spinner only heartbeats.
 #[test]
 fn a_real_time_process_spinning_on_every_core_is_throttled_and_killed_by_the_watchdog() {
-    let _one = one_at_a_time();
+    let _slot = alone();
     let (runtime, _) = emtrack_supervisor::scheduling::rt_throttling().expect("RT throttling");
     assert!(
         runtime >= 0,

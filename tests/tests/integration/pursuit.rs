@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use emtrack_tests::summary::number as f;
-use emtrack_tests::{Pipeline, isolated_config, one_at_a_time, process, signal};
+use emtrack_tests::{Pipeline, isolated_config, pipeline_slot, process, signal};
 use nix::sys::signal::Signal;
 use serde_json::Value;
 
@@ -29,7 +29,7 @@ fn closest_from_paths(pursuit: &Value) -> f64 {
 
 #[test]
 fn the_simulated_vehicle_flies_the_planners_commands_to_the_standoff() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (config, isolation) = isolated_config("pursuit.toml");
     let mut run = Pipeline::start(&config, &isolation, 40.0);
     run.ready();
@@ -75,7 +75,7 @@ fn the_simulated_vehicle_flies_the_planners_commands_to_the_standoff() {
 /// come back: every step counted by the vehicle itself.
 #[test]
 fn a_planner_that_stops_answering_makes_the_vehicle_hold_then_release() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let (mut config, isolation) = isolated_config("pursuit.toml");
     let gate = process(&mut config, "vehicle")["config"]["gate"]
         .as_table()

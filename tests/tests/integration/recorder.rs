@@ -10,8 +10,8 @@ use std::time::Duration;
 
 use emtrack_tests::summary::{counter, reconciled};
 use emtrack_tests::{
-    Pipeline, TempDir, binary, demo_config, one_at_a_time, read_count, read_mcap as read, repo_dir,
-    with_recorder,
+    Pipeline, TempDir, alone, binary, demo_config, pipeline_slot, read_count, read_mcap as read,
+    repo_dir, with_recorder,
 };
 use serde_json::Value;
 
@@ -24,7 +24,7 @@ fn read_total(r: &Value) -> u64 {
 
 #[test]
 fn a_recorded_demo_opens_in_an_independent_reader_with_every_count_of_the_run() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let dir = TempDir::new("record");
     let file = dir.path().join("r.mcap");
     let (config, iso) = demo_config();
@@ -211,7 +211,7 @@ fn a_recorded_demo_opens_in_an_independent_reader_with_every_count_of_the_run() 
 
 #[test]
 fn a_killed_recorder_leaves_a_file_readable_to_its_last_chunk_and_a_restart_records_beside_it() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let dir = TempDir::new("record-kill");
     let file = dir.path().join("k.mcap");
     let (mut config, iso) = demo_config();
@@ -261,7 +261,7 @@ fn a_killed_recorder_leaves_a_file_readable_to_its_last_chunk_and_a_restart_reco
 
 #[test]
 fn a_stopped_recorder_loses_only_its_own_samples_and_counts_them() {
-    let _one = one_at_a_time();
+    let _slot = alone();
     let dir = TempDir::new("record-stop");
     let file = dir.path().join("s.mcap");
     let (mut config, iso) = demo_config();
@@ -306,7 +306,7 @@ fn a_file_that_stops_taking_data_degrades_the_recorder_not_the_flight() {
     if !emtrack_tests::program("prlimit", "limits the recorder's file size in this test") {
         return;
     }
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let dir = TempDir::new("record-full");
     let file = dir.path().join("f.mcap");
     let (mut config, iso) = demo_config();

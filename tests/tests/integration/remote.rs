@@ -8,7 +8,8 @@ use std::time::{Duration, Instant};
 
 use emtrack_tests::summary::counter;
 use emtrack_tests::{
-    Event, Pipeline, binary, client_config, config_dir, demo_config, one_at_a_time, process, signal,
+    Event, Pipeline, PipelineSlot, alone, binary, client_config, config_dir, demo_config,
+    pipeline_slot, process, signal,
 };
 use nix::sys::signal::Signal;
 use serde_json::Value;
@@ -61,14 +62,14 @@ fn lines(o: &Output) -> Vec<Value> {
         .collect()
 }
 
-/// A demo pipeline with its gateway, past readiness and two seconds of tracking, holding the
-/// one-pipeline-at-a-time lock.
+/// A demo pipeline with its gateway, past readiness and two seconds of tracking, holding a
+/// pipeline slot.
 struct Demo {
     run: Pipeline,
     vehicle: String,
     public: String,
     command: String,
-    _one: std::sync::MutexGuard<'static, ()>,
+    _slot: PipelineSlot,
 }
 
 impl Demo {
@@ -78,7 +79,19 @@ impl Demo {
 
     /// `edit` may change the run config; it gets the vehicle name and public endpoint.
     fn start_with(seconds: f64, edit: impl FnOnce(&mut toml::Table, &str, &str)) -> Self {
-        let one = one_at_a_time();
+        Self::start_in(pipeline_slot(), seconds, edit)
+    }
+
+    /// [`Demo::start`] with no other pipeline beside it ([`alone`]): for a rate it measures.
+    fn start_alone(seconds: f64) -> Self {
+        Self::start_in(alone(), seconds, |_, _, _| {})
+    }
+
+    fn start_in(
+        slot: PipelineSlot,
+        seconds: f64,
+        edit: impl FnOnce(&mut toml::Table, &str, &str),
+    ) -> Self {
         let (mut config, iso) = demo_config();
         let g = iso.gateway.clone().expect("the demo has a gateway");
         let (vehicle, public, command) = (g.vehicle, g.public, g.command);
@@ -91,7 +104,7 @@ impl Demo {
             vehicle,
             public,
             command,
-            _one: one,
+            _slot: slot,
         }
     }
 
@@ -105,7 +118,7 @@ impl Demo {
 
 #[test]
 fn estimates_reach_a_remote_subscriber_at_the_full_rate() {
-    let mut demo = Demo::start(14.0);
+    let mut demo = Demo::start_alone(14.0);
     let (vehicle, public) = (demo.vehicle.clone(), demo.public.clone());
     let key = format!("emtrack/{vehicle}/target0/estimate");
     let out = emtrack_ok(&[
@@ -883,7 +896,7 @@ fn foxglove_shows_the_live_track_the_view_serves_from_zenoh() {
 /// it, it goes on showing them (Zenoh reconnects and declares its subscribers again).
 #[test]
 fn the_view_waits_for_the_vehicle_and_rides_through_a_gateway_restart() {
-    let one = one_at_a_time();
+    let slot = pipeline_slot();
     let (config, iso) = demo_config();
     let g = iso.gateway.clone().expect("the demo has a gateway");
     let dir = emtrack_tests::TempDir::new("view-first");
@@ -925,7 +938,7 @@ fn the_view_waits_for_the_vehicle_and_rides_through_a_gateway_restart() {
     run.wait_restart("gateway", Duration::from_secs(10))
         .expect("the gateway restarted");
     let s = run.finish_ok(Duration::from_secs(60));
-    drop(one);
+    drop(slot);
     let exit = view.wait_exit(Duration::from_secs(40), Duration::from_millis(100));
     let said = std::fs::read_to_string(&stderr).unwrap_or_default();
     assert!(exit.success(), "emtrack view: {exit}\n{said}");

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use emtrack_tests::summary::{count, counter, reconciled};
 use emtrack_tests::{
-    Pipeline, TempDir, binary, demo_config, one_at_a_time, process, read_count, read_mcap, unique,
+    Pipeline, TempDir, binary, demo_config, pipeline_slot, process, read_count, read_mcap, unique,
 };
 use serde_json::Value;
 
@@ -39,7 +39,7 @@ fn replay(file: &Path, dir: &Path, tag: &str, args: &[&OsString]) -> (bool, Stri
 
 #[test]
 fn a_replayed_flight_reproduces_its_estimates_bit_for_bit_and_another_config_departs() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let dir = TempDir::new("replay");
     let file = dir.path().join("r.mcap");
     let (config, iso) = demo_config();
@@ -161,7 +161,7 @@ fn a_recording(dir: &Path) -> std::path::PathBuf {
 
 #[test]
 fn a_replay_whose_frames_nobody_consumes_ends_with_the_reason() {
-    let _one = one_at_a_time();
+    let _slot = pipeline_slot();
     let dir = TempDir::new("replay_unconsumed");
     let file = a_recording(dir.path());
     // The demo without its estimator: the replayed frames are measured and never estimated.
