@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Peer timings for BENCHMARKS.md, on this machine: OpenCV's minMaxLoc on the same 640x480
-frame emtrack's detector is timed on, and filterpy's KalmanFilter (7 states, 6 measurement rows,
+frame emtrack's detector is timed on, OpenCV's threshold + connectedComponentsWithStats on the
+20-spot frame emtrack's candidate search is timed on, and filterpy's KalmanFilter (7 states, 6 measurement rows,
 the paper's pseudo-linear form) predict + update.
 
     python3 bench/peers.py [--json FILE] [--emtrack BENCH_JSON]
@@ -44,6 +45,30 @@ def ensure_venv() -> None:
 
 def benchmark_frame(width: int, height: int):
     """The frame of `emtrack_detect::benchmark_frame`: the same xorshift noise and spot."""
+    return benchmark_image(width, height, [(401.3, 233.7, 150.0)])
+
+
+def benchmark_scene(width: int, height: int, count: int):
+    """The frame of `emtrack_detect::benchmark_scene`: the same noise, `count` spots on a grid."""
+    import math
+
+    columns = max(1, math.ceil(math.sqrt(count)))
+    rows = max(1, -(-count // columns))
+    spots = []
+    for i in range(count):
+        c, r = i % columns, i // columns
+        spots.append(
+            (
+                (c + 0.5) * width / columns + 0.3,
+                (r + 0.5) * height / rows + 0.6,
+                40.0 + 190.0 * i / (max(count, 2) - 1),
+            )
+        )
+    return benchmark_image(width, height, spots)
+
+
+def benchmark_image(width: int, height: int, spots):
+    """Uniform xorshift noise of 10-14 gray with Gaussian spots (u, v, amplitude), sigma 1.2 px."""
     import numpy as np
 
     state = 0x2545F4914F6CDD1D
@@ -55,8 +80,10 @@ def benchmark_frame(width: int, height: int):
         state ^= (state << 17) & mask
         noise[i] = state % 5
     y, x = np.mgrid[0:height, 0:width].astype(np.float64)
-    spot = 150.0 * np.exp(-((x - 401.3) ** 2 + (y - 233.7) ** 2) / 2.88)
-    frame = np.minimum(10.0 + spot + noise.reshape(height, width), 255.0)
+    light = np.zeros((height, width))
+    for u, v, a in spots:
+        light += a * np.exp(-((x - u) ** 2 + (y - v) ** 2) / 2.88)
+    frame = np.minimum(10.0 + light + noise.reshape(height, width), 255.0)
     return frame.astype(np.uint8)
 
 
@@ -89,6 +116,26 @@ def time_min_max_loc(budget_s: float) -> dict:
     cv2.setNumThreads(1)
     ns = per_call_ns(lambda: cv2.minMaxLoc(frame), budget_s)
     return {"ns_per_frame": ns, "peak": peak, "argmax": list(loc), "opencv": cv2.__version__}
+
+
+def time_connected_components(budget_s: float) -> dict:
+    """OpenCV's threshold + connectedComponentsWithStats (8-connected) on emtrack's candidate
+    frame, at emtrack's threshold: the grid background's median + 12 gray (the detector's
+    min_peak_above_background, which the noise's 6 sigma does not exceed here)."""
+    import cv2
+    import numpy as np
+
+    frame = benchmark_scene(640, 480, 20)
+    level = float(np.median(frame[::8, ::8])) + 12.0
+    cv2.setNumThreads(1)
+
+    def search():
+        _, binary = cv2.threshold(frame, level, 255, cv2.THRESH_BINARY)
+        return cv2.connectedComponentsWithStats(binary, connectivity=8)
+
+    count = search()[0] - 1  # label 0 is the background
+    ns = per_call_ns(search, budget_s)
+    return {"ns_per_frame": ns, "components": int(count), "threshold": level, "opencv": cv2.__version__}
 
 
 def time_filterpy(budget_s: float) -> dict:
@@ -138,11 +185,14 @@ def main() -> int:
     peers = {
         "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine()},
         "opencv_minmaxloc": time_min_max_loc(args.seconds),
+        "opencv_components": time_connected_components(args.seconds),
         "filterpy_kf_7x6": time_filterpy(args.seconds),
     }
     cv = peers["opencv_minmaxloc"]["ns_per_frame"]
     fp = peers["filterpy_kf_7x6"]["ns_per_update"]
     print(f"OpenCV {peers['opencv_minmaxloc']['opencv']} minMaxLoc 640x480   {cv / 1e3:8.2f} µs per frame")
+    cc = peers["opencv_components"]
+    print(f"OpenCV threshold + connectedComponentsWithStats 640x480, 20 spots   {cc['ns_per_frame'] / 1e3:8.2f} µs per frame ({cc['components']} components)")
     print(f"filterpy {peers['filterpy_kf_7x6']['filterpy']} KalmanFilter 7x6 predict+update   {fp / 1e3:8.2f} µs")
     if args.emtrack:
         ours = json.loads(Path(args.emtrack).read_text())
@@ -151,6 +201,10 @@ def main() -> int:
         print(f"emtrack full detection {det / 1e3:.2f} µs = {det / cv:.2f} x minMaxLoc (which only finds the maximum)")
         print(f"emtrack default filter {filt:.0f} ns: filterpy takes {fp / filt:.0f} x as long")
         peers["ratios"] = {"detector_over_minmaxloc": det / cv, "filterpy_over_default_filter": fp / filt}
+        if "candidates" in ours:
+            cand = ours["candidates"]["ns_per_frame"]
+            print(f"emtrack candidate search {cand / 1e3:.2f} µs = {cand / cc['ns_per_frame']:.2f} x OpenCV's threshold + components (which measures no photometry)")
+            peers["ratios"]["candidates_over_opencv_components"] = cand / cc["ns_per_frame"]
     if args.json:
         Path(args.json).write_text(json.dumps(peers, indent=2) + "\n")
     return 0

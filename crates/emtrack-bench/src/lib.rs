@@ -67,6 +67,7 @@ pub struct BenchArgs {
 /// Targets of the speed figures on a 2-core companion computer (BENCHMARKS.md).
 mod target {
     pub const DETECTOR_RATIO: f64 = 1.3;
+    pub const CANDIDATES_RATIO: f64 = 1.5;
     pub const FILTER_NS: f64 = 500.0;
     pub const PIPELINE_P99_US: f64 = 250.0;
     pub const MAX_FPS: f64 = 2000.0;
@@ -149,6 +150,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         det.ratio_to_floor,
         target::DETECTOR_RATIO,
         verdict(det.ratio_to_floor <= target::DETECTOR_RATIO)
+    );
+    let cand = micro::candidates(d.detector)?;
+    println!(
+        "candidates 640x480 {} spots {:>7.2} µs   floor {:>7.2} µs   search/floor {:.2} (target ≤ {}: {})",
+        cand.spots,
+        cand.ns_per_frame / 1e3,
+        cand.floor_ns_per_frame / 1e3,
+        cand.ratio_to_floor,
+        target::CANDIDATES_RATIO,
+        verdict(cand.ratio_to_floor <= target::CANDIDATES_RATIO)
     );
     let filters = micro::filters(d.filter)?;
     for (name, ns) in &filters.by_name {
@@ -254,6 +265,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "machine": machine(),
         "seconds": elapsed,
         "detector": det,
+        "candidates": cand,
         "filter": filters,
         "pipeline": pipeline_report,
         "hop_floor_us": floor,
@@ -265,6 +277,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "flood": flood,
         "targets": {
             "detector_ratio_to_floor": {"target": target::DETECTOR_RATIO, "measured": det.ratio_to_floor, "met": det.ratio_to_floor <= target::DETECTOR_RATIO},
+            "candidates_ratio_to_floor": {"target": target::CANDIDATES_RATIO, "measured": cand.ratio_to_floor, "met": cand.ratio_to_floor <= target::CANDIDATES_RATIO},
             "filter_ns_per_update": {"target": target::FILTER_NS, "measured": filters.ns_per_update, "met": filters.ns_per_update <= target::FILTER_NS},
             "pipeline_p99_us": {"target": target::PIPELINE_P99_US, "measured": local.latency_us.p99, "met": local.latency_us.p99 <= target::PIPELINE_P99_US},
             "max_fps": {"target": target::MAX_FPS, "measured": max_fps, "met": max_fps >= target::MAX_FPS},

@@ -9,7 +9,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use emtrack_core::filter::fixture::{FRAME_NS, converged_prior, measurement};
 use emtrack_core::filter::{FilterKind, FilterOptions, new_estimator};
-use emtrack_detect::{DetectorConfig, Frame, benchmark_frame, detect};
+use emtrack_detect::{
+    CandidateConfig, CandidateDetector, Candidates, DetectorConfig, Frame, benchmark_frame,
+    benchmark_scene, detect,
+};
 use serde::Serialize;
 
 use emtrack_core::stats::median;
@@ -99,6 +102,68 @@ pub fn detector(budget: Duration) -> Result<DetectorFigures> {
     })
 }
 
+/// Spots in the candidate search's frame.
+pub const CANDIDATE_SPOTS: usize = 20;
+
+/// The candidate search's figures on a 640×480 frame with [`CANDIDATE_SPOTS`] spots, ns per
+/// frame (medians over batches, alternating with the memory floor on the same frame).
+#[derive(Debug, Clone, Serialize)]
+pub struct CandidateFigures {
+    /// Every candidate found, each measured (`CandidateDetector::find`).
+    pub ns_per_frame: f64,
+    /// The memory floor on the same frame.
+    pub floor_ns_per_frame: f64,
+    /// `ns_per_frame / floor_ns_per_frame`.
+    pub ratio_to_floor: f64,
+    /// Spots in the frame, and candidates the search found in it (the same, or the figure
+    /// would time other work: then it is an error).
+    pub spots: usize,
+    /// Batches per figure.
+    pub batches: usize,
+}
+
+/// Times the candidate search for about `budget`.
+pub fn candidates(budget: Duration) -> Result<CandidateFigures> {
+    let (width, height) = (640, 480);
+    let data = benchmark_scene(width, height, CANDIDATE_SPOTS);
+    let frame = Frame::new(&data, width, height, width).context("benchmark scene")?;
+    let config = DetectorConfig::default();
+    let mut search =
+        CandidateDetector::new(CandidateConfig::default()).map_err(anyhow::Error::msg)?;
+    let mut out = Candidates::default();
+    search
+        .find(&frame, &config, None, &mut out)
+        .map_err(anyhow::Error::msg)?;
+    anyhow::ensure!(
+        out.list.len() == CANDIDATE_SPOTS && out.beyond_capacity == 0,
+        "the candidate search found {} candidates (+{} beyond capacity) of the scene's {CANDIDATE_SPOTS} spots",
+        out.list.len(),
+        out.beyond_capacity
+    );
+    let mut floor = || {
+        black_box(black_box(&frame).max_value());
+    };
+    let mut find = || {
+        let _ = black_box(search.find(black_box(&frame), &config, None, &mut out));
+    };
+    let batch = Duration::from_millis(2);
+    let (nf, nc) = (calibrate(&mut floor, batch), calibrate(&mut find, batch));
+    let (mut f, mut c) = (Vec::new(), Vec::new());
+    let end = Instant::now() + budget;
+    while Instant::now() < end || f.len() < 5 {
+        f.push(batch_ns(&mut floor, nf));
+        c.push(batch_ns(&mut find, nc));
+    }
+    let (floor_ns, find_ns) = (median(&f), median(&c));
+    Ok(CandidateFigures {
+        ns_per_frame: find_ns,
+        floor_ns_per_frame: floor_ns,
+        ratio_to_floor: find_ns / floor_ns,
+        spots: CANDIDATE_SPOTS,
+        batches: f.len(),
+    })
+}
+
 /// Estimator figures: ns per predict + update on `filter::fixture`'s converged track.
 #[derive(Debug, Clone, Serialize)]
 pub struct FilterFigures {
@@ -156,6 +221,8 @@ mod tests {
         let d = detector(Duration::from_millis(20)).expect("detector");
         assert!(d.floor_ns_per_frame > 0.0 && d.ns_per_frame > 0.0 && d.batches >= 5);
         assert!(d.argmax_ns_per_frame > 0.0 && d.ratio_to_floor.is_finite());
+        let c = candidates(Duration::from_millis(20)).expect("candidates");
+        assert!(c.floor_ns_per_frame > 0.0 && c.ns_per_frame > 0.0 && c.batches >= 5);
         let f = filters(Duration::from_millis(5)).expect("filters");
         // Every estimator timed under its own name (the names the estimator's config takes).
         let names: Vec<&str> = f.by_name.keys().copied().collect();

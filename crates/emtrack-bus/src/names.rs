@@ -42,6 +42,10 @@ impl Names {
     pub fn measurement(&self, sensor: &str) -> Result<ServiceName> {
         self.name(&[sensor, "measurement"])
     }
+    /// Every candidate spot of each of a sensor's frames (one list per frame).
+    pub fn candidates(&self, sensor: &str) -> Result<ServiceName> {
+        self.name(&[sensor, "candidates"])
+    }
     /// Low-rate image patches of a sensor's frames, for remote viewers.
     pub fn patch(&self, sensor: &str) -> Result<ServiceName> {
         self.name(&[sensor, "patch"])

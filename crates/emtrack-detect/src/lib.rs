@@ -19,9 +19,18 @@
 //!    PSF) or the peak above background (what the paper uses), with its 1σ from read and shot
 //!    noise. It is flagged invalid when a pixel saturated or its SNR is too low, so the
 //!    estimator falls back to a bearing-only update for that frame.
+//!
+//! [`CandidateDetector`] finds every spot of a frame, not only the brightest, each measured
+//! with the same photometry and described by its shape (`candidates.rs`).
 
 #![forbid(unsafe_code)]
 
+mod candidates;
+
+pub use candidates::{
+    Candidate, CandidateConfig, CandidateDetector, Candidates, MAX_CANDIDATES, MAX_WINDOW_RADIUS,
+    Mask, Shape,
+};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -60,6 +69,9 @@ pub trait Pixel: Copy + Ord + Default + Into<u32> + 'static {
     /// deviation (each |v − median| rounded half up), in this type's units: integers, because
     /// the median is a multiple of ½.
     fn ring_statistics(ring: &Ring<'_, Self>) -> (u32, u32);
+    /// The same of every `step`-th pixel of every `step`-th row of `frame` (the candidate
+    /// search's background).
+    fn grid_statistics(frame: &Frame<'_, Self>, step: usize) -> (u32, u32);
 }
 
 impl Pixel for u8 {
@@ -76,13 +88,18 @@ impl Pixel for u8 {
     fn ring_statistics(ring: &Ring<'_, Self>) -> (u32, u32) {
         let mut values = Histogram::default();
         ring.for_each(|v| values.add_n(v, 1));
-        let twice_median = values.twice_median();
-        let mut deviations = Histogram::default();
-        for (value, count) in values.counts.iter().enumerate().filter(|(_, c)| **c > 0) {
-            let twice = (2 * value as u32).abs_diff(twice_median);
-            deviations.add_n(twice.div_ceil(2).min(255) as u8, *count);
+        values.median_and_mad()
+    }
+    fn grid_statistics(frame: &Frame<'_, Self>, step: usize) -> (u32, u32) {
+        let mut values = Histogram::default();
+        for y in (0..frame.height).step_by(step) {
+            frame
+                .row(y)
+                .iter()
+                .step_by(step)
+                .for_each(|v| values.add_n(*v, 1));
         }
-        (twice_median, deviations.twice_median())
+        values.median_and_mad()
     }
 }
 
@@ -100,12 +117,16 @@ impl Pixel for u16 {
     fn ring_statistics(ring: &Ring<'_, Self>) -> (u32, u32) {
         let mut values = Vec::with_capacity(ring.len());
         ring.for_each(|v| values.push(u32::from(v)));
-        let center = twice_median(&mut values);
-        let mut deviations: Vec<u32> = values
-            .iter()
-            .map(|v| (2 * v).abs_diff(center).div_ceil(2))
-            .collect();
-        (center, twice_median(&mut deviations))
+        sorted_median_and_mad(values)
+    }
+    /// Into a list of the samples (one allocation per frame, for 16-bit frames only).
+    fn grid_statistics(frame: &Frame<'_, Self>, step: usize) -> (u32, u32) {
+        let mut values =
+            Vec::with_capacity(frame.width.div_ceil(step) * frame.height.div_ceil(step));
+        for y in (0..frame.height).step_by(step) {
+            values.extend(frame.row(y).iter().step_by(step).map(|v| u32::from(*v)));
+        }
+        sorted_median_and_mad(values)
     }
 }
 
@@ -373,6 +394,18 @@ impl Histogram {
         255
     }
 
+    /// Twice the median of the values counted and twice their median absolute deviation
+    /// (each |v − median| rounded half up).
+    fn median_and_mad(&self) -> (u32, u32) {
+        let twice_median = self.twice_median();
+        let mut deviations = Histogram::default();
+        for (value, count) in self.counts.iter().enumerate().filter(|(_, c)| **c > 0) {
+            let twice = (2 * value as u32).abs_diff(twice_median);
+            deviations.add_n(twice.div_ceil(2).min(255) as u8, *count);
+        }
+        (twice_median, deviations.twice_median())
+    }
+
     /// Twice the median (the sum of the two middle values for an even count); 0 when empty.
     fn twice_median(&self) -> u32 {
         match self.n {
@@ -381,6 +414,16 @@ impl Histogram {
             n => self.nth(n / 2 - 1) + self.nth(n / 2),
         }
     }
+}
+
+/// [`Histogram::median_and_mad`] by sorting `values`.
+fn sorted_median_and_mad(mut values: Vec<u32>) -> (u32, u32) {
+    let center = twice_median(&mut values);
+    let mut deviations: Vec<u32> = values
+        .iter()
+        .map(|v| (2 * v).abs_diff(center).div_ceil(2))
+        .collect();
+    (center, twice_median(&mut deviations))
 }
 
 /// Median of `values` (mean of the two middle ones for an even count), sorting them; 0 when
@@ -414,8 +457,20 @@ fn twice_median(values: &mut [u32]) -> u32 {
 /// # Ok::<(), emtrack_detect::Error>(())
 /// ```
 pub fn detect<P: Pixel>(frame: &Frame<'_, P>, config: &DetectorConfig) -> Detection {
-    let (ax, ay, peak) = frame.argmax();
-    let r = config.window_radius.max(1);
+    measure(frame, frame.argmax(), config.window_radius, config)
+}
+
+/// The photometry of the spot whose brightest pixel is `(ax, ay)`, of value `peak`, in the
+/// square window of half size `radius` (at least 1) around it: what [`detect`] reports of the
+/// frame's brightest pixel, and [`candidates`] of each candidate's.
+#[inline]
+pub(crate) fn measure<P: Pixel>(
+    frame: &Frame<'_, P>,
+    (ax, ay, peak): (usize, usize, P),
+    radius: usize,
+    config: &DetectorConfig,
+) -> Detection {
+    let r = radius.max(1);
     let (x0, x1) = (
         ax.saturating_sub(r),
         ax.saturating_add(r).min(frame.width - 1),
@@ -505,6 +560,29 @@ pub fn detect<P: Pixel>(frame: &Frame<'_, P>, config: &DetectorConfig) -> Detect
 /// background of ~12) at (401.3, 233.7) on uniform noise. The input of every detector speed
 /// figure (criterion's bench and `emtrack bench`), so they time the same work.
 pub fn benchmark_frame(width: usize, height: usize) -> Vec<u8> {
+    benchmark_image(width, height, &[(401.3, 233.7, 150.0)])
+}
+
+/// [`benchmark_frame`]'s noise with `count` spots of 40–230 gray (σ 1.2 px) on a regular grid,
+/// none touching another: the input of the candidate search's speed figure.
+pub fn benchmark_scene(width: usize, height: usize, count: usize) -> Vec<u8> {
+    let columns = (count as f64).sqrt().ceil().max(1.0) as usize;
+    let rows = count.div_ceil(columns).max(1);
+    let spots: Vec<(f64, f64, f64)> = (0..count)
+        .map(|i| {
+            let (c, r) = (i % columns, i / columns);
+            (
+                (c as f64 + 0.5) * width as f64 / columns as f64 + 0.3,
+                (r as f64 + 0.5) * height as f64 / rows as f64 + 0.6,
+                40.0 + 190.0 * i as f64 / count.max(2).saturating_sub(1) as f64,
+            )
+        })
+        .collect();
+    benchmark_image(width, height, &spots)
+}
+
+/// Uniform noise of 10–14 gray (xorshift, fixed seed) with Gaussian spots `(u, v, amplitude)`.
+fn benchmark_image(width: usize, height: usize, spots: &[(f64, f64, f64)]) -> Vec<u8> {
     let mut state = 0x2545_f491_4f6c_dd1du64;
     (0..width * height)
         .map(|i| {
@@ -512,8 +590,11 @@ pub fn benchmark_frame(width: usize, height: usize) -> Vec<u8> {
             state ^= state >> 7;
             state ^= state << 17;
             let (x, y) = ((i % width) as f64, (i / width) as f64);
-            let spot = 150.0 * (-((x - 401.3).powi(2) + (y - 233.7).powi(2)) / 2.88).exp();
-            (10.0 + spot + (state % 5) as f64).min(255.0) as u8
+            let light: f64 = spots
+                .iter()
+                .map(|(u, v, a)| a * (-((x - u).powi(2) + (y - v).powi(2)) / 2.88).exp())
+                .sum();
+            (10.0 + light + (state % 5) as f64).min(255.0) as u8
         })
         .collect()
 }

@@ -12,7 +12,11 @@
 #![forbid(unsafe_code)]
 
 use emtrack_core::camera::CameraModel;
-use emtrack_detect::{Detection, DetectorConfig, Frame, detect};
+use emtrack_detect::{
+    CandidateConfig, CandidateDetector, Candidates, Detection, DetectorConfig, Frame, Mask, Pixel,
+    detect,
+};
+use emtrack_msgs::candidates::{CandidateList, CandidateSpot, list_flags, spot_flags};
 use emtrack_msgs::counters::detector::Detector;
 use emtrack_msgs::counters::front_end::FrontEnd;
 use emtrack_msgs::{
@@ -66,6 +70,19 @@ pub struct FrameDetector {
     /// logged, all counted: `rejected` and `bearing_failures` say which is the first
     /// ([`Failures::first`]).
     pub counters: Counters,
+    /// Every candidate of each frame too, when asked ([`FrameDetector::with_candidates`]).
+    candidates: Option<CandidateSearch>,
+}
+
+/// The candidate search of a [`FrameDetector`], its last result and its list counter.
+struct CandidateSearch {
+    search: CandidateDetector,
+    mask: Option<Mask>,
+    found: Candidates,
+    /// Whether `found` is this frame's (the search ran: the frame was not refused).
+    fresh: bool,
+    /// `seq` of the next list.
+    seq: u64,
 }
 
 fn rejected(header: &FrameHeader, reason: u32, missed: u64) -> Measurement {
@@ -89,7 +106,122 @@ impl FrameDetector {
             shm_range: None,
             realigned: Vec::new(),
             counters: Counters::default(),
+            candidates: None,
         }
+    }
+
+    /// Finds every candidate of each frame too, with `config` ([`FrameDetector::measure_all`]);
+    /// an error names what is wrong with it (a mask rectangle outside the camera's frames, a
+    /// `max_candidates` beyond the message's capacity).
+    pub fn with_candidates(mut self, config: CandidateConfig) -> Result<Self, String> {
+        if config.max_candidates > emtrack_msgs::candidates::CAPACITY {
+            return Err(format!(
+                "max_candidates = {}: the candidates message holds {}",
+                config.max_candidates,
+                emtrack_msgs::candidates::CAPACITY
+            ));
+        }
+        let mask = config.mask(self.camera.width as usize, self.camera.height as usize)?;
+        self.candidates = Some(CandidateSearch {
+            search: CandidateDetector::new(config)?,
+            mask,
+            found: Candidates::default(),
+            fresh: false,
+            seq: 0,
+        });
+        Ok(self)
+    }
+
+    /// The measurement of one frame ([`FrameDetector::measure`]) and, with candidates on, its
+    /// list of every candidate (always one per frame too: a refused frame's says why), with
+    /// the next list `seq`.
+    pub fn measure_all(
+        &mut self,
+        header: &FrameHeader,
+        pixels: &[u8],
+    ) -> (Measurement, Option<CandidateList>) {
+        if let Some(c) = self.candidates.as_mut() {
+            c.fresh = false;
+        }
+        let m = self.measure(header, pixels);
+        let list = self.candidate_list(header, &m);
+        (m, list)
+    }
+
+    /// The list of this frame's candidates, from the search that ran beside its measurement.
+    fn candidate_list(&mut self, header: &FrameHeader, m: &Measurement) -> Option<CandidateList> {
+        let c = self.candidates.as_mut()?;
+        let mut list = CandidateList::empty(header.seq, header.stamp_ns, header.publish_ns);
+        list.seq = c.seq;
+        c.seq += 1;
+        self.counters.detector.candidate_lists += 1;
+        if m.reject_reason != reject_reason::NONE || !c.fresh {
+            list.flags |= list_flags::FRAME_REJECTED;
+            list.reject_reason = if m.reject_reason == reject_reason::NONE {
+                reject_reason::WRONG_SIZE
+            } else {
+                m.reject_reason
+            };
+            return Some(list);
+        }
+        let found = &c.found;
+        (list.background, list.background_sigma) = (found.background, found.background_sigma);
+        list.masked_pixels = found.masked_pixels;
+        list.beyond_capacity = found.beyond_capacity + found.runs_unlabelled;
+        self.counters.detector.candidates_overflow += u64::from(list.beyond_capacity);
+        if found.blinded {
+            list.flags |= list_flags::BLINDED;
+            self.counters.detector.blinded_frames += 1;
+        }
+        let auto_exposure = header.exposure_us == EXPOSURE_AUTO;
+        for candidate in &found.list {
+            let d = &candidate.detection;
+            let mut flags = 0;
+            let mut bearing = [0.0; 3];
+            if d.detected {
+                match self.camera.pixel_to_bearing(d.centroid.0, d.centroid.1) {
+                    Ok(g) => {
+                        flags |= spot_flags::DETECTED;
+                        bearing = g.into();
+                    }
+                    Err(e) => {
+                        if Failures::first(&mut self.counters.detector.bearing_failures) {
+                            tracing::warn!(
+                                seq = header.seq,
+                                "no bearing: {e}; further ones are counted (`bearing_failures`)"
+                            );
+                        }
+                    }
+                }
+            }
+            if flags & spot_flags::DETECTED != 0 && d.strength_valid && !auto_exposure {
+                flags |= spot_flags::STRENGTH_VALID;
+            }
+            if d.saturated_pixels > 0 {
+                flags |= spot_flags::SATURATED;
+            }
+            let s = &candidate.shape;
+            if s.extended {
+                flags |= spot_flags::EXTENDED;
+            }
+            // The search keeps at most `max_candidates` ≤ the message's capacity: it fits.
+            let pushed = list.push(CandidateSpot {
+                bearing,
+                pixel: [d.centroid.0, d.centroid.1],
+                strength: d.strength,
+                strength_sigma: d.strength_sigma,
+                peak: d.peak,
+                flux: d.flux,
+                background: d.background,
+                moments: [s.moments.0, s.moments.1, s.moments.2],
+                area: s.area,
+                saturated_pixels: d.saturated_pixels,
+                flags,
+                reserved: 0,
+            });
+            debug_assert!(pushed, "max_candidates is checked against the capacity");
+        }
+        Some(list)
     }
 
     /// Counts the frames before the first one received as dropped too: for a detector started
@@ -197,12 +329,13 @@ impl FrameDetector {
         }
     }
 
-    /// Detects on a checked frame of either depth; `None` if its geometry does not hold.
+    /// Detects on a checked frame of either depth (and finds its candidates, with them on);
+    /// `None` if its geometry does not hold.
     fn detect_pixels(&mut self, h: &FrameHeader, pixels: &[u8]) -> Option<Detection> {
         let (w, ht, stride) = (h.width as usize, h.height as usize, h.stride as usize);
         if h.pixel_format != pixel_format::MONO16 {
             let frame = Frame::new(pixels, w, ht, stride).ok()?;
-            return Some(detect(&frame, &self.config));
+            return Some(detect_on(&frame, &self.config, self.candidates.as_mut()));
         }
         // An even number of bytes: the geometry check asked for whole 16-bit pixels.
         let bytes = &pixels[..pixels.len() & !1];
@@ -220,7 +353,7 @@ impl FrameDetector {
             }
         };
         let frame = Frame::new(words, w, ht, stride / 2).ok()?;
-        Some(detect(&frame, &self.config))
+        Some(detect_on(&frame, &self.config, self.candidates.as_mut()))
     }
 
     fn check(&self, h: &FrameHeader, len: usize) -> u32 {
@@ -265,6 +398,23 @@ impl FrameDetector {
         self.shm_range = shm_mapping_containing(start, end);
         self.shm_range.is_some()
     }
+}
+
+/// The brightest spot of `frame`, and every candidate into `search` when there is one.
+fn detect_on<P: Pixel>(
+    frame: &Frame<'_, P>,
+    config: &DetectorConfig,
+    search: Option<&mut CandidateSearch>,
+) -> Detection {
+    if let Some(c) = search {
+        // The mask's size was checked against the camera's, and a frame of another size is
+        // refused before it gets here: the search cannot fail.
+        c.fresh = c
+            .search
+            .find(frame, config, c.mask.as_ref(), &mut c.found)
+            .is_ok();
+    }
+    detect(frame, config)
 }
 
 /// A little-endian MONO16 payload read in place as `u16`: `None` when it is not 2-byte aligned
@@ -422,5 +572,70 @@ mod tests {
 
     fn norm(v: [f64; 3]) -> f64 {
         (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+    }
+
+    #[test]
+    fn with_candidates_every_frame_gets_a_list_of_every_spot_too() {
+        let mut d = FrameDetector::new(camera(), DetectorConfig::default())
+            .with_candidates(CandidateConfig::default())
+            .expect("valid");
+        // Two spots; the brighter one is the measurement, both are candidates.
+        let mut px = frame_with_spot(40, 20);
+        px[30 * 64 + 10] = 150;
+        let (m, list) = d.measure_all(&header(0, 100), &px);
+        let list = list.expect("a list");
+        assert_eq!(list.check(), Ok(()));
+        assert_eq!((list.seq, list.frame_seq, list.stamp_ns), (0, 0, 100));
+        assert_eq!(list.count, 2, "{list:?}");
+        let spots = list.spots();
+        assert_eq!(
+            spots[0].pixel, m.pixel,
+            "the brightest first: the measurement's spot"
+        );
+        assert_eq!(spots[0].bearing, m.bearing);
+        assert_eq!(spots[1].pixel, [10.0, 30.0]);
+        assert!(spots.iter().all(|s| s.flags & spot_flags::DETECTED != 0));
+        // A refused frame's list says so, and the lists stay one per frame.
+        let (_, refused) = d.measure_all(&header(1, 50), &px);
+        let refused = refused.expect("a list");
+        assert_eq!(
+            refused.flags & list_flags::FRAME_REJECTED,
+            list_flags::FRAME_REJECTED
+        );
+        assert_eq!(refused.reject_reason, reject_reason::STAMP_BACKWARDS);
+        assert_eq!((refused.seq, refused.count), (1, 0));
+        assert_eq!(d.counters.detector.candidate_lists, 2);
+        // Without candidates, no list.
+        let mut plain = FrameDetector::new(camera(), DetectorConfig::default());
+        assert!(plain.measure_all(&header(0, 100), &px).1.is_none());
+    }
+
+    #[test]
+    fn a_mask_outside_the_frame_or_too_many_candidates_are_refused() {
+        let config = CandidateConfig {
+            mask: vec![[0, 0, 64, 10]],
+            ..CandidateConfig::default()
+        };
+        let e = FrameDetector::new(camera(), DetectorConfig::default())
+            .with_candidates(config)
+            .err()
+            .expect("refused");
+        assert!(e.contains("mask"), "{e}");
+        assert_eq!(
+            emtrack_detect::MAX_CANDIDATES,
+            emtrack_msgs::candidates::CAPACITY,
+            "the search's limit is the message's capacity"
+        );
+    }
+
+    #[test]
+    fn the_detectors_counters_fit_a_status() {
+        // `restarted` is appended to every process's list.
+        let n = Counters::default().list().count() + 1;
+        assert!(
+            n <= emtrack_msgs::STATUS_COUNTERS,
+            "{n} counters, a Status holds {}",
+            emtrack_msgs::STATUS_COUNTERS
+        );
     }
 }

@@ -152,6 +152,13 @@ pub mod detector {
             strength_auto_exposure,
             /// Image patches published (`[patch]`).
             patches,
+            /// Candidate lists published (`[candidates]`: one per frame).
+            candidate_lists,
+            /// Candidates found beyond `max_candidates` (or the component limit), summed over
+            /// the lists: counted in each list, not measured.
+            candidates_overflow,
+            /// Frames where no spot could stand out of the background (`blinded`).
+            blinded_frames,
         }
     }
 }

@@ -23,6 +23,7 @@
 use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
+pub mod candidates;
 pub mod counters;
 mod failures;
 pub mod remote;

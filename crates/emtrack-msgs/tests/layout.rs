@@ -36,6 +36,17 @@ fn measurement() {
 }
 
 #[test]
+fn candidate_list() {
+    assert_layout!(emtrack_msgs::candidates::CandidateSpot, size 120,
+        bearing @ 0, pixel @ 24, strength @ 40, strength_sigma @ 48, peak @ 56, flux @ 64,
+        background @ 72, moments @ 80, area @ 104, saturated_pixels @ 108, flags @ 112, reserved @ 116);
+    assert_layout!(emtrack_msgs::candidates::CandidateList, size 7752,
+        version @ 0, flags @ 4, seq @ 8, frame_seq @ 16, stamp_ns @ 24, frame_publish_ns @ 32,
+        reject_reason @ 40, count @ 44, beyond_capacity @ 48, masked_pixels @ 52, background @ 56,
+        background_sigma @ 64, spots @ 72);
+}
+
+#[test]
 fn estimate() {
     assert_layout!(Estimate, size 528,
         version @ 0, status @ 4, seq @ 8, stamp_ns @ 16, measurement_seq @ 24, position @ 32,
@@ -104,6 +115,8 @@ fn type_names_are_explicit_and_stable() {
             TrackerCommand::type_name(),
             CommandAck::type_name(),
             CounterBoardHeader::type_name(),
+            emtrack_msgs::candidates::CandidateSpot::type_name(),
+            emtrack_msgs::candidates::CandidateList::type_name(),
         ]
     };
     assert_eq!(
@@ -121,6 +134,8 @@ fn type_names_are_explicit_and_stable() {
             "emtrack::TrackerCommand",
             "emtrack::CommandAck",
             "emtrack::CounterBoardHeader",
+            "emtrack::CandidateSpot",
+            "emtrack::CandidateList",
         ]
     );
 }

@@ -1,6 +1,7 @@
 //! The detector process: for every frame on `<ns>/<sensor>/frame`, exactly one `Measurement` on
 //! `<ns>/<sensor>/measurement` (the per-frame logic is `emtrack-frontend`'s
-//! [`FrameDetector`]), read in place from shared memory; with `[patch]`, a low-rate image patch
+//! [`FrameDetector`]), read in place from shared memory; with `[candidates]`, also one list of
+//! every candidate spot on `<ns>/<sensor>/candidates`; with `[patch]`, a low-rate image patch
 //! on `<ns>/<sensor>/patch` for remote viewers ([`patch`]).
 
 #![forbid(unsafe_code)]
@@ -14,8 +15,9 @@ use anyhow::Result;
 use emtrack_bus::event_loop::{Flow, Wake};
 use emtrack_bus::service::{Context, Service, Sources};
 use emtrack_bus::{BusConfig, FrameReceiver, Qos, Sender, StatusReporter, load_camera_info};
-use emtrack_detect::DetectorConfig;
+use emtrack_detect::{CandidateConfig, DetectorConfig};
 use emtrack_frontend::FrameDetector;
+use emtrack_msgs::candidates::CandidateList;
 use emtrack_msgs::{ImagePatch, Measurement, reject_reason};
 use serde::Deserialize;
 
@@ -37,6 +39,10 @@ pub struct DetectorServiceConfig {
     /// Report the process degraded when no frame arrived for this long, ms.
     #[serde(default = "default_deadline")]
     pub frame_deadline_ms: u64,
+    /// Every candidate spot of each frame on `<ns>/<sensor>/candidates`; none without
+    /// (`emtrack_detect::CandidateConfig`: `max_candidates`, `max_point_area`,
+    /// `background_step`, `max_components`, `mask`).
+    pub candidates: Option<CandidateConfig>,
     /// Low-rate image patches for remote viewers (`<ns>/<sensor>/patch`); none without.
     pub patch: Option<patch::PatchConfig>,
     /// Faults for tests of the accounting; never set in a real configuration.
@@ -58,10 +64,18 @@ fn default_deadline() -> u64 {
     500
 }
 
+/// `detector` with the candidate search of `[candidates]` on, or what is wrong with the table.
+fn with_candidates(detector: FrameDetector, config: &CandidateConfig) -> Result<FrameDetector> {
+    detector
+        .with_candidates(config.clone())
+        .map_err(|e| anyhow::anyhow!("[candidates] {e}"))
+}
+
 /// The detector's ports.
 pub struct Ports {
     frames: FrameReceiver,
     measurements: Sender<Measurement>,
+    candidates: Option<Sender<CandidateList>>,
     patches: Option<Sender<ImagePatch>>,
     deadline: Duration,
 }
@@ -92,7 +106,7 @@ impl Detector {
                 self.detector.skip_uncounted(header);
                 return;
             }
-            let m = self.detector.measure(header, pixels);
+            let (m, list) = self.detector.measure_all(header, pixels);
             if m.reject_reason == reject_reason::NONE
                 && let (Some(cutter), Some(sender)) = (&mut self.patches, &ports.patches)
                 && let Some(p) = cutter.cut(header, pixels, &m)
@@ -110,6 +124,11 @@ impl Detector {
                 Ok(0) => self.detector.counters.front_end.measurements_unread += 1,
                 Ok(_) => {}
                 Err(e) => unsent = Some(e),
+            }
+            if let (Some(list), Some(sender)) = (list, &ports.candidates)
+                && let Err(e) = sender.send(list)
+            {
+                unsent = Some(e);
             }
         });
         status.record(self.detector.counters.list());
@@ -129,9 +148,12 @@ impl Service for Detector {
         &config.bus
     }
 
-    /// The camera model loads and the patch settings hold.
+    /// The camera model loads, and the candidate search and the patch settings hold.
     fn check(config: &Self::Config, dir: &Path) -> Result<()> {
-        load_camera_info(&dir.join(&config.camera_info))?;
+        let camera = load_camera_info(&dir.join(&config.camera_info))?;
+        if let Some(c) = &config.candidates {
+            with_candidates(FrameDetector::new(camera, config.detector), c)?;
+        }
         if let Some(p) = &config.patch {
             p.check()?;
         }
@@ -147,6 +169,14 @@ impl Service for Detector {
                 &cx.names.measurement(&config.sensor)?,
                 Qos::STREAM,
             )?,
+            candidates: match config.candidates {
+                Some(_) => Some(Sender::open(
+                    cx.node,
+                    &cx.names.candidates(&config.sensor)?,
+                    Qos::STREAM,
+                )?),
+                None => None,
+            },
             patches: match config.patch {
                 Some(_) => Some(Sender::open(
                     cx.node,
@@ -157,6 +187,11 @@ impl Service for Detector {
             },
             deadline: Duration::from_millis(config.frame_deadline_ms),
         };
+        let mut detector =
+            FrameDetector::new(camera, config.detector).counting_from_frame_zero(cx.restart == 0);
+        if let Some(c) = &config.candidates {
+            detector = with_candidates(detector, c)?;
+        }
         let skip_every = config.test_faults.skip_uncounted_every;
         if skip_every > 0 {
             tracing::warn!(
@@ -168,8 +203,7 @@ impl Service for Detector {
             ports,
             Self {
                 // Started before its camera (the first incarnation): frames from 0 on were ours.
-                detector: FrameDetector::new(camera, config.detector)
-                    .counting_from_frame_zero(cx.restart == 0),
+                detector,
                 patches: config.patch.map(patch::PatchCutter::new),
                 skip_every,
                 received: 0,
@@ -230,5 +264,41 @@ impl Service for Detector {
         }
         self.drain(ports, status)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(candidates: &str) -> Result<DetectorServiceConfig, toml::de::Error> {
+        toml::from_str(&format!(
+            "camera_info = \"camera.yaml\"\n[candidates]\n{candidates}"
+        ))
+    }
+
+    fn checked(candidates: &str) -> Result<()> {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
+        check(&config(candidates)?, &dir)
+    }
+
+    fn check(config: &DetectorServiceConfig, dir: &Path) -> Result<()> {
+        <Detector as Service>::check(config, dir)
+    }
+
+    #[test]
+    fn a_candidates_table_is_checked_key_by_key() {
+        assert!(checked("max_candidates = 16\nmask = [[0, 400, 639, 479]]").is_ok());
+        let typo = config("max_candidatez = 3").expect_err("a typo");
+        assert!(typo.to_string().contains("max_candidatez"), "{typo}");
+        for (table, says) in [
+            ("max_candidates = 0", "max_candidates"),
+            ("max_candidates = 65", "max_candidates"),
+            ("mask = [[0, 0, 640, 10]]", "mask"),
+            ("mask = [[10, 0, 5, 10]]", "mask"),
+        ] {
+            let e = checked(table).expect_err(table);
+            assert!(format!("{e:#}").contains(says), "{table}: {e:#}");
+        }
     }
 }

@@ -68,6 +68,8 @@ fn the_quick_bench_measures_everything_and_cleans_up() {
     for key in [
         "detector.ns_per_frame",
         "detector.floor_ns_per_frame",
+        "candidates.ns_per_frame",
+        "candidates.floor_ns_per_frame",
         "filter.ns_per_update",
         "pipeline.latency_us.p50",
         "pipeline.latency_us.p90",

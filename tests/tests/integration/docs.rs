@@ -160,7 +160,7 @@ fn the_services_table_and_the_checklist_give_the_codes_qos() {
         Some(match service.rsplit('/').next()? {
             "frame" => frame_qos(),
             "pose" => Qos::POSE,
-            "truth" | "measurement" | "estimate" | "estimator_input" => Qos::STREAM,
+            "truth" | "measurement" | "candidates" | "estimate" | "estimator_input" => Qos::STREAM,
             "patch" => Qos::PATCH,
             "cmd_vel" | "command" | "command_ack" | "status" => Qos::LATEST,
             _ => return None,

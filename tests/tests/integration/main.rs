@@ -6,6 +6,7 @@
 
 mod bench;
 mod camera;
+mod candidates;
 mod docs;
 mod house;
 mod mavlink;
