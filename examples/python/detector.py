@@ -19,6 +19,12 @@ noise and the shot noise), and the bearing through a pinhole camera model read f
 the one `docs/messages.md` describes for `emtrack-detector`, written again in numpy. It counts its own work on its counter
 board and publishes its status once a second, as the launcher requires.
 
+With a `[candidates]` table it also publishes, for every frame, a `CandidateList` on
+`<ns>/<sensor>/candidates` (docs/messages.md): the form a multi-target tracker reads. This
+front end finds one spot per frame, so its lists hold that one spot (its shape, `area` and
+`moments`, left 0: not measured here); a front end that finds several lists them all, brightest
+first.
+
 Run `python3 examples/python/detector.py --help` for the options; `emtrack run` passes
 `--config FILE --name NAME`.
 """
@@ -93,6 +99,78 @@ class Measurement(ctypes.Structure):
     def type_name() -> str:
         """The iceoryx2 type name the Rust side uses."""
         return "emtrack::Measurement"
+
+
+CANDIDATES = 64  # emtrack_msgs::candidates::CAPACITY
+# CandidateList flags: the frame was refused.
+LIST_FRAME_REJECTED = 1
+
+
+class CandidateSpot(ctypes.Structure):
+    """`emtrack::CandidateSpot`, 120 bytes: one spot of a `CandidateList`."""
+
+    _fields_ = [
+        ("bearing", ctypes.c_double * 3),
+        ("pixel", ctypes.c_double * 2),
+        ("strength", ctypes.c_double),
+        ("strength_sigma", ctypes.c_double),
+        ("peak", ctypes.c_double),
+        ("flux", ctypes.c_double),
+        ("background", ctypes.c_double),
+        ("moments", ctypes.c_double * 3),
+        ("area", ctypes.c_uint32),
+        ("saturated_pixels", ctypes.c_uint32),
+        # The measurement's DETECTED, STRENGTH_VALID and SATURATED bits, at the same places.
+        ("flags", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+    ]
+
+
+class CandidateList(ctypes.Structure):
+    """`emtrack::CandidateList`, 7752 bytes: every candidate spot of one frame."""
+
+    _fields_ = [
+        ("version", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
+        ("seq", ctypes.c_uint64),
+        ("frame_seq", ctypes.c_uint64),
+        ("stamp_ns", ctypes.c_uint64),
+        ("frame_publish_ns", ctypes.c_uint64),
+        ("reject_reason", ctypes.c_uint32),
+        ("count", ctypes.c_uint32),
+        ("beyond_capacity", ctypes.c_uint32),
+        ("masked_pixels", ctypes.c_uint32),
+        ("background", ctypes.c_double),
+        ("background_sigma", ctypes.c_double),
+        ("spots", CandidateSpot * CANDIDATES),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        """The iceoryx2 type name the Rust side uses."""
+        return "emtrack::CandidateList"
+
+
+def candidate_list(m: Measurement, seq: int) -> CandidateList:
+    """The list of frame `m` answers: its one spot when it has one, none when it has none,
+    and the reason when the frame was refused."""
+    out = CandidateList(version=VERSION, seq=seq, frame_seq=m.frame_seq, stamp_ns=m.stamp_ns)
+    out.frame_publish_ns = m.frame_publish_ns
+    if m.flags & FRAME_REJECTED:
+        out.flags = LIST_FRAME_REJECTED
+        out.reject_reason = m.reject_reason
+        return out
+    out.background = m.background
+    if m.flags & DETECTED:
+        spot = out.spots[0]
+        spot.bearing[:] = m.bearing[:]
+        spot.pixel[:] = m.pixel[:]
+        spot.strength, spot.strength_sigma = m.strength, m.strength_sigma
+        spot.peak, spot.flux, spot.background = m.peak, m.flux, m.background
+        spot.saturated_pixels = m.saturated_pixels
+        spot.flags = m.flags & (DETECTED | STRENGTH_VALID | SATURATED)
+        out.count = 1
+    return out
 
 
 class Counter(ctypes.Structure):
@@ -437,6 +515,12 @@ def main() -> int:
     status_out = pubsub(node, status_name, Status, LATEST_QOS).publisher_builder().create()
     status_notifier = event(node, status_name).notifier_builder().create()
     board = Board(node, f"{namespace}/{args.name}/counters/{restart}")
+    lists = None
+    if "candidates" in config:
+        candidates_name = f"{namespace}/{sensor}/candidates"
+        lists = pubsub(node, candidates_name, CandidateList, STREAM_QOS).publisher_builder().create()
+        lists_notifier = event(node, candidates_name).notifier_builder().create()
+        detector.counts["candidate_lists"] = 0
 
     def counts() -> dict:
         return dict(detector.counts, restarted=int(restart > 0))
@@ -469,6 +553,12 @@ def main() -> int:
             if out.send() == 0:
                 detector.counts["measurements_unread"] += 1
             notifier.notify()
+            if lists is not None:
+                listed = candidate_list(m, detector.counts["candidate_lists"])
+                detector.counts["candidate_lists"] += 1
+                board.write(counts())
+                lists.loan_uninit().write_payload(listed).send()
+                lists_notifier.notify()
 
     waitset = iox2.WaitSetBuilder.new().create(iox2.ServiceType.Ipc)
     frame_guard = waitset.attach_notification(listener)

@@ -5,9 +5,9 @@ const W: usize = 640;
 const H: usize = 480;
 
 /// A deterministic noise source (no RNG dependency for the tests of a pure crate).
-struct Lcg(u64);
+pub(crate) struct Lcg(pub(crate) u64);
 impl Lcg {
-    fn uniform(&mut self) -> f64 {
+    pub(crate) fn uniform(&mut self) -> f64 {
         self.0 = self
             .0
             .wrapping_mul(6364136223846793005)
@@ -15,7 +15,7 @@ impl Lcg {
         ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
     }
     /// Approximately N(0, 1): the sum of 12 uniforms minus 6.
-    fn normal(&mut self) -> f64 {
+    pub(crate) fn normal(&mut self) -> f64 {
         (0..12).map(|_| self.uniform()).sum::<f64>() - 6.0
     }
 }

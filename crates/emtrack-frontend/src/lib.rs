@@ -178,21 +178,16 @@ impl FrameDetector {
             let d = &candidate.detection;
             let mut flags = 0;
             let mut bearing = [0.0; 3];
-            if d.detected {
-                match self.camera.pixel_to_bearing(d.centroid.0, d.centroid.1) {
-                    Ok(g) => {
-                        flags |= spot_flags::DETECTED;
-                        bearing = g.into();
-                    }
-                    Err(e) => {
-                        if Failures::first(&mut self.counters.detector.bearing_failures) {
-                            tracing::warn!(
-                                seq = header.seq,
-                                "no bearing: {e}; further ones are counted (`bearing_failures`)"
-                            );
-                        }
-                    }
-                }
+            if d.detected
+                && let Some(g) = bearing_of(
+                    &self.camera,
+                    &mut self.counters.detector.bearing_failures,
+                    header.seq,
+                    d.centroid,
+                )
+            {
+                flags |= spot_flags::DETECTED;
+                bearing = g;
             }
             if flags & spot_flags::DETECTED != 0 && d.strength_valid && !auto_exposure {
                 flags |= spot_flags::STRENGTH_VALID;
@@ -286,22 +281,17 @@ impl FrameDetector {
         }
         let mut flags = 0;
         let mut bearing = [0.0; 3];
-        if d.detected {
-            match self.camera.pixel_to_bearing(d.centroid.0, d.centroid.1) {
-                Ok(g) => {
-                    flags |= mf::DETECTED;
-                    bearing = g.into();
-                    self.counters.front_end.detections += 1;
-                }
-                Err(e) => {
-                    if Failures::first(&mut self.counters.detector.bearing_failures) {
-                        tracing::warn!(
-                            seq = header.seq,
-                            "no bearing: {e}; further ones are counted (`bearing_failures`)"
-                        );
-                    }
-                }
-            }
+        if d.detected
+            && let Some(g) = bearing_of(
+                &self.camera,
+                &mut self.counters.detector.bearing_failures,
+                header.seq,
+                d.centroid,
+            )
+        {
+            flags |= mf::DETECTED;
+            bearing = g;
+            self.counters.front_end.detections += 1;
         }
         if flags & mf::DETECTED != 0 && d.strength_valid {
             flags |= mf::STRENGTH_VALID;
@@ -397,6 +387,29 @@ impl FrameDetector {
         }
         self.shm_range = shm_mapping_containing(start, end);
         self.shm_range.is_some()
+    }
+}
+
+/// The unit bearing of pixel `(u, v)` of frame `seq` through `camera`, or `None`: counted in
+/// `failures` (`bearing_failures`), the first one logged. A free function so that the caller
+/// lends two of its fields at once.
+fn bearing_of(
+    camera: &CameraModel,
+    failures: &mut u64,
+    seq: u64,
+    (u, v): (f64, f64),
+) -> Option<[f64; 3]> {
+    match camera.pixel_to_bearing(u, v) {
+        Ok(g) => Some(g.into()),
+        Err(e) => {
+            if Failures::first(failures) {
+                tracing::warn!(
+                    seq,
+                    "no bearing: {e}; further ones are counted (`bearing_failures`)"
+                );
+            }
+            None
+        }
     }
 }
 

@@ -678,7 +678,12 @@ fn bad_frames_and_poses_are_counted_and_refused_without_a_crash() {
     for name in DEMO_PROCESSES {
         assert_eq!(process_report(&s, name)["restarts"], 0, "{name} crashed");
     }
-    assert!(f(&s, "final_position_error_m") < DEGRADED_RUN_ERROR_M);
+    let error = f(&s, "final_position_error_m");
+    assert!(
+        error < DEGRADED_RUN_ERROR_M,
+        "final error {error} m; the estimator's counters: {}",
+        s["counters"]["estimator"]
+    );
 }
 
 /// A recording (PGM frames and `data.csv` read by the camera's file source, the pose CSV by the

@@ -2,24 +2,11 @@ use proptest::prelude::*;
 
 use super::*;
 use crate::detect;
+// The single-spot tests' noise source (the crate has no RNG dependency).
+use crate::tests::Lcg;
 
 const W: usize = 640;
 const H: usize = 480;
-
-/// A deterministic noise source (the crate has no RNG dependency).
-struct Lcg(u64);
-impl Lcg {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64) / ((1u64 << 53) as f64)
-    }
-    fn normal(&mut self) -> f64 {
-        (0..12).map(|_| self.uniform()).sum::<f64>() - 6.0
-    }
-}
 
 /// Background 10 ± `noise` with Gaussian spots `(u, v, amplitude)` of σ 1.2 px, clipped at 255.
 fn scene(spots: &[(f64, f64, f64)], noise: f64, seed: u64) -> Vec<u8> {
