@@ -48,7 +48,9 @@ pub struct TrackerConfig {
     pub max_position_sigma_m: f64,
     /// Initializing → tracking when the position std is below this fraction of the range.
     pub converged_sigma_ratio: f64,
-    /// Window of the live observability figure, ns.
+    /// Window of the live observability figure, ns; 0 computes no figure (it costs about 5 µs
+    /// a frame with a 2 s window at 50 Hz, which a tracker of many tracks does not spend on
+    /// each): `observability` is then 0 and `observable` false.
     pub observability_window_ns: u64,
     /// Floor of `c = sqrt(n_e)`.
     pub min_sqrt_power: f64,
@@ -312,11 +314,33 @@ impl Tracker {
         self.window.clear();
     }
 
+    /// Whether the current track has converged (its status became `Tracking`: the position
+    /// std below `converged_sigma_ratio` × range once). What a planner waits for before it
+    /// pursues a track.
+    pub fn converged(&self) -> bool {
+        self.filter.is_some() && self.converged
+    }
+
     /// The current track's state, covariance and stamp (`None` without a track).
     pub fn belief(&self) -> Option<(State, Covariance, u64)> {
         self.filter
             .as_ref()
             .map(|f| (f.state(), f.covariance(), f.stamp_ns()))
+    }
+
+    /// Predicts the track to `stamp_ns` without fusing anything, so that a multi-target
+    /// tracker can test the frame's candidates against the prediction before it chooses which
+    /// one this track gets; the frame's [`Tracker::process`] then only updates. Nothing happens
+    /// without a track or for a stamp not after the belief's. A failed prediction (a time step
+    /// the motion model refuses, a non-finite result) is an error and leaves the belief as it
+    /// was.
+    pub fn predict_to(&mut self, stamp_ns: u64) -> Result<()> {
+        if let Some(filter) = self.filter.as_mut()
+            && stamp_ns > filter.stamp_ns()
+        {
+            filter.predict(stamp_ns)?;
+        }
+        Ok(())
     }
 
     /// Processes one frame. An `Err` means the observation was refused (and counted as
@@ -480,7 +504,11 @@ impl Tracker {
         let sensor = obs.sensor_position();
         let pos_sigma = (p[(0, 0)] + p[(1, 1)] + p[(2, 2)]).sqrt();
         let range = (x.fixed_rows::<3>(0) - sensor).norm();
-        let observability = self.window.figure(&x, stamp, &sensor, &self.config.noise);
+        let observability = if self.config.observability_window_ns == 0 {
+            0.0
+        } else {
+            self.window.figure(&x, stamp, &sensor, &self.config.noise)
+        };
         let lost = stamp.saturating_sub(self.last_fused_ns) > self.config.max_coast_ns
             || pos_sigma.is_nan()
             || pos_sigma > self.config.max_position_sigma_m;

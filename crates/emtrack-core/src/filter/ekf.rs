@@ -29,7 +29,7 @@ use crate::error::Result;
 use crate::geometry::tangent_basis;
 
 /// Closest an iterate may come to the sensor when linearizing, metres.
-const MIN_RANGE: f64 = 1e-3;
+pub(crate) const MIN_RANGE: f64 = 1e-3;
 /// Iterations stop when no state component moved by more than this fraction of its prior std.
 const STEP_TOLERANCE: f64 = 1e-3;
 
@@ -59,19 +59,29 @@ fn bearing_rows(position: &Vector3<f64>, m: &CheckedMeasurement) -> BearingRows 
     let r = d.norm().max(MIN_RANGE);
     let g = d / r;
     let t = tangent_basis(&g);
-    let v = t.transpose() * m.bearing;
-    let sin = v.norm();
-    let cos = g.dot(&m.bearing);
-    let y = if sin > 1e-12 {
-        v * (sin.atan2(cos) / sin)
-    } else {
-        v
-    };
+    let y = tangent_residual(&g, &t, &m.bearing);
     BearingRows {
         r,
         g,
         jacobian: t.transpose() / r,
         y,
+    }
+}
+
+/// The measured unit bearing in the tangent plane of the predicted line of sight `g` (basis
+/// `t`), through the sphere's logarithm map: `θ · Tᵀg̃ / ‖Tᵀg̃‖` with `θ = ∠(g, g̃)`.
+pub(crate) fn tangent_residual(
+    g: &Vector3<f64>,
+    t: &nalgebra::Matrix3x2<f64>,
+    bearing: &Vector3<f64>,
+) -> SVector<f64, 2> {
+    let v = t.transpose() * bearing;
+    let sin = v.norm();
+    let cos = g.dot(bearing);
+    if sin > 1e-12 {
+        v * (sin.atan2(cos) / sin)
+    } else {
+        v
     }
 }
 

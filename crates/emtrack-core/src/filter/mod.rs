@@ -28,12 +28,14 @@ mod belief;
 mod ekf;
 pub mod fixture;
 mod init;
+mod innovation;
 mod pseudo_linear;
 
 pub use belief::{Belief, POS, POW, VEL};
 use belief::{LinearStep, bearing_nis, strength_nis};
 pub use ekf::{BearingOnlyEkf, TangentEkf};
 pub use init::{InitConfig, RangePrior, initial_belief};
+pub use innovation::{Assessment, PredictedMeasurement};
 pub use pseudo_linear::{BearingOnlyPlkf, MinimalPlkf, PaperPlkf};
 
 use nalgebra::{SMatrix, SVector};
@@ -131,6 +133,13 @@ pub struct CheckedMeasurement {
 }
 
 impl Measurement {
+    /// Checks the measurement as an update would (a finite sensor position, a bearing that
+    /// can be normalized), without a filter: what a tracker that holds no track yet refuses.
+    pub fn check(&self) -> Result<()> {
+        ensure_finite("sensor position", self.sensor_position.as_slice())?;
+        unit_bearing("bearing", &self.bearing).map(|_| ())
+    }
+
     /// Validates the measurement; an unusable strength (non-finite, ≤ 0, or with a non-finite or
     /// non-positive σ) is dropped and flagged, not an error.
     pub(crate) fn checked(&self, noise: &NoiseModel) -> Result<CheckedMeasurement> {
