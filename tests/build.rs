@@ -44,7 +44,7 @@ fn main() {
     if !dirs.iter().any(|d| d.join("python3").is_file()) {
         println!(
             "cargo:warning=`python3` is not on PATH: the tests against independent peers (PyPI's \
-             iceoryx2, eclipse-zenoh, pymavlink, mcap, rosbags) cannot run; install python3 with venv"
+             iceoryx2, eclipse-zenoh, pymavlink, mcap, rosbags, stonesoup) cannot run; install python3 with venv"
         );
     }
 }

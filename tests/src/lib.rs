@@ -329,7 +329,7 @@ impl Pipeline {
 /// autopilot `tests/python/fake_autopilot.py`), and Foxglove's MCAP reader with its protobuf
 /// decoder and the Foxglove schemas (the reader of recordings, `tests/python/read_mcap.py`), and
 /// `websockets` (the Foxglove WebSocket client of `emtrack view`), and `rosbags` (the ROS 2
-/// decoder of the gateway's rmw_zenoh topics).
+/// decoder of the gateway's rmw_zenoh topics), and Stone Soup (the multi-target tracking peer).
 pub const PYTHON_PACKAGES: &[&str] = &[
     "iceoryx2==0.10.0",
     "eclipse-zenoh==1.10.2",
@@ -351,6 +351,26 @@ pub const PYTHON_PACKAGES: &[&str] = &[
     "backports.zstd==1.9.0",
     "ruamel.yaml==0.19.1",
     "typing_extensions==4.16.0",
+    // Stone Soup, the peer of the multi-target tracker (`bench/stonesoup_compare.py`), then its
+    // dependencies, pinned.
+    "stonesoup==1.9.1",
+    "scipy==1.17.1",
+    "matplotlib==3.11.2",
+    "contourpy==1.3.3",
+    "cycler==0.12.1",
+    "fonttools==4.69.1",
+    "kiwisolver==1.5.1",
+    "pillow==13.0.0",
+    "pyparsing==3.3.4",
+    "python-dateutil==4.0.0",
+    "packaging==26.4",
+    "plotly==7.2.0",
+    "narwhals==2.31.0",
+    "ordered-set==4.1.0",
+    "pymap3d==3.2.0",
+    "rtree==1.4.1",
+    "utm==0.9.0",
+    "tzdata==2026.6",
 ];
 
 /// The Python interpreter of a virtual environment with [`PYTHON_PACKAGES`], made once under
@@ -398,6 +418,20 @@ pub fn python() -> PathBuf {
         python
     })
     .clone()
+}
+
+/// Runs `cmd` to its end and returns its output; a failure is a panic with what it printed.
+#[track_caller]
+pub fn succeed(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    assert!(
+        out.status.success(),
+        "{cmd:?}: {}\n{}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
 }
 
 /// The environment variable that makes a missing system program a failure instead of a
@@ -579,8 +613,8 @@ pub fn read_count(r: &serde_json::Value, topic: &str) -> u64 {
     r["channels"][topic]["count"].as_u64().unwrap_or(0)
 }
 
-/// Reading a run summary (`emtrack run --summary`) in tests: a missing figure is a panic that
-/// names it, never a default.
+/// Reading a run summary (`emtrack run --summary`, or any JSON report a command wrote) in tests:
+/// a missing figure is a panic that names it, never a default.
 pub mod summary {
     use serde_json::Value;
 

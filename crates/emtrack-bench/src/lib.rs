@@ -68,6 +68,8 @@ pub struct BenchArgs {
 mod target {
     pub const DETECTOR_RATIO: f64 = 1.3;
     pub const CANDIDATES_RATIO: f64 = 1.5;
+    /// A multi-target step with 10 tracks and 30 candidates, µs.
+    pub const TRACKER_STEP_US: f64 = 20.0;
     pub const FILTER_NS: f64 = 500.0;
     pub const PIPELINE_P99_US: f64 = 250.0;
     pub const MAX_FPS: f64 = 2000.0;
@@ -160,6 +162,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         cand.ratio_to_floor,
         target::CANDIDATES_RATIO,
         verdict(cand.ratio_to_floor <= target::CANDIDATES_RATIO)
+    );
+    let tracker = micro::tracker(d.filter)?;
+    println!(
+        "tracker {} tracks {:.0} candidates {:>7.2} µs a step (target ≤ {}: {})   clutter scene {:>6.2} µs a step",
+        tracker.tracks,
+        tracker.candidates_per_frame,
+        tracker.ns_per_step / 1e3,
+        target::TRACKER_STEP_US,
+        verdict(tracker.ns_per_step / 1e3 <= target::TRACKER_STEP_US),
+        tracker.clutter_scene_ns_per_step / 1e3
     );
     let filters = micro::filters(d.filter)?;
     for (name, ns) in &filters.by_name {
@@ -266,6 +278,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "seconds": elapsed,
         "detector": det,
         "candidates": cand,
+        "tracker": tracker,
         "filter": filters,
         "pipeline": pipeline_report,
         "hop_floor_us": floor,
@@ -278,6 +291,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         "targets": {
             "detector_ratio_to_floor": {"target": target::DETECTOR_RATIO, "measured": det.ratio_to_floor, "met": det.ratio_to_floor <= target::DETECTOR_RATIO},
             "candidates_ratio_to_floor": {"target": target::CANDIDATES_RATIO, "measured": cand.ratio_to_floor, "met": cand.ratio_to_floor <= target::CANDIDATES_RATIO},
+            "tracker_step_us": {"target": target::TRACKER_STEP_US, "measured": tracker.ns_per_step / 1e3, "met": tracker.ns_per_step / 1e3 <= target::TRACKER_STEP_US},
             "filter_ns_per_update": {"target": target::FILTER_NS, "measured": filters.ns_per_update, "met": filters.ns_per_update <= target::FILTER_NS},
             "pipeline_p99_us": {"target": target::PIPELINE_P99_US, "measured": local.latency_us.p99, "met": local.latency_us.p99 <= target::PIPELINE_P99_US},
             "max_fps": {"target": target::MAX_FPS, "measured": max_fps, "met": max_fps >= target::MAX_FPS},

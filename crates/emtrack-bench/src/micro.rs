@@ -1,5 +1,5 @@
-//! In-process timings: the detector against its same-run memory floor, and every estimator's
-//! predict + update. Each figure is the median over many batches of the time per iteration; the
+//! In-process timings: the detector against its same-run memory floor, every estimator's
+//! predict + update, and the multi-target tracker's frame step. Each figure is the median over many batches of the time per iteration; the
 //! detector and its floor are timed in alternating batches so that a noisy neighbour (this is a
 //! 2-core machine) hits both alike and their ratio stays meaningful.
 
@@ -13,6 +13,9 @@ use emtrack_detect::{
     CandidateConfig, CandidateDetector, Candidates, DetectorConfig, Frame, benchmark_frame,
     benchmark_scene, detect,
 };
+use emtrack_multitarget::{Candidate, Frame as TrackerFrame, MultiTargetTracker};
+use emtrack_sim::scene::{Light, LightPath, SceneConfig, SceneRun};
+use emtrack_sim::scene_study::SceneStudyConfig;
 use serde::Serialize;
 
 use emtrack_core::stats::median;
@@ -212,6 +215,132 @@ pub fn filters(budget: Duration) -> Result<FilterFigures> {
     })
 }
 
+/// Multi-target tracker figures, ns per frame step (medians over batches).
+#[derive(Debug, Clone, Serialize)]
+pub struct TrackerFigures {
+    /// A step with [`TRACKED_LIGHTS`] confirmed tracks and their candidates plus
+    /// [`CLUTTER_PER_FRAME`] glints on average: every pair tested, the assignment solved, the
+    /// tracks updated (the tracker full, so the glints end `track_capacity`).
+    pub ns_per_step: f64,
+    /// Tracks in that step.
+    pub tracks: usize,
+    /// Candidates per frame in that step, mean.
+    pub candidates_per_frame: f64,
+    /// A step of the `clutter` scene (one emitter, a lamp, 2 glints a frame, each glint starting
+    /// a tentative track), mean over a run; the median over runs.
+    pub clutter_scene_ns_per_step: f64,
+    /// Batches of the first figure.
+    pub batches: usize,
+}
+
+/// Lights in the tracker's benchmark scene.
+pub const TRACKED_LIGHTS: usize = 10;
+/// Glints a frame in it (Poisson mean).
+pub const CLUTTER_PER_FRAME: f64 = 20.0;
+
+/// Ten static lights across the field of view at 8–16 m, glints that last one frame, every
+/// light detected every frame.
+fn tracker_scene() -> Result<SceneConfig> {
+    let mut scene = SceneConfig::named("clean")?;
+    let first = scene.lights[0].clone();
+    scene.lights = (0..TRACKED_LIGHTS)
+        .map(|i| {
+            let a = i as f64 / TRACKED_LIGHTS as f64 * std::f64::consts::TAU;
+            let range = 8.0 + (i % 5) as f64 * 2.0;
+            Light {
+                name: format!("light {i}"),
+                path: LightPath::Static {
+                    position: [3.0 * a.cos(), range, 1.0 + 2.0 * a.sin()],
+                },
+                sqrt_power: 0.8 + 0.1 * i as f64,
+                pursued: false,
+                ..first.clone()
+            }
+        })
+        .collect();
+    scene.glints.per_frame = CLUTTER_PER_FRAME;
+    scene.glints.max_frames = 1;
+    Ok(scene.validated()?)
+}
+
+/// The frames of run 0 of `scene`.
+fn scene_frames(
+    scene: &SceneConfig,
+) -> Result<Vec<(u64, emtrack_core::geometry::Vec3, Vec<Candidate>)>> {
+    let mut run = SceneRun::new(scene, 1, 0)?;
+    Ok(std::iter::from_fn(|| run.next_frame())
+        .map(|f| {
+            let c = f.candidates.iter().map(|c| c.candidate).collect();
+            (f.stamp_ns, f.sensor, c)
+        })
+        .collect())
+}
+
+/// Times the multi-target tracker for about `budget`.
+pub fn tracker(budget: Duration) -> Result<TrackerFigures> {
+    const WARM: usize = 100;
+    const BATCH: usize = 100;
+    let scene = tracker_scene()?;
+    let frames = scene_frames(&scene)?;
+    let mut config = SceneStudyConfig::new(scene, 1, 1).tracker;
+    config.max_tracks = TRACKED_LIGHTS;
+    let step = |mtt: &mut MultiTargetTracker,
+                (stamp_ns, sensor, candidates): &(u64, _, Vec<Candidate>)| {
+        mtt.step(black_box(&TrackerFrame {
+            stamp_ns: *stamp_ns,
+            sensor_position: *sensor,
+            candidates,
+            blinded: false,
+        }))
+        .map(|out| out.tracks.len())
+    };
+    let mut samples = Vec::new();
+    let end = Instant::now() + budget;
+    while Instant::now() < end || samples.len() < 5 {
+        let mut mtt = MultiTargetTracker::new(config)?;
+        for f in &frames[..WARM] {
+            step(&mut mtt, f)?;
+        }
+        for chunk in frames[WARM..].chunks_exact(BATCH) {
+            let t = Instant::now();
+            for f in chunk {
+                step(&mut mtt, f)?;
+            }
+            samples.push(t.elapsed().as_nanos() as f64 / BATCH as f64);
+        }
+        let confirmed = mtt.counters().tracks_confirmed;
+        anyhow::ensure!(
+            confirmed == TRACKED_LIGHTS as u64
+                && mtt.counters().tracks_alive() == TRACKED_LIGHTS as u64,
+            "the benchmark scene's {TRACKED_LIGHTS} lights gave {confirmed} confirmed tracks: {:?}",
+            mtt.counters()
+        );
+    }
+    let candidates_per_frame =
+        frames.iter().map(|f| f.2.len()).sum::<usize>() as f64 / frames.len() as f64;
+
+    let clutter = SceneConfig::named("clutter")?;
+    let clutter_frames = scene_frames(&clutter)?;
+    let clutter_config = SceneStudyConfig::new(clutter, 1, 1).tracker;
+    let mut runs = Vec::new();
+    let end = Instant::now() + budget / 4;
+    while Instant::now() < end || runs.len() < 3 {
+        let mut mtt = MultiTargetTracker::new(clutter_config)?;
+        let t = Instant::now();
+        for f in &clutter_frames {
+            step(&mut mtt, f)?;
+        }
+        runs.push(t.elapsed().as_nanos() as f64 / clutter_frames.len() as f64);
+    }
+    Ok(TrackerFigures {
+        ns_per_step: median(&samples),
+        tracks: TRACKED_LIGHTS,
+        candidates_per_frame,
+        clutter_scene_ns_per_step: median(&runs),
+        batches: samples.len(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -235,5 +364,8 @@ mod tests {
             f.by_name
         );
         assert_eq!(FilterKind::parse(f.default).ok(), Some(FilterKind::DEFAULT));
+        let t = tracker(Duration::from_millis(20)).expect("tracker");
+        assert!(t.ns_per_step > 0.0 && t.clutter_scene_ns_per_step > 0.0 && t.batches >= 5);
+        assert!((25.0..35.0).contains(&t.candidates_per_frame), "{t:?}");
     }
 }

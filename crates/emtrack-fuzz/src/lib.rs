@@ -3,7 +3,8 @@
 //! Each [`Target`] is a proptest property over one entry point that meets input from outside the
 //! process: the camera_info YAML parser, the TOML service configurations, the remote command
 //! decoder, the bincode and JSON decoders of what travels over Zenoh, the estimator's fusion
-//! entry points (poses, measurements, commands, coasting) and the detector on random frames.
+//! entry points (poses, measurements, commands, coasting), the detector on random frames, and
+//! the multi-target tracker on a corrupted scene.
 //! Every property asserts more than "no panic": decoders that accept must round-trip, a filter
 //! that publishes a state must publish a finite one, a refusal must be counted.
 //!

@@ -21,6 +21,9 @@ pub enum Error {
     /// The estimation core refused something.
     #[error(transparent)]
     Core(#[from] emtrack_core::Error),
+    /// The multi-target layer refused something.
+    #[error(transparent)]
+    MultiTarget(#[from] emtrack_multitarget::Error),
 }
 
 /// Result alias for this crate.

@@ -19,6 +19,8 @@ pub mod error;
 pub mod montecarlo;
 pub mod render;
 pub mod scenario;
+pub mod scene;
+pub mod scene_study;
 pub mod scripted;
 pub mod truth;
 

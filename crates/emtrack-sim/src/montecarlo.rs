@@ -261,23 +261,38 @@ pub fn run(cfg: &MonteCarloConfig, progress: &(dyn Fn() + Sync)) -> Result<Monte
             .transpose()?,
         min_sqrt_power: 1e-6,
     };
-    let threads = match cfg.threads {
+    let runs = parallel(cfg.runs, cfg.threads, progress, |run| {
+        run_once(cfg, run, &options)
+    })?;
+    reduce(cfg, &runs)
+}
+
+/// Runs `f(0..runs)` on `threads` worker threads (0: one per core) and returns the results in
+/// run order, so that reductions over them do not depend on the threads; `progress` is called
+/// once per finished run. The first failed run's error is the result.
+pub(crate) fn parallel<T: Send>(
+    runs: usize,
+    threads: usize,
+    progress: &(dyn Fn() + Sync),
+    f: impl Fn(usize) -> Result<T> + Sync,
+) -> Result<Vec<T>> {
+    let threads = match threads {
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         n => n,
     }
-    .min(cfg.runs);
+    .min(runs);
     let next = AtomicUsize::new(0);
-    let mut results: Vec<(usize, Result<RunResult>)> = std::thread::scope(|scope| {
+    let mut results: Vec<(usize, Result<T>)> = std::thread::scope(|scope| {
         let workers: Vec<_> = (0..threads)
             .map(|_| {
                 scope.spawn(|| {
                     let mut mine = Vec::new();
                     loop {
                         let run = next.fetch_add(1, Ordering::Relaxed);
-                        if run >= cfg.runs {
+                        if run >= runs {
                             break;
                         }
-                        mine.push((run, run_once(cfg, run, &options)));
+                        mine.push((run, f(run)));
                         progress();
                     }
                     mine
@@ -289,12 +304,11 @@ pub fn run(cfg: &MonteCarloConfig, progress: &(dyn Fn() + Sync)) -> Result<Monte
             .flat_map(|w| w.join().unwrap_or_default())
             .collect()
     });
-    if results.len() != cfg.runs {
+    if results.len() != runs {
         return Err(Error::Config("a Monte Carlo worker thread panicked".into()));
     }
     results.sort_by_key(|(i, _)| *i);
-    let runs: Vec<RunResult> = results.into_iter().map(|(_, r)| r).collect::<Result<_>>()?;
-    reduce(cfg, &runs)
+    results.into_iter().map(|(_, r)| r).collect()
 }
 
 fn reduce(cfg: &MonteCarloConfig, runs: &[RunResult]) -> Result<MonteCarloReport> {

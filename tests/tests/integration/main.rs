@@ -16,3 +16,4 @@ mod recorder;
 mod remote;
 mod replay;
 mod sim_command;
+mod stonesoup;

@@ -3,32 +3,22 @@
 
 use std::process::Command;
 
-use emtrack_tests::{TempDir, binary};
+use emtrack_tests::summary::number as num;
+use emtrack_tests::{TempDir, binary, succeed};
 use serde_json::Value;
 
 fn sim(args: &[&str], dir: &TempDir) -> (String, Value) {
     let json = dir.path().join("out.json");
-    let out = Command::new(binary("emtrack"))
-        .arg("sim")
-        .args(args)
-        .arg("--json")
-        .arg(&json)
-        .output()
-        .expect("emtrack runs");
-    assert!(
-        out.status.success(),
-        "emtrack sim {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = succeed(
+        Command::new(binary("emtrack"))
+            .arg("sim")
+            .args(args)
+            .arg("--json")
+            .arg(&json),
     );
     let doc = serde_json::from_str(&std::fs::read_to_string(&json).expect("json written"))
         .expect("valid JSON");
     (String::from_utf8_lossy(&out.stdout).into_owned(), doc)
-}
-
-fn num(v: &Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("`{key}` is not a number in {v}"))
 }
 
 #[test]
@@ -218,5 +208,62 @@ fn the_closed_loop_study_is_seeded_and_the_default_captures_while_tracking() {
     assert!(
         num(default, "final_error_median_m") < num(baseline, "final_error_median_m"),
         "{default} vs {baseline}"
+    );
+}
+
+/// The scene study's JSON of one front end.
+fn front_end<'a>(doc: &'a Value, name: &str) -> &'a Value {
+    let v = &doc[name];
+    assert!(v.is_object(), "JSON lacks `{name}`: {doc}");
+    v
+}
+
+#[test]
+fn in_the_clutter_scene_the_chosen_track_is_the_emitter_and_todays_front_end_loses_it() {
+    let dir = TempDir::new("sim-clutter");
+    let (table, doc) = sim(
+        &["--scenario", "clutter", "--runs", "100", "--seed", "7"],
+        &dir,
+    );
+    assert!(
+        table.contains("all candidates") && table.contains("brightest only"),
+        "{table}"
+    );
+    assert_eq!(
+        (doc["runs"].as_u64(), doc["seed"].as_u64()),
+        (Some(100), Some(7))
+    );
+    let all = front_end(&doc, "all_candidates");
+    assert!(num(all, "chosen_is_pursued") >= 0.99, "{all}");
+    assert!(num(all, "false_tracks_per_run") <= 0.1, "{all}");
+    assert!(num(all, "gospa_mean") > 0.0, "{all}");
+    let brightest = front_end(&doc, "brightest");
+    assert!(num(brightest, "pursued_held") < 0.05, "{brightest}");
+}
+
+#[test]
+fn in_the_crossing_scene_both_emitters_are_confirmed_and_keep_their_ids() {
+    let dir = TempDir::new("sim-crossing");
+    let (_, doc) = sim(
+        &["--scenario", "crossing", "--runs", "100", "--seed", "7"],
+        &dir,
+    );
+    let all = front_end(&doc, "all_candidates");
+    assert_eq!(num(all, "runs_all_tracked"), 1.0, "{all}");
+    assert!(num(all, "runs_without_swap") >= 0.95, "{all}");
+    assert_eq!(doc["lights"], serde_json::json!(["near", "far"]));
+}
+
+#[test]
+fn an_unknown_scene_is_refused_with_the_names() {
+    let out = Command::new(binary("emtrack"))
+        .args(["sim", "--scenario", "fog"])
+        .output()
+        .expect("emtrack runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("pursuit-closed, clean, clutter, crossing, sun"),
+        "{err}"
     );
 }

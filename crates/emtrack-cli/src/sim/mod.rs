@@ -1,6 +1,7 @@
 //! `emtrack sim`: run a Monte Carlo study, print a table, write JSON, CSV and a plot.
 
 mod plot;
+mod scenes;
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
@@ -21,8 +22,10 @@ use serde::Serialize;
 /// Arguments of `emtrack sim`.
 #[derive(Debug, Args)]
 pub struct SimArgs {
-    /// Scenario: circle, radial, approach or pursuit-3d; or pursuit-closed, the closed loop of
-    /// `--config` (planner, vehicle and estimator models in one process).
+    /// Scenario: circle, radial, approach or pursuit-3d; pursuit-closed, the closed loop of
+    /// `--config` (planner, vehicle and estimator models in one process); or a scene with
+    /// several lights, clutter, crossing or sun (the multi-target tracker beside today's
+    /// brightest-spot front end).
     #[arg(long, default_value = "radial")]
     scenario: String,
     /// pursuit-closed: the run config its models come from.
@@ -61,6 +64,13 @@ pub struct SimArgs {
     /// Write per-frame CSV files (one per estimator) into this directory.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Scenes: write every run's frames (candidates, truth, the confirmed tracks) as JSON
+    /// lines to this file, for an outside tracker to run on (`bench/stonesoup_compare.py`).
+    #[arg(long)]
+    frames: Option<PathBuf>,
+    /// Scenes: glints a frame (Poisson mean), instead of the scene's own.
+    #[arg(long)]
+    glints: Option<f64>,
 }
 
 /// A requested estimator: the name the user gave and what it resolves to.
@@ -130,7 +140,18 @@ pub fn run(args: &SimArgs) -> Result<()> {
     if args.scenario == "pursuit-closed" {
         return run_closed_loop(args);
     }
-    let scenario = Scenario::new(ScenarioKind::parse(&args.scenario)?);
+    if scenes::is_scene(&args.scenario) {
+        return scenes::run(args);
+    }
+    let Ok(kind) = ScenarioKind::parse(&args.scenario) else {
+        bail!(
+            "unknown scenario `{}`; expected one of: {}, pursuit-closed, {}",
+            args.scenario,
+            ScenarioKind::ALL.map(ScenarioKind::name).join(", "),
+            emtrack_sim::scene::SceneConfig::NAMES.join(", ")
+        );
+    };
+    let scenario = Scenario::new(kind);
     let truth = TruthMode::parse(&args.truth)?;
     if args.runs == 0 {
         bail!("--runs must be at least 1");
@@ -218,8 +239,13 @@ fn run_closed_loop(args: &SimArgs) -> Result<()> {
         "closed-loop Monte Carlo done"
     );
     print_closed_loop(&report);
-    if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+    write_report(args.json.as_deref(), &report)
+}
+
+/// `--json`: a study's whole report, pretty-printed.
+fn write_report(path: Option<&Path>, report: &impl Serialize) -> Result<()> {
+    if let Some(path) = path {
+        std::fs::write(path, serde_json::to_string_pretty(report)?)
             .with_context(|| format!("writing {}", path.display()))?;
         tracing::info!(path = %path.display(), "wrote JSON");
     }

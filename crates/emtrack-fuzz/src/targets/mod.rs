@@ -7,6 +7,7 @@ mod config;
 mod decoders;
 mod detector;
 mod fusion;
+mod multitarget;
 #[cfg(test)]
 mod regressions;
 
@@ -52,6 +53,11 @@ pub fn all() -> Vec<Target> {
             name: "detector",
             what: "detector on random frames, headers and detector settings",
             run: detector::run,
+        },
+        Target {
+            name: "multitarget",
+            what: "multi-target tracker and selector on a corrupted clutter scene",
+            run: multitarget::run,
         },
     ]
 }
