@@ -8,9 +8,10 @@ of every frame, the truth, emtrack's confirmed tracks and its per-run GOSPA), ru
 - the bearing-strength measurement in Stone Soup's own terms: elevation, bearing and
   sqrt(strength) = c / r from the sensor's position of the frame (`BearingStrength` below), or
   Stone Soup's `CartesianToElevationBearing` for a saturated candidate (no strength);
-- the same motion model as emtrack's filters: a constant-velocity
-  `CombinedLinearGaussianTransitionModel` with a random walk on c, its noise matched to
-  emtrack's per-step accelerations;
+- the motion model of emtrack's filters as Stone Soup has it: a constant-velocity
+  `CombinedLinearGaussianTransitionModel` with a random walk on c; the velocity's variance per
+  step matched to emtrack's, the position's not quite (Stone Soup's continuous white
+  acceleration gives sa^2 dt^4 / 3 where emtrack's piecewise constant one gives sa^2 dt^4 / 4);
 - the trackers the issue names, tuned as Stone Soup's tutorials do: `GNNWith2DAssignment` over
   a Mahalanobis `DistanceHypothesiser`, or `JPDA` over a `PDAHypothesiser`; a
   `MultiMeasurementInitiator` (holding tracks associated by GNN, `min_points` 8 like emtrack's

@@ -270,7 +270,8 @@ fn scene_frames(
     let mut run = SceneRun::new(scene, 1, 0)?;
     Ok(std::iter::from_fn(|| run.next_frame())
         .map(|f| {
-            let c = f.candidates.iter().map(|c| c.candidate).collect();
+            let mut c = Vec::new();
+            f.tracker_candidates(&mut c);
             (f.stamp_ns, f.sensor, c)
         })
         .collect())

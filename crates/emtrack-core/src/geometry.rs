@@ -127,6 +127,12 @@ pub struct StampedPose {
     pub pose: Pose,
 }
 
+/// A time of `s` seconds (finite, ≥ 0) as nanoseconds, rounded; negative or NaN gives 0, beyond
+/// `u64` saturates (a float-to-int cast saturates, it never wraps).
+pub fn ns_from_seconds(s: f64) -> u64 {
+    (s * 1e9).round() as u64
+}
+
 /// Signed time from `from_ns` to `to_ns` in seconds.
 pub fn seconds_between(from_ns: u64, to_ns: u64) -> f64 {
     if to_ns >= from_ns {

@@ -5,19 +5,18 @@
 //! That is the rectangular problem padded with one "unassigned" column per row, solved as a
 //! maximum of savings `unassigned[i] − cost(i, j)`: only pairs cheaper than leaving their row
 //! unassigned are ever worth taking, and the padding guarantees a complete assignment exists.
-//! Kuhn–Munkres wants totally ordered weights, so the savings are fixed-point integers with a
-//! resolution of [`RESOLUTION`] cost units (far below any difference a gate or a distance makes).
+//! Kuhn–Munkres wants totally ordered weights, so the savings are fixed-point integers scaled
+//! to the problem: the largest saving is `2^50 / rows`, so that a whole assignment's sum stays
+//! below `2^50` and the resolution is `2^-50 × rows` of the largest saving (whatever the units:
+//! a NIS, or GOSPA's `d^p` with any `c` and `p`).
 
 use pathfinding::kuhn_munkres::kuhn_munkres;
 use pathfinding::matrix::Matrix;
 
-/// Cost units per integer step of the solver's weights.
-pub const RESOLUTION: f64 = 1e-6;
-/// Savings are clamped to this many cost units, so that sums of hundreds of rows stay far from
-/// the forbidden weight.
-const MAX_SAVING: f64 = 1e6;
+/// The sum of a whole assignment's weights stays below this.
+const TOTAL: f64 = (1u64 << 50) as f64;
 /// The weight of a forbidden pair: more negative than any sum of allowed savings.
-const FORBIDDEN: i64 = -(1 << 52);
+const FORBIDDEN: i64 = -(1 << 60);
 
 /// The column of each row (`None`: unassigned) that minimizes the sum of the assigned pairs'
 /// `cost(i, j)` plus `unassigned[i]` for the rows left out. `cost` returns `None` for a
@@ -32,32 +31,33 @@ pub fn assign(
     if rows == 0 {
         return Vec::new();
     }
-    let mut any = false;
+    // The savings of the pairs worth taking (`None`: forbidden), then their scale.
+    let savings: Vec<Option<f64>> = (0..rows * columns)
+        .map(|k| {
+            let (i, j) = (k / columns.max(1), k % columns.max(1));
+            cost(i, j)
+                .filter(|c| c.is_finite() && unassigned[i].is_finite() && *c < unassigned[i])
+                .map(|c| unassigned[i] - c)
+                .filter(|s| s.is_finite())
+        })
+        .collect();
+    let largest = savings.iter().flatten().fold(0.0f64, |a, s| a.max(*s));
+    if largest <= 0.0 {
+        return vec![None; rows];
+    }
+    let scale = TOTAL / rows as f64 / largest;
     let weights = Matrix::from_fn(rows, columns + rows, |(i, j)| {
         if j >= columns {
             return if j - columns == i { 0 } else { FORBIDDEN };
         }
-        match cost(i, j) {
-            Some(c) if c.is_finite() && c < unassigned[i] => {
-                any = true;
-                to_weight(unassigned[i] - c)
-            }
-            _ => FORBIDDEN,
-        }
+        savings[i * columns + j].map_or(FORBIDDEN, |s| (s * scale).round() as i64)
     });
-    if !any {
-        return vec![None; rows];
-    }
     let (_, chosen) = kuhn_munkres(&weights);
     chosen
         .into_iter()
         .enumerate()
         .map(|(i, j)| (j < columns && weights[(i, j)] > FORBIDDEN).then_some(j))
         .collect()
-}
-
-fn to_weight(saving: f64) -> i64 {
-    (saving.clamp(0.0, MAX_SAVING) / RESOLUTION).round() as i64
 }
 
 #[cfg(test)]
@@ -115,6 +115,15 @@ mod tests {
             Vec::<Option<usize>>::new()
         );
         assert_eq!(assign(0, &[1.0, 2.0], |_, _| Some(0.0)), vec![None, None]);
+        // Savings of any magnitude keep their order: 1e9 and 1e-9 scales alike.
+        for unit in [1e-9, 1.0, 1e9] {
+            let cost = [
+                [Some(1.0 * unit), Some(1.1 * unit)],
+                [Some(1.05 * unit), Some(2.0 * unit)],
+            ];
+            let chosen = assign(2, &[3.0 * unit, 3.0 * unit], |i, j| cost[i][j]);
+            assert_eq!(chosen, vec![Some(1), Some(0)], "unit {unit}");
+        }
     }
 
     proptest! {

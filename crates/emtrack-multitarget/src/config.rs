@@ -1,6 +1,7 @@
 //! How a multi-target tracker is run: the per-track filter, the association, and the lifecycle
 //! of a track (Stone Soup's initiator and deleter as numbers).
 
+use emtrack_core::geometry::ns_from_seconds;
 use emtrack_core::tracker::TrackerConfig;
 use serde::{Deserialize, Serialize};
 
@@ -104,13 +105,17 @@ impl MultiTargetConfig {
                 format!("{} is not in 1..={MAX_TRACKS}", self.max_tracks),
             );
         }
-        let confirmed_ns = seconds_to_ns(self.confirmed_max_coast_s);
+        if self.tentative_max_coast_s > self.confirmed_max_coast_s {
+            return bad(
+                "tentative_max_coast_s",
+                format!(
+                    "{} is above confirmed_max_coast_s ({}): a tentative track would outlive a confirmed one",
+                    self.tentative_max_coast_s, self.confirmed_max_coast_s
+                ),
+            );
+        }
+        let confirmed_ns = ns_from_seconds(self.confirmed_max_coast_s);
         self.track.max_coast_ns = self.track.max_coast_ns.max(confirmed_ns);
         Ok(self)
     }
-}
-
-/// Seconds as nanoseconds (a validated, bounded duration).
-pub(crate) fn seconds_to_ns(s: f64) -> u64 {
-    (s * 1e9).round() as u64
 }

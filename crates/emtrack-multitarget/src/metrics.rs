@@ -155,13 +155,24 @@ impl Scorer {
     }
 
     /// Scores one frame: `truths[i]` is truth `i`'s position when it is present, `tracks` the
-    /// confirmed tracks. Returns, for each truth, the id of the track assigned to it.
+    /// confirmed tracks. Returns, for each truth, the id of the track assigned to it; refuses a
+    /// frame with another number of truths than the scorer was made for.
     pub fn step(
         &mut self,
         stamp_ns: u64,
         truths: &[Option<Vec3>],
         tracks: &[(TrackId, Vec3)],
-    ) -> Vec<Option<TrackId>> {
+    ) -> Result<Vec<Option<TrackId>>> {
+        if truths.len() != self.last_track.len() {
+            return Err(Error::Config {
+                name: "truths",
+                reason: format!(
+                    "a frame of {} truths for a scorer of {}",
+                    truths.len(),
+                    self.last_track.len()
+                ),
+            });
+        }
         let present: Vec<usize> = (0..truths.len()).filter(|i| truths[*i].is_some()).collect();
         let positions: Vec<Vec3> = present.iter().filter_map(|i| truths[*i]).collect();
         let track_positions: Vec<Vec3> = tracks.iter().map(|t| t.1).collect();
@@ -201,7 +212,7 @@ impl Scorer {
             }
             self.last_track[i] = Some(id);
         }
-        out
+        Ok(out)
     }
 
     /// The run's figures.
@@ -247,36 +258,51 @@ mod tests {
         assert!(GospaConfig { c: 1.0, p: 0.5 }.validated().is_err());
     }
 
+    fn s_wrong() -> Result<Vec<Option<TrackId>>> {
+        Scorer::new(2, GospaConfig::default())
+            .expect("valid")
+            .step(0, &[None, None, None], &[])
+    }
+
     #[test]
     fn the_scorer_counts_swaps_breaks_false_tracks_and_the_time_to_a_track() {
         let mut s = Scorer::new(2, GospaConfig::default()).expect("valid");
         let (a, b, c, d) = (TrackId(1), TrackId(2), TrackId(3), TrackId(4));
         let ms = 1_000_000;
         // Truth 0 appears at 0 and gets track a at 100 ms; truth 1 is absent until 200 ms.
-        s.step(0, &[Some(v(0.0)), None], &[]);
-        s.step(100 * ms, &[Some(v(0.0)), None], &[(a, v(0.1))]);
+        s.step(0, &[Some(v(0.0)), None], &[]).expect("two truths");
+        s.step(100 * ms, &[Some(v(0.0)), None], &[(a, v(0.1))])
+            .expect("two truths");
         s.step(
             200 * ms,
             &[Some(v(0.0)), Some(v(5.0))],
             &[(a, v(0.1)), (b, v(5.1))],
-        );
+        )
+        .expect("two truths");
         // The tracks trade places: two swaps (both still live).
-        let out = s.step(
-            300 * ms,
-            &[Some(v(0.0)), Some(v(5.0))],
-            &[(b, v(0.1)), (a, v(5.1))],
-        );
+        let out = s
+            .step(
+                300 * ms,
+                &[Some(v(0.0)), Some(v(5.0))],
+                &[(b, v(0.1)), (a, v(5.1))],
+            )
+            .expect("two truths");
         assert_eq!(out, vec![Some(b), Some(a)]);
         // Track a ends; c takes truth 1: a break. Track d is never near a truth: false.
         s.step(
             400 * ms,
             &[Some(v(0.0)), Some(v(5.0))],
             &[(b, v(0.1)), (c, v(5.1)), (d, v(20.0))],
-        );
+        )
+        .expect("two truths");
         let score = s.finish();
         assert_eq!((score.swaps, score.breaks), (2, 1));
         assert_eq!((score.tracks, score.false_tracks), (4, 1));
         assert_eq!(score.frames, 5);
+        assert!(
+            s_wrong().is_err(),
+            "a frame of three truths for a scorer of two"
+        );
         assert_relative_eq!(score.time_to_track_s[0].expect("tracked"), 0.1);
         assert_relative_eq!(score.time_to_track_s[1].expect("tracked"), 0.0);
         // Frame 0: one missed truth, c/2 = 1 m.

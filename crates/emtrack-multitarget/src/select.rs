@@ -10,10 +10,9 @@
 //! its policy. A commanded track stays chosen, whatever the policy would prefer, until it ends.
 
 use emtrack_core::filter::POW;
-use emtrack_core::geometry::Vec3;
+use emtrack_core::geometry::{Vec3, ns_from_seconds};
 use serde::{Deserialize, Serialize};
 
-use crate::config::seconds_to_ns;
 use crate::error::{Error, Result};
 use crate::tracker::{Motion, Stage, TrackId, TrackReport};
 
@@ -107,7 +106,7 @@ impl Selector {
         }
         Ok(Self {
             config,
-            reselect_ns: seconds_to_ns(s),
+            reselect_ns: ns_from_seconds(s),
             chosen: None,
             commanded: false,
             released_ns: None,

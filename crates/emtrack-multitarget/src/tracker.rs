@@ -22,18 +22,24 @@
 //!    beyond `max_position_sigma_m`).
 //!
 //! Every candidate ends with a [`Fate`] and every track with an [`EndCause`], both counted
-//! ([`Counters`]). Track ids count up from 1 and are never reused in a tracker's life; with the
-//! vehicle and sensor names the messages add, they are unique across vehicles.
+//! ([`Counters`]). Track ids count up from 1 and are never reused in a tracker's life (a
+//! restarted process starts again from 1: what is to make an id unique across vehicles and
+//! restarts is the vehicle, the sensor and the tracker's start, carried beside it).
+//!
+//! The single-target tracker's strength lockout (a restart after a run of valid strengths its
+//! gate refused) seldom fires here: a candidate whose strength fails is no hypothesis, so after
+//! a long saturation stretch the emitter's candidates start a new track while the old one
+//! coasts out (a break, counted by the metrics), where one track alone would restart in place.
 
 use emtrack_core::filter::{
     Covariance, Degradation, Gate, Measurement, PredictedMeasurement, State, UpdateKind, VEL,
 };
-use emtrack_core::geometry::Vec3;
+use emtrack_core::geometry::{Vec3, ns_from_seconds};
 use emtrack_core::tracker::{Observation, TrackStatus, Tracker};
 use serde::{Deserialize, Serialize};
 
 use crate::assign::assign;
-use crate::config::{MultiTargetConfig, seconds_to_ns};
+use crate::config::MultiTargetConfig;
 use crate::error::{Error, Result};
 
 /// A track's id: unique in a tracker's life, from 1.
@@ -207,10 +213,10 @@ impl Counters {
     /// Tracks alive: started less every ended one.
     pub fn tracks_alive(&self) -> u64 {
         self.tracks_started
-            - self.ended_not_confirmed
-            - self.ended_coasted
-            - self.ended_diverged
-            - self.ended_numerical
+            .saturating_sub(self.ended_not_confirmed)
+            .saturating_sub(self.ended_coasted)
+            .saturating_sub(self.ended_diverged)
+            .saturating_sub(self.ended_numerical)
     }
 }
 
@@ -493,13 +499,13 @@ impl MultiTargetTracker {
             match predicted {
                 Some(Ok(pm)) => {
                     let g = pm.line_of_sight();
-                    let cos_bound = pm
-                        .max_bearing_angle(&self.gate)
-                        .min(std::f64::consts::PI)
-                        .cos();
+                    // The chord of the largest angle the bearing gate can pass (exact at any
+                    // angle; a cosine rounds to 1 below about 1e-8 rad).
+                    let half = 0.5 * pm.max_bearing_angle(&self.gate).min(std::f64::consts::PI);
+                    let chord2 = (2.0 * half.sin()).powi(2);
                     for (j, c) in frame.candidates.iter().enumerate() {
                         // Outside the bearing gate by the angle alone: most of a cluttered frame.
-                        if !self.open(j) || self.units[j].dot(&g) < cos_bound {
+                        if !self.open(j) || (self.units[j] - g).norm_squared() > chord2 {
                             continue;
                         }
                         self.costs[i * columns + j] = pm
@@ -508,6 +514,7 @@ impl MultiTargetTracker {
                             .filter(|a| {
                                 a.kind != UpdateKind::Rejected
                                     && a.degradation != Some(Degradation::StrengthGated)
+                                    && a.cost.is_finite()
                             })
                             .map(|a| a.cost);
                     }
@@ -523,8 +530,8 @@ impl MultiTargetTracker {
     fn update(&mut self, frame: &Frame<'_>, chosen: &[Option<usize>]) {
         let window_mask = low_bits(self.config.confirm_window);
         let (m, n) = (self.config.confirm_hits, self.config.confirm_window);
-        let tentative_ns = seconds_to_ns(self.config.tentative_max_coast_s);
-        let confirmed_ns = seconds_to_ns(self.config.confirmed_max_coast_s);
+        let tentative_ns = ns_from_seconds(self.config.tentative_max_coast_s);
+        let confirmed_ns = ns_from_seconds(self.config.confirmed_max_coast_s);
         // Rows of `chosen` are the tracks as they stood after `predict`; removal comes last.
         let mut ends: Vec<(usize, EndCause)> = Vec::new();
         for (i, track) in self.tracks.iter_mut().enumerate() {
@@ -544,14 +551,17 @@ impl MultiTargetTracker {
                 }
             };
             let fused = out.update.filter(|u| u.kind != UpdateKind::Rejected);
-            if let (Some(j), Some(u)) = (candidate, fused) {
-                self.fates[j] = Fate::Associated(track.id);
+            if let (Some(_), Some(u)) = (candidate, fused) {
                 match u.kind {
                     UpdateKind::Full => self.counters.full_updates += 1,
                     _ => self.counters.bearing_only_updates += 1,
                 }
             }
-            let hit = fused.is_some();
+            // A track its filter restarted from the candidate (a strength lockout) took it too.
+            let hit = candidate.is_some() && (fused.is_some() || out.initialized);
+            if let (Some(j), true) = (candidate, hit) {
+                self.fates[j] = Fate::Associated(track.id);
+            }
             track.status = out.status;
             track.candidate = candidate.filter(|_| hit);
             track.history = (track.history << 1) | u64::from(hit);
@@ -621,8 +631,13 @@ impl MultiTargetTracker {
                 self.fates[j] = Fate::Invalid;
                 continue;
             };
+            // Ids are never reused: after 2^32 − 1 tracks (decades of clutter) none starts.
+            let Some(next) = self.next_id.checked_add(1) else {
+                self.fates[j] = Fate::TrackCapacity;
+                continue;
+            };
             let id = TrackId(self.next_id);
-            self.next_id += 1;
+            self.next_id = next;
             self.counters.tracks_started += 1;
             self.fates[j] = Fate::Initiated(id);
             let stage = if self.config.confirm_hits == 1 {

@@ -315,10 +315,9 @@ fn run_once(setup: &Setup, kind: FilterKind, seed: u64, run: usize) -> Result<Ru
         closest_m: f64::INFINITY,
         ..RunOutcome::default()
     };
-    let stamp = |t: f64| (t * 1e9).round() as u64;
     for k in 1..=steps {
         let t = k as f64 * dt;
-        let now = stamp(t);
+        let now = crate::truth::stamp_ns(t);
         let velocity = match gate.setpoint(now) {
             Setpoint::Velocity(v) => Some(v),
             Setpoint::Hold | Setpoint::Release => None,

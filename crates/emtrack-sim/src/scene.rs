@@ -16,7 +16,7 @@
 //!
 //! [`SceneRun`] draws one seeded run of it, frame by frame, as candidates in the world frame
 //! with the truth label of each: the measurement-level Monte Carlo of `emtrack sim --scenario
-//! clutter|crossing|sun`. Persistent lights (emitters and distractors) are the truth a tracker
+//! clean|clutter|crossing|sun`. Persistent lights (emitters and distractors) are the truth a tracker
 //! is scored against; glints and the sun are clutter.
 
 use emtrack_core::filter::Measurement;
@@ -196,6 +196,14 @@ pub struct SceneFrame {
     pub truth: Vec<Option<Vec3>>,
 }
 
+impl SceneFrame {
+    /// Its candidates as the tracker takes them, into `out` (cleared first).
+    pub fn tracker_candidates(&self, out: &mut Vec<Candidate>) {
+        out.clear();
+        out.extend(self.candidates.iter().map(|c| c.candidate));
+    }
+}
+
 impl SceneConfig {
     /// The names of the built-in scenes.
     pub const NAMES: [&'static str; 4] = ["clean", "clutter", "crossing", "sun"];
@@ -331,10 +339,15 @@ impl SceneConfig {
     /// Checks every number, naming the first that is wrong.
     pub fn validated(self) -> Result<Self> {
         let bad = |what: String| Err(Error::Config(format!("scene `{}`: {what}", self.name)));
+        if !(1e-3..=1.5).contains(&self.half_fov_rad) {
+            return bad(format!(
+                "half_fov_rad = {} is not in 0.001..=1.5",
+                self.half_fov_rad
+            ));
+        }
         let positive = [
             ("duration_s", self.duration_s),
             ("dt_s", self.dt_s),
-            ("half_fov_rad", self.half_fov_rad),
             ("bearing_sigma", self.bearing_sigma),
             ("sqrt_strength_sigma", self.sqrt_strength_sigma),
             ("saturation_sqrt_strength", self.saturation_sqrt_strength),
@@ -442,8 +455,10 @@ pub struct SceneRun<'a> {
 }
 
 impl<'a> SceneRun<'a> {
-    /// Run `run` of `scene` under `seed` (ChaCha8, stream `run`).
+    /// Run `run` of `scene` under `seed` (ChaCha8, stream `run`). Fails on a scene that does not
+    /// validate.
     pub fn new(scene: &'a SceneConfig, seed: u64, run: usize) -> Result<Self> {
+        scene.clone().validated()?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(run as u64);
         let spells = scene.occlusions_per_s * scene.duration_s;

@@ -83,7 +83,8 @@ pub struct RunFigures {
     pub time_to_choice_s: Option<f64>,
     /// Whether every persistent light had a track at some frame.
     pub all_tracked: bool,
-    /// The chosen track's position error to the pursued light at the last frame, m.
+    /// The chosen track's position error to the pursued light at the last frame it was in view,
+    /// m.
     pub final_error_m: Option<f64>,
 }
 
@@ -184,8 +185,8 @@ impl RunScorer {
         })
     }
 
-    fn frame(&mut self, f: &SceneFrame, s: Scored<'_>) {
-        let assigned = self.scorer.step(f.stamp_ns, &f.truth, s.tracks);
+    fn frame(&mut self, f: &SceneFrame, s: Scored<'_>) -> Result<()> {
+        let assigned = self.scorer.step(f.stamp_ns, &f.truth, s.tracks)?;
         if s.chosen != self.last_chosen {
             self.figures.selection_changes += 1;
             self.last_chosen = s.chosen;
@@ -195,9 +196,11 @@ impl RunScorer {
                 .time_to_choice_s
                 .get_or_insert(f.stamp_ns as f64 * 1e-9);
         }
-        let Some(p) = self.pursued else { return };
+        let Some(p) = self.pursued else {
+            return Ok(());
+        };
         if f.truth[p].is_none() {
-            return;
+            return Ok(());
         }
         self.figures.frames_pursued_in_view += 1;
         let good = s.chosen.is_some() && s.chosen == assigned[p];
@@ -209,6 +212,7 @@ impl RunScorer {
             let track = s.tracks.iter().find(|t| t.0 == id)?;
             Some((track.1 - f.truth[p]?).norm())
         });
+        Ok(())
     }
 
     fn finish(mut self) -> RunFigures {
@@ -263,8 +267,7 @@ fn run_once(
     let mut candidates: Vec<Candidate> = Vec::new();
     let mut confirmed = Vec::new();
     while let Some(f) = frames.next_frame() {
-        candidates.clear();
-        candidates.extend(f.candidates.iter().map(|c| c.candidate));
+        f.tracker_candidates(&mut candidates);
         let out = mtt.step(&Frame {
             stamp_ns: f.stamp_ns,
             sensor_position: f.sensor,
@@ -285,7 +288,7 @@ fn run_once(
                 tracks: &confirmed,
                 chosen: selector.chosen(),
             },
-        );
+        )?;
 
         // Today's front end: the brightest peak, one track.
         let top = f.candidates.iter().max_by(|a, b| a.peak.total_cmp(&b.peak));
@@ -296,8 +299,8 @@ fn run_once(
                 sensor_position: f.sensor,
             },
         };
-        // A refused observation is counted by the tracker and changes nothing: the frame is
-        // scored with the track as it stands.
+        // A refused observation is counted by the tracker and changes nothing; the frame is
+        // scored without a track.
         let status = single.process(&obs).map(|o| o.status).ok();
         let id = TrackId(single.counters().initializations as u32);
         let track: Vec<_> = single
@@ -312,7 +315,7 @@ fn run_once(
                 chosen: track.first().map(|t| t.0),
                 tracks: &track,
             },
-        );
+        )?;
         if let Some(records) = records.as_deref_mut() {
             records.push(FrameRecord {
                 tracks: confirmed.clone(),

@@ -134,7 +134,7 @@ pub fn draw_truth<R: Rng + ?Sized>(
 
 /// Frame stamps are simulation time in nanoseconds.
 pub fn stamp_ns(t_s: f64) -> u64 {
-    (t_s * 1e9).round() as u64
+    emtrack_core::geometry::ns_from_seconds(t_s)
 }
 
 /// A noisy measurement of emitter state `x` from `sensor` at time `t_s`, under the paper's noise

@@ -24,7 +24,7 @@ use serde::Serialize;
 pub struct SimArgs {
     /// Scenario: circle, radial, approach or pursuit-3d; pursuit-closed, the closed loop of
     /// `--config` (planner, vehicle and estimator models in one process); or a scene with
-    /// several lights, clutter, crossing or sun (the multi-target tracker beside today's
+    /// several lights, clean, clutter, crossing or sun (the multi-target tracker beside today's
     /// brightest-spot front end).
     #[arg(long, default_value = "radial")]
     scenario: String,

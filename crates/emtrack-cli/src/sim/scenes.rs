@@ -1,4 +1,4 @@
-//! `emtrack sim --scenario clutter|crossing|sun`: scenes with several lights, every run through
+//! `emtrack sim --scenario clean|clutter|crossing|sun`: scenes with several lights, every run through
 //! the multi-target tracker and through today's brightest-spot front end.
 
 use std::io::Write;

@@ -18,7 +18,7 @@
 //! `x_{i+1} = x⁻ + K_i (y(x_i) − H_i (x⁻ − x_i))`, stopping when the step is a small fraction
 //! of the prior standard deviation. The covariance is the Joseph form at the last iterate.
 
-use nalgebra::{SMatrix, SVector, Vector3};
+use nalgebra::{Matrix3x2, SMatrix, SVector, Vector3};
 
 use super::belief::{Belief, LinearStep, POS, POW, joseph, kalman_gain};
 use super::{
@@ -48,31 +48,44 @@ struct Linearization {
 /// The bearing rows at a predicted position: the predicted range `r`, unit line of sight `g`,
 /// the Jacobian `Tᵀ / r` on position and the residual `y_b` (log map of the sphere at `g`).
 struct BearingRows {
-    r: f64,
-    g: Vector3<f64>,
     jacobian: SMatrix<f64, 2, 3>,
     y: SVector<f64, 2>,
 }
 
-fn bearing_rows(position: &Vector3<f64>, m: &CheckedMeasurement) -> BearingRows {
-    let d = position - m.sensor;
+/// The geometry of a predicted position seen from `sensor`: the range `r` (at least
+/// [`MIN_RANGE`]), the unit line of sight `g` and an orthonormal basis `T` of the plane ⟂ `g`.
+pub(crate) struct LineOfSight {
+    pub r: f64,
+    pub g: Vector3<f64>,
+    pub basis: Matrix3x2<f64>,
+}
+
+pub(crate) fn line_of_sight(position: &Vector3<f64>, sensor: &Vector3<f64>) -> LineOfSight {
+    let d = position - sensor;
     let r = d.norm().max(MIN_RANGE);
     let g = d / r;
-    let t = tangent_basis(&g);
-    let y = tangent_residual(&g, &t, &m.bearing);
-    BearingRows {
+    LineOfSight {
         r,
         g,
-        jacobian: t.transpose() / r,
-        y,
+        basis: tangent_basis(&g),
+    }
+}
+
+fn bearing_rows(position: &Vector3<f64>, m: &CheckedMeasurement) -> BearingRows {
+    let los = line_of_sight(position, &m.sensor);
+    BearingRows {
+        jacobian: los.basis.transpose() / los.r,
+        y: tangent_residual(&los.g, &los.basis, &m.bearing),
     }
 }
 
 /// The measured unit bearing in the tangent plane of the predicted line of sight `g` (basis
-/// `t`), through the sphere's logarithm map: `θ · Tᵀg̃ / ‖Tᵀg̃‖` with `θ = ∠(g, g̃)`.
+/// `t`), through the sphere's logarithm map: `θ · Tᵀg̃ / ‖Tᵀg̃‖` with `θ = ∠(g, g̃)`. A bearing
+/// opposite `g` (its tangent part vanishes, θ = π) gets a residual of length π along `T`'s
+/// first axis, so that it fails every gate instead of looking like a perfect fit.
 pub(crate) fn tangent_residual(
     g: &Vector3<f64>,
-    t: &nalgebra::Matrix3x2<f64>,
+    t: &Matrix3x2<f64>,
     bearing: &Vector3<f64>,
 ) -> SVector<f64, 2> {
     let v = t.transpose() * bearing;
@@ -80,25 +93,34 @@ pub(crate) fn tangent_residual(
     let cos = g.dot(bearing);
     if sin > 1e-12 {
         v * (sin.atan2(cos) / sin)
+    } else if cos < 0.0 {
+        SVector::<f64, 2>::new(std::f64::consts::PI, 0.0)
     } else {
         v
     }
 }
 
-fn linearize(x: &State, m: &CheckedMeasurement) -> Linearization {
-    let BearingRows {
-        r,
-        g,
-        jacobian,
-        y: y_b,
-    } = bearing_rows(&x.fixed_rows::<3>(POS).into_owned(), m);
-    let c = x[POW];
+/// The 3-row measurement's Jacobian at `x` seen from `sensor`: bearing rows `Tᵀ / r` on
+/// position; strength row `[−c gᵀ / r², 0, 1 / r]`. With the line of sight it was built from.
+pub(crate) fn measurement_jacobian(
+    x: &State,
+    sensor: &Vector3<f64>,
+) -> (LineOfSight, SMatrix<f64, 3, 7>) {
+    let los = line_of_sight(&x.fixed_rows::<3>(POS).into_owned(), sensor);
+    let (r, c) = (los.r, x[POW]);
     let mut h = SMatrix::<f64, 3, 7>::zeros();
-    h.fixed_view_mut::<2, 3>(0, POS).copy_from(&jacobian);
+    h.fixed_view_mut::<2, 3>(0, POS)
+        .copy_from(&(los.basis.transpose() / r));
     h.fixed_view_mut::<1, 3>(2, POS)
-        .copy_from(&(g.transpose() * (-c / (r * r))));
+        .copy_from(&(los.g.transpose() * (-c / (r * r))));
     h[(2, POW)] = 1.0 / r;
-    let y_n = m.sqrt_strength.map_or(0.0, |s| s - c / r);
+    (los, h)
+}
+
+fn linearize(x: &State, m: &CheckedMeasurement) -> Linearization {
+    let (los, h) = measurement_jacobian(x, &m.sensor);
+    let y_b = tangent_residual(&los.g, &los.basis, &m.bearing);
+    let y_n = m.sqrt_strength.map_or(0.0, |s| s - x[POW] / los.r);
     Linearization {
         h,
         y: SVector::<f64, 3>::new(y_b.x, y_b.y, y_n),

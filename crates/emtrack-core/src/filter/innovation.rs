@@ -17,15 +17,15 @@
 //! on its bearing rows and the strength row's expected NIS, 1, so that its cost is comparable
 //! with a full candidate's: `NIS_b + 1 + ln det S`.
 
-use nalgebra::{Matrix3, Matrix3x2, SMatrix, SVector, Vector3};
+use nalgebra::{Matrix3, Matrix3x2, SVector, Vector3};
 
-use super::belief::{POS, POW, bearing_nis, strength_nis};
-use super::ekf::{MIN_RANGE, tangent_residual};
+use super::belief::{POW, bearing_nis, strength_nis};
+use super::ekf::{measurement_jacobian, tangent_residual};
 use super::{
     Covariance, Degradation, Gate, Measurement, NoiseModel, State, UpdateKind, gate_decision,
 };
 use crate::error::{Error, Result, ensure_finite};
-use crate::geometry::{Vec3, tangent_basis};
+use crate::geometry::Vec3;
 
 /// A track's expected measurement at one frame (one sensor position).
 #[derive(Debug, Clone, Copy)]
@@ -69,26 +69,17 @@ impl PredictedMeasurement {
         ensure_finite("sensor position", sensor.as_slice())?;
         ensure_finite("track state", state.as_slice())?;
         ensure_finite("track covariance", covariance.as_slice())?;
-        let d = state.fixed_rows::<3>(POS) - sensor;
-        let r = d.norm().max(MIN_RANGE);
-        let g = d / r;
-        let basis = tangent_basis(&g);
-        let mut h = SMatrix::<f64, 3, 7>::zeros();
-        h.fixed_view_mut::<2, 3>(0, POS)
-            .copy_from(&(basis.transpose() / r));
-        let c = state[POW];
-        if with_strength {
-            h.fixed_view_mut::<1, 3>(2, POS)
-                .copy_from(&(g.transpose() * (-c / (r * r))));
-            h[(2, POW)] = 1.0 / r;
+        let (los, mut h) = measurement_jacobian(state, sensor);
+        if !with_strength {
+            h.fixed_rows_mut::<1>(2).fill(0.0);
         }
         let hph = h * covariance * h.transpose();
         Ok(Self {
             noise: noise.validated()?,
             sensor: *sensor,
-            line_of_sight: g,
-            basis,
-            sqrt_strength: with_strength.then_some(c / r),
+            line_of_sight: los.g,
+            basis: los.basis,
+            sqrt_strength: with_strength.then_some(state[POW] / los.r),
             hph: 0.5 * (hph + hph.transpose()),
         })
     }
@@ -124,13 +115,12 @@ impl PredictedMeasurement {
         self.hph + Matrix3::from_diagonal(&Vector3::new(sg2, sg2, sigma_n * sigma_n))
     }
 
-    /// `ln det` of the rows a track is scored on: all three with `c`, the bearing's two without.
-    fn ln_det(&self, s: &Matrix3<f64>) -> f64 {
-        if self.sqrt_strength.is_some() {
-            s.determinant().ln()
-        } else {
-            (s[(0, 0)] * s[(1, 1)] - s[(0, 1)] * s[(1, 0)]).ln()
-        }
+    /// `ln det` of the rows a track is scored on, from the Cholesky factor `l` of the 3×3 `S`:
+    /// all three rows with `c`, the bearing's two without (the leading 2×2 block of `l` is the
+    /// factor of the leading block of `S`).
+    fn ln_det(&self, l: &Matrix3<f64>) -> f64 {
+        let rows = if self.sqrt_strength.is_some() { 3 } else { 2 };
+        2.0 * (0..rows).map(|i| l[(i, i)].ln()).sum::<f64>()
     }
 
     /// How `m` fits, under `gate` (`None`: only the measurement's own checks). `m`'s stamp and
@@ -152,24 +142,17 @@ impl PredictedMeasurement {
         let nis_bearing = bearing_nis(&s, &y).ok_or(Error::Numerical(
             "bearing innovation covariance is not positive definite",
         ))?;
-        let nis_full = match checked.sqrt_strength {
-            Some(_) => Some(
-                s.cholesky()
-                    .ok_or(Error::Numerical(
-                        "innovation covariance is not positive definite",
-                    ))?
-                    .solve(&y)
-                    .dot(&y),
-            ),
-            None => None,
-        };
+        let cholesky = s.cholesky().ok_or(Error::Numerical(
+            "innovation covariance is not positive definite",
+        ))?;
+        let nis_full = checked.sqrt_strength.map(|_| cholesky.solve(&y).dot(&y));
         let nis_strength = nis_full.and_then(|_| strength_nis(&s, &y));
         let (kind, mut degradation) =
             gate_decision(gate, &checked, nis_full, nis_bearing, nis_strength);
         if self.sqrt_strength.is_none() && kind == UpdateKind::BearingOnly {
             degradation = None; // a bearing-only estimator misses nothing it could use
         }
-        let ln_det = self.ln_det(&s);
+        let ln_det = self.ln_det(&cholesky.l());
         let expected_strength_row = if self.sqrt_strength.is_some() {
             1.0
         } else {
@@ -303,8 +286,25 @@ mod tests {
             .expect("valid");
         assert!(wide.nis < a.nis);
         let s = predicted.s(noise.sqrt_strength_sigma);
-        approx::assert_relative_eq!(a.cost - a.nis, s.determinant().ln(), max_relative = 1e-12);
+        approx::assert_relative_eq!(a.cost - a.nis, s.determinant().ln(), max_relative = 1e-9);
         assert!(wide.cost > a.cost, "{} vs {}", wide.cost, a.cost);
+    }
+
+    #[test]
+    fn a_bearing_opposite_the_prediction_fails_the_gate() {
+        let sensor = Vec3::new(0.0, 4.0, 0.5);
+        let b = prior();
+        let p =
+            PredictedMeasurement::new(&b.x, &b.p, &sensor, &NoiseModel::paper(), true).expect("ok");
+        let gate = Gate::with_probability(0.999).expect("valid");
+        let m = Measurement {
+            bearing: -p.line_of_sight(),
+            ..measurements(sensor, 1)[0]
+        };
+        assert_eq!(
+            p.assess(&m, Some(&gate)).expect("valid").kind,
+            UpdateKind::Rejected
+        );
     }
 
     #[test]

@@ -94,11 +94,15 @@ fn clean_frames() -> Vec<CleanFrame> {
     let mut run = SceneRun::new(&scene, 3, 0).expect("valid");
     std::iter::from_fn(|| run.next_frame())
         .take(FRAMES)
-        .map(|f| CleanFrame {
-            stamp_ns: f.stamp_ns,
-            sensor: f.sensor,
-            candidates: f.candidates.iter().map(|c| c.candidate).collect(),
-            blinded: false,
+        .map(|f| {
+            let mut candidates = Vec::new();
+            f.tracker_candidates(&mut candidates);
+            CleanFrame {
+                stamp_ns: f.stamp_ns,
+                sensor: f.sensor,
+                candidates,
+                blinded: false,
+            }
         })
         .collect()
 }
@@ -157,7 +161,7 @@ fn corrupt(frames: &mut [CleanFrame], c: &Corruption) {
 /// duplicated, extended candidates; blinded frames). Checks: never a panic; a refused frame is
 /// counted and changes no track; every track's state finite with a non-negative covariance
 /// diagonal; one fate per candidate and the fate counters add up; ids never reused (a new track's
-/// id above every earlier one); the chosen track is a live one.
+/// id above every earlier one, and no ended id alive again); the chosen track is a live one.
 pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
     let clean = clean_frames();
     let input = proptest::collection::vec(corruption(), 0..10);
@@ -175,7 +179,7 @@ pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
         }
         let mut mtt = MultiTargetTracker::new(MultiTargetConfig::default()).expect("default");
         let mut selector = Selector::new(SelectConfig::default()).expect("default");
-        let mut seen = BTreeSet::new();
+        let (mut seen, mut ended) = (BTreeSet::new(), BTreeSet::new());
         let mut refused = 0u64;
         for f in &frames {
             let before = mtt.counters().tracks_started;
@@ -191,6 +195,7 @@ pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
                 continue;
             };
             prop_assert_eq!(out.fates.len(), f.candidates.len());
+            ended.extend(out.ended.iter().map(|e| e.0));
             for t in out.tracks {
                 prop_assert!(t.state.iter().all(|v| v.is_finite()), "{:?}", t);
                 prop_assert!(
@@ -198,6 +203,11 @@ pub fn run(runner: &mut TestRunner, cases: &Cell<u64>) -> Result<(), String> {
                         && t.covariance.diagonal().iter().all(|v| *v >= 0.0),
                     "{:?}",
                     t
+                );
+                prop_assert!(
+                    !ended.contains(&t.id),
+                    "{} lives again after it ended",
+                    t.id
                 );
                 if seen.insert(t.id) {
                     prop_assert!(seen.iter().all(|id| *id <= t.id), "{} reused", t.id);
