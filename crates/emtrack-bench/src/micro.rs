@@ -46,6 +46,23 @@ fn batch_ns(f: &mut impl FnMut(), n: u64) -> f64 {
     t.elapsed().as_nanos() as f64 / n as f64
 }
 
+/// Per-iteration times of `cases`, ns, in batches of about 2 ms each (every case calibrated on
+/// its own) taken in turn until `budget` has passed and each has five: a noisy neighbour hits
+/// every case alike, so their ratios stay meaningful. One sample list per case, in order. (A
+/// case is called through `dyn`: about a nanosecond an iteration, on every case alike.)
+fn alternating(budget: Duration, cases: &mut [&mut dyn FnMut()]) -> Vec<Vec<f64>> {
+    let batch = Duration::from_millis(2);
+    let sizes: Vec<u64> = cases.iter_mut().map(|c| calibrate(c, batch)).collect();
+    let mut samples = vec![Vec::new(); cases.len()];
+    let end = Instant::now() + budget;
+    while Instant::now() < end || samples[0].len() < 5 {
+        for ((case, n), out) in cases.iter_mut().zip(&sizes).zip(&mut samples) {
+            out.push(batch_ns(case, *n));
+        }
+    }
+    samples
+}
+
 /// Detector figures on a 640×480 frame, ns per frame (medians over batches).
 #[derive(Debug, Clone, Serialize)]
 pub struct DetectorFigures {
@@ -80,19 +97,9 @@ pub fn detector(budget: Duration) -> Result<DetectorFigures> {
     let mut full = || {
         black_box(detect(black_box(&frame), &config));
     };
-    let batch = Duration::from_millis(2);
-    let (nf, na, nd) = (
-        calibrate(&mut floor, batch),
-        calibrate(&mut argmax, batch),
-        calibrate(&mut full, batch),
-    );
-    let (mut f, mut a, mut d) = (Vec::new(), Vec::new(), Vec::new());
-    let end = Instant::now() + budget;
-    while Instant::now() < end || f.len() < 5 {
-        f.push(batch_ns(&mut floor, nf));
-        a.push(batch_ns(&mut argmax, na));
-        d.push(batch_ns(&mut full, nd));
-    }
+    let [f, a, d]: [Vec<f64>; 3] = alternating(budget, &mut [&mut floor, &mut argmax, &mut full])
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("three cases timed"))?;
     let (floor_ns, full_ns) = (median(&f), median(&d));
     Ok(DetectorFigures {
         ns_per_frame: full_ns,
@@ -149,14 +156,9 @@ pub fn candidates(budget: Duration) -> Result<CandidateFigures> {
     let mut find = || {
         let _ = black_box(search.find(black_box(&frame), &config, None, &mut out));
     };
-    let batch = Duration::from_millis(2);
-    let (nf, nc) = (calibrate(&mut floor, batch), calibrate(&mut find, batch));
-    let (mut f, mut c) = (Vec::new(), Vec::new());
-    let end = Instant::now() + budget;
-    while Instant::now() < end || f.len() < 5 {
-        f.push(batch_ns(&mut floor, nf));
-        c.push(batch_ns(&mut find, nc));
-    }
+    let [f, c]: [Vec<f64>; 2] = alternating(budget, &mut [&mut floor, &mut find])
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("two cases timed"))?;
     let (floor_ns, find_ns) = (median(&f), median(&c));
     Ok(CandidateFigures {
         ns_per_frame: find_ns,
@@ -194,12 +196,7 @@ pub fn filters(budget: Duration) -> Result<FilterFigures> {
                 failures += 1;
             }
         };
-        let n = calibrate(&mut step, Duration::from_millis(2));
-        let mut samples = Vec::new();
-        let end = Instant::now() + budget;
-        while Instant::now() < end || samples.len() < 5 {
-            samples.push(batch_ns(&mut step, n));
-        }
+        let samples = alternating(budget, &mut [&mut step]).concat();
         anyhow::ensure!(
             failures == 0,
             "{}: {failures} predict/update steps failed on the benchmark track",

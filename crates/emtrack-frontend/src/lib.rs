@@ -176,32 +176,25 @@ impl FrameDetector {
         let auto_exposure = header.exposure_us == EXPOSURE_AUTO;
         for candidate in &found.list {
             let d = &candidate.detection;
-            let mut flags = 0;
-            let mut bearing = [0.0; 3];
-            if d.detected
-                && let Some(g) = bearing_of(
-                    &self.camera,
-                    &mut self.counters.detector.bearing_failures,
-                    header.seq,
-                    d.centroid,
-                )
-            {
-                flags |= spot_flags::DETECTED;
-                bearing = g;
-            }
-            if flags & spot_flags::DETECTED != 0 && d.strength_valid && !auto_exposure {
-                flags |= spot_flags::STRENGTH_VALID;
-            }
-            if d.saturated_pixels > 0 {
-                flags |= spot_flags::SATURATED;
-            }
+            let seen = Sighting::of(
+                d,
+                !auto_exposure,
+                &self.camera,
+                &mut self.counters.detector.bearing_failures,
+                header.seq,
+            );
+            let mut flags = seen.flags(
+                spot_flags::DETECTED,
+                spot_flags::STRENGTH_VALID,
+                spot_flags::SATURATED,
+            );
             let s = &candidate.shape;
             if s.extended {
                 flags |= spot_flags::EXTENDED;
             }
             // The search keeps at most `max_candidates` ≤ the message's capacity: it fits.
             let pushed = list.push(CandidateSpot {
-                bearing,
+                bearing: seen.bearing.unwrap_or_default(),
                 pixel: [d.centroid.0, d.centroid.1],
                 strength: d.strength,
                 strength_sigma: d.strength_sigma,
@@ -279,33 +272,21 @@ impl FrameDetector {
             d.strength_valid = false;
             self.counters.detector.strength_auto_exposure += 1;
         }
-        let mut flags = 0;
-        let mut bearing = [0.0; 3];
-        if d.detected
-            && let Some(g) = bearing_of(
-                &self.camera,
-                &mut self.counters.detector.bearing_failures,
-                header.seq,
-                d.centroid,
-            )
-        {
-            flags |= mf::DETECTED;
-            bearing = g;
-            self.counters.front_end.detections += 1;
-        }
-        if flags & mf::DETECTED != 0 && d.strength_valid {
-            flags |= mf::STRENGTH_VALID;
-        }
-        if d.saturated_pixels > 0 {
-            flags |= mf::SATURATED;
-        }
+        let seen = Sighting::of(
+            &d,
+            true,
+            &self.camera,
+            &mut self.counters.detector.bearing_failures,
+            header.seq,
+        );
+        self.counters.front_end.detections += u64::from(seen.bearing.is_some());
         Measurement {
             version: VERSION,
-            flags,
+            flags: seen.flags(mf::DETECTED, mf::STRENGTH_VALID, mf::SATURATED),
             seq: 0,
             frame_seq: header.seq,
             stamp_ns: header.stamp_ns,
-            bearing,
+            bearing: seen.bearing.unwrap_or_default(),
             pixel: [d.centroid.0, d.centroid.1],
             strength: d.strength,
             strength_sigma: d.strength_sigma,
@@ -393,6 +374,46 @@ impl FrameDetector {
 /// The unit bearing of pixel `(u, v)` of frame `seq` through `camera`, or `None`: counted in
 /// `failures` (`bearing_failures`), the first one logged. A free function so that the caller
 /// lends two of its fields at once.
+/// What the single measurement and a candidate spot both say of a detection: its bearing (when
+/// it stands out and the camera model gives one), whether its strength may be used, whether
+/// it saturated. Each message spells these in its own flag bits.
+struct Sighting {
+    bearing: Option<[f64; 3]>,
+    strength_usable: bool,
+    saturated: bool,
+}
+
+impl Sighting {
+    /// `d` seen through `camera`; `strength_allowed` is false when the frame's exposure makes
+    /// every strength unusable. A bearing the model refuses is counted in `failures`.
+    fn of(
+        d: &Detection,
+        strength_allowed: bool,
+        camera: &CameraModel,
+        failures: &mut u64,
+        seq: u64,
+    ) -> Self {
+        let bearing = if d.detected {
+            bearing_of(camera, failures, seq, d.centroid)
+        } else {
+            None
+        };
+        Self {
+            bearing,
+            strength_usable: bearing.is_some() && d.strength_valid && strength_allowed,
+            saturated: d.saturated_pixels > 0,
+        }
+    }
+
+    /// The message's flags for it, given that message's bits.
+    fn flags(&self, detected: u32, strength_valid: u32, saturated: u32) -> u32 {
+        let bit = |on: bool, b: u32| if on { b } else { 0 };
+        bit(self.bearing.is_some(), detected)
+            | bit(self.strength_usable, strength_valid)
+            | bit(self.saturated, saturated)
+    }
+}
+
 fn bearing_of(
     camera: &CameraModel,
     failures: &mut u64,
