@@ -548,17 +548,19 @@ def main() -> int:
             sample.delete()
             # Counted before it is sent: a kill in between is a loss the launcher puts down
             # to the kill, never a measurement nobody counted.
-            board.write(counts())
-            out = publisher.loan_uninit().write_payload(m)
-            if out.send() == 0:
-                detector.counts["measurements_unread"] += 1
-            notifier.notify()
+            # The candidates before the measurement: a multi-target estimator woken by the
+            # measurement finds its frame's list already there.
             if lists is not None:
                 listed = candidate_list(m, detector.counts["candidate_lists"])
                 detector.counts["candidate_lists"] += 1
                 board.write(counts())
                 lists.loan_uninit().write_payload(listed).send()
                 lists_notifier.notify()
+            board.write(counts())
+            out = publisher.loan_uninit().write_payload(m)
+            if out.send() == 0:
+                detector.counts["measurements_unread"] += 1
+            notifier.notify()
 
     waitset = iox2.WaitSetBuilder.new().create(iox2.ServiceType.Ipc)
     frame_guard = waitset.attach_notification(listener)

@@ -38,7 +38,7 @@ use crate::error::{Error, Result};
 use crate::names::Names;
 
 /// Counter slots on a board (keys `0..COUNTER_SLOTS`).
-pub const COUNTER_SLOTS: u32 = 32;
+pub const COUNTER_SLOTS: u32 = emtrack_msgs::counters::BOARD_SLOTS as u32;
 
 /// Key of the [`CounterBoardHeader`].
 pub const HEADER_KEY: u32 = u32::MAX;

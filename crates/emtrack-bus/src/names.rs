@@ -46,6 +46,14 @@ impl Names {
     pub fn candidates(&self, sensor: &str) -> Result<ServiceName> {
         self.name(&[sensor, "candidates"])
     }
+    /// The simulator's truth of every light of a sensor's scene (scoring only).
+    pub fn scene_truth(&self, sensor: &str) -> Result<ServiceName> {
+        self.name(&[sensor, "scene_truth"])
+    }
+    /// Every track of a target's multi-target estimator (one list per frame).
+    pub fn tracks(&self, target: &str) -> Result<ServiceName> {
+        self.name(&[target, "tracks"])
+    }
     /// Low-rate image patches of a sensor's frames, for remote viewers.
     pub fn patch(&self, sensor: &str) -> Result<ServiceName> {
         self.name(&[sensor, "patch"])

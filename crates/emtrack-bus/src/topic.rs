@@ -40,6 +40,15 @@ impl Qos {
         buffer: 512,
         history: 0,
     };
+    /// Every track of a multi-target estimator, one list a frame (32 KB each: a shallower
+    /// buffer than [`Qos::STREAM`], 0.64 s at 50 Hz, what the launcher's 100 ms drain and the
+    /// gateway need).
+    pub const TRACKS: Qos = Qos {
+        max_publishers: 2,
+        max_subscribers: 6,
+        buffer: 32,
+        history: 0,
+    };
     /// The sensor pose at up to a few hundred Hz: the estimator drains it every frame. Read by
     /// the estimator, the planner, the gateway and (rendering from the vehicle's pose) the
     /// camera, with room for a restarted one beside its dead predecessor.

@@ -12,16 +12,21 @@
 
 #![forbid(unsafe_code)]
 
+mod inputs;
+mod multi;
+
+pub use multi::{MultiFusion, MultiOutput, MultiTargetSection};
+
+use crate::inputs::{Inputs, Refused, state_fields};
+
 use emtrack_core::filter::{FilterKind, Measurement as CoreMeasurement};
-use emtrack_core::geometry::{
-    Pose, PoseHistory, PoseLookupLimits, StampedPose, Vec3, quaternion_from_wxyz,
-};
+use emtrack_core::geometry::Vec3;
 use emtrack_core::tracker::{Observation, TrackOutput, TrackStatus, Tracker, TrackerConfig};
 use emtrack_msgs::counters::estimator::Estimator as Counters;
 use emtrack_msgs::{
-    CommandAck, Estimate, EstimatorInput, Failures, Measurement, SensorPose, SequenceGaps,
-    TrackerCommand, VERSION, command_kind, estimate_flags as ef, fixed_str, input_kind,
-    measurement_flags as mf, track_status, update_kind,
+    CommandAck, Estimate, EstimatorInput, Failures, Measurement, SensorPose, TrackerCommand,
+    VERSION, command_kind, estimate_flags as ef, measurement_flags as mf, track_status,
+    update_kind,
 };
 use serde::Deserialize;
 
@@ -57,35 +62,15 @@ pub type Error = emtrack_core::Error;
 /// The per-message logic, separate from the ports so tests can drive it.
 pub struct Fusion {
     tracker: Tracker,
-    poses: PoseHistory,
-    limits: PoseLookupLimits,
-    /// The measurements the front end published that never arrived.
-    gaps: SequenceGaps,
+    inputs: Inputs,
     /// `(stamp, received)` of the last measurement used: what coasting continues from.
     last_measurement: Option<(u64, u64)>,
-    estimate_seq: u64,
     last_output: Option<TrackOutput>,
-    /// `(seq, stamp)` of the newest pose drained, accepted or not: what an estimate was made
-    /// with, for [`Fusion::input`].
-    newest_pose: Option<(u64, u64)>,
-    poses_drained: u64,
-    /// The stage's own counters (the tracker's are added by [`Fusion::counters`]).
-    counters: Counters,
-    /// Which refusals were logged: each kind once, counted always (they can come at the
-    /// frame or pose rate).
-    logged: Logged,
+    /// Measurements the tracker refused: logged once, counted in `invalid`.
+    refusals: Failures,
 }
 
-/// The first of each kind of refusal is logged. A refused pose and a measurement without a pose
-/// are told apart by their own counters (`poses_rejected`, `no_pose`: [`Failures::first`]);
-/// the two kinds below share `invalid`, so each needs its own count to be logged once.
-#[derive(Debug, Default)]
-struct Logged {
-    versions: Failures,
-    refused: Failures,
-}
-
-fn status_code(s: TrackStatus) -> u32 {
+pub(crate) fn status_code(s: TrackStatus) -> u32 {
     match s {
         TrackStatus::Lost => track_status::LOST,
         TrackStatus::Initializing => track_status::INITIALIZING,
@@ -94,8 +79,15 @@ fn status_code(s: TrackStatus) -> u32 {
     }
 }
 
-fn filter_code(k: FilterKind) -> u32 {
+pub(crate) fn filter_code(k: FilterKind) -> u32 {
     FilterKind::ALL.iter().position(|f| *f == k).unwrap_or(0) as u32
+}
+
+/// σ of sqrt(ñ) from σ of ñ: d sqrt(n) = dn / (2 sqrt(n)); none without a usable strength.
+pub(crate) fn sqrt_strength_sigma(strength: Option<f64>, strength_sigma: f64) -> Option<f64> {
+    strength
+        .filter(|s| *s > 0.0 && strength_sigma > 0.0)
+        .map(|s| strength_sigma / (2.0 * s.sqrt()))
 }
 
 impl Fusion {
@@ -103,95 +95,37 @@ impl Fusion {
     pub fn new(config: &FusionConfig) -> Result<Self, Error> {
         Ok(Self {
             tracker: Tracker::new(config.tracker)?,
-            poses: PoseHistory::new(config.pose_history),
-            limits: PoseLookupLimits {
-                max_extrapolation_ns: (config.max_pose_extrapolation_ms * 1e6) as u64,
-                max_gap_ns: (config.max_pose_gap_ms * 1e6) as u64,
-            },
-            gaps: SequenceGaps::new(false),
+            inputs: Inputs::new(config),
             last_measurement: None,
-            estimate_seq: 0,
             last_output: None,
-            newest_pose: None,
-            poses_drained: 0,
-            counters: Counters::default(),
-            logged: Logged::default(),
+            refusals: Failures::default(),
         })
     }
 
     /// Counts the measurements before the first one received as missed too: for an estimator
     /// started before its front end (the first incarnation, as `emtrack run` starts them).
     pub fn counting_from_measurement_zero(mut self, yes: bool) -> Self {
-        self.gaps = SequenceGaps::new(yes);
+        self.inputs.counting_from_measurement_zero(yes);
         self
     }
 
     /// Adds a sensor pose; a bad one is counted and dropped.
     pub fn pose(&mut self, p: &SensorPose) {
-        self.newest_pose = Some((p.seq, p.stamp_ns));
-        self.poses_drained += 1;
-        let accepted = (p.version == VERSION)
-            .then(|| quaternion_from_wxyz(p.orientation_wxyz))
-            // Lazily: the error's message is formatted only for a pose refused, not for each
-            // of the 200 a second accepted.
-            .ok_or_else(|| emtrack_core::Error::InvalidParameter {
-                name: "pose version",
-                reason: format!("{} is not {VERSION}", p.version),
-            })
-            .and_then(|q| q)
-            .and_then(|attitude| {
-                self.poses.push(StampedPose {
-                    stamp_ns: p.stamp_ns,
-                    pose: Pose {
-                        position: Vec3::from(p.position),
-                        attitude,
-                    },
-                })
-            });
-        match accepted {
-            Ok(()) => self.counters.poses += 1,
-            Err(e) => {
-                if Failures::first(&mut self.counters.poses_rejected) {
-                    tracing::warn!(
-                        seq = p.seq,
-                        stamp_ns = p.stamp_ns,
-                        "pose refused: {e}; further refusals are counted (`poses_rejected`)"
-                    );
-                }
-            }
-        }
+        self.inputs.pose(p);
     }
 
     /// The estimate answering one measurement.
     pub fn measurement(&mut self, m: &Measurement, received_ns: u64) -> Estimate {
-        self.counters.measurements += 1;
-        // Saturating: a sender that jumps its sequence to near u64::MAX must not overflow us.
-        self.gaps.see(m.seq);
-        self.counters.measurements_missed = self.gaps.missed();
-        self.counters.next_measurement_seq = self.gaps.next();
-        if m.version != VERSION {
-            self.counters.invalid += 1;
-            if self.logged.versions.count() {
-                tracing::warn!(
-                    version = m.version,
-                    "measurement of another layout version; further ones are counted (`invalid`)"
-                );
-            }
-            return self.refused(m.frame_seq, m.stamp_ns);
-        }
-        self.last_measurement = Some((m.stamp_ns, received_ns));
-        let pose = match self.poses.at(m.stamp_ns, &self.limits) {
-            Ok(p) => p,
-            Err(e) => {
-                if Failures::first(&mut self.counters.no_pose) {
-                    tracing::warn!(
-                        seq = m.frame_seq,
-                        "no pose for the measurement: {e}; further ones are counted (`no_pose`)"
-                    );
+        let pose = match self.inputs.accept(m) {
+            Ok(pose) => pose,
+            Err(why) => {
+                if why == Refused::NoPose {
+                    self.last_measurement = Some((m.stamp_ns, received_ns));
                 }
                 return self.refused(m.frame_seq, m.stamp_ns);
             }
         };
+        self.last_measurement = Some((m.stamp_ns, received_ns));
         let observation = if m.has(mf::DETECTED) && !m.has(mf::FRAME_REJECTED) {
             let strength = m.has(mf::STRENGTH_VALID).then_some(m.strength);
             Observation::Detected(CoreMeasurement {
@@ -199,10 +133,7 @@ impl Fusion {
                 sensor_position: pose.position,
                 bearing: pose.to_world(&Vec3::from(m.bearing)),
                 strength,
-                // σ of sqrt(ñ) from σ of ñ: d sqrt(n) = dn / (2 sqrt(n)).
-                sqrt_strength_sigma: strength
-                    .filter(|s| *s > 0.0 && m.strength_sigma > 0.0)
-                    .map(|s| m.strength_sigma / (2.0 * s.sqrt())),
+                sqrt_strength_sigma: sqrt_strength_sigma(strength, m.strength_sigma),
             })
         } else {
             Observation::Missed {
@@ -219,8 +150,8 @@ impl Fusion {
         let (stamp, received) = self.last_measurement?;
         self.last_output?.state?;
         let stamp = stamp + now_ns.saturating_sub(received);
-        let sensor = self.poses.latest()?.pose.position;
-        self.counters.coasted += 1;
+        let sensor = self.inputs.latest_position()?;
+        self.inputs.counters.coasted += 1;
         Some(self.fuse(
             &Observation::Missed {
                 stamp_ns: stamp,
@@ -237,8 +168,8 @@ impl Fusion {
                 self.estimate(&out, measurement_seq, 0)
             }
             Err(e) => {
-                self.counters.invalid += 1;
-                if self.logged.refused.count() {
+                self.inputs.counters.invalid += 1;
+                if self.refusals.count() {
                     tracing::warn!(
                         seq = measurement_seq,
                         "measurement refused: {e}; further refusals are counted (`invalid`)"
@@ -262,37 +193,15 @@ impl Fusion {
     }
 
     fn estimate(&mut self, out: &TrackOutput, measurement_seq: u64, extra: u32) -> Estimate {
-        let mut e = Estimate {
-            version: VERSION,
-            status: status_code(out.status),
-            seq: self.estimate_seq,
-            stamp_ns: out.stamp_ns,
-            measurement_seq,
-            position: [0.0; 3],
-            velocity: [0.0; 3],
-            sqrt_power: 0.0,
-            covariance: [0.0; 49],
-            nis: 0.0,
-            observability: out.observability,
-            nis_dof: 0,
-            update: update_kind::NONE,
-            flags: extra,
-            filter: filter_code(self.tracker.config().filter),
-            publish_ns: 0,
-            frame_publish_ns: 0,
-        };
-        self.estimate_seq += 1;
-        self.counters.estimates += 1;
+        let mut e = self
+            .inputs
+            .estimate(status_code(out.status), out.stamp_ns, measurement_seq);
+        e.observability = out.observability;
+        e.flags = extra;
+        e.filter = filter_code(self.tracker.config().filter);
         if let (Some(x), Some(p)) = (out.state, out.covariance) {
             e.flags |= ef::HAS_STATE;
-            e.position = [x[0], x[1], x[2]];
-            e.velocity = [x[3], x[4], x[5]];
-            e.sqrt_power = x[6];
-            for r in 0..7 {
-                for c in 0..7 {
-                    e.covariance[r * 7 + c] = p[(r, c)];
-                }
-            }
+            (e.position, e.velocity, e.sqrt_power, e.covariance) = state_fields(&x, &p);
         }
         if out.observable {
             e.flags |= ef::OBSERVABLE;
@@ -315,22 +224,7 @@ impl Fusion {
     /// What `estimate` was made from: the measurement it answers (none for a coast) and the
     /// newest pose drained by then.
     pub fn input(&self, estimate: &Estimate, measurement: Option<&Measurement>) -> EstimatorInput {
-        let (pose_seq, pose_stamp_ns) = self.newest_pose.unwrap_or((u64::MAX, 0));
-        EstimatorInput {
-            version: VERSION,
-            kind: if measurement.is_some() {
-                input_kind::MEASUREMENT
-            } else {
-                input_kind::COAST
-            },
-            estimate_seq: estimate.seq,
-            measurement_seq: measurement.map_or(u64::MAX, |m| m.seq),
-            frame_seq: measurement.map_or(u64::MAX, |m| m.frame_seq),
-            stamp_ns: measurement.map_or(estimate.stamp_ns, |m| m.stamp_ns),
-            pose_seq,
-            pose_stamp_ns,
-            poses_drained: self.poses_drained,
-        }
+        self.inputs.input(estimate, measurement)
     }
 
     /// Applies an operator's command (already authenticated and authorized by the gateway).
@@ -370,26 +264,7 @@ impl Fusion {
                 other => Err(format!("unknown command kind {other}")),
             }
         };
-        match &outcome {
-            Ok(m) => {
-                self.counters.commands += 1;
-                tracing::info!(id = c.id, "command applied: {m}");
-            }
-            Err(m) => {
-                self.counters.commands_refused += 1;
-                tracing::warn!(id = c.id, "command refused: {m}");
-            }
-        }
-        let (applied, message) = match outcome {
-            Ok(m) => (1, m),
-            Err(m) => (0, m),
-        };
-        CommandAck {
-            version: VERSION,
-            applied,
-            id: c.id,
-            message: fixed_str(&message),
-        }
+        self.inputs.answer(c, outcome)
     }
 
     /// The counters so far, the tracker's included: what the estimator publishes on its board.
@@ -404,25 +279,25 @@ impl Fusion {
             strength_rejected: t.strength_rejected,
             strength_lockouts: t.strength_lockouts,
             numerical_failures: t.numerical_failures,
-            ..self.counters
+            ..self.inputs.counters
         }
     }
 
     /// Counts a measurement found waiting on a coasting deadline (a lost wake-up).
     pub fn received_on_deadline(&mut self, n: u64) {
-        self.counters.received_on_deadline += n;
+        self.inputs.counters.received_on_deadline += n;
     }
 
     /// Counts an estimate published while no consumer was subscribed.
     pub fn unread(&mut self) {
-        self.counters.estimates_unread += 1;
+        self.inputs.counters.estimates_unread += 1;
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use emtrack_msgs::measurement_flags;
+    use emtrack_msgs::{input_kind, measurement_flags};
 
     fn config() -> FusionConfig {
         toml::from_str("[tracker.init]\nvelocity_sigma = 0.5\nprior = { range = { mean_m = 6.0, sigma_m = 3.0 } }")
@@ -526,8 +401,8 @@ mod tests {
         for p in [nan, skewed, backwards, old] {
             f.pose(&p);
         }
-        assert_eq!(f.counters.poses, 1);
-        assert_eq!(f.counters.poses_rejected, 4);
+        assert_eq!(f.counters().poses, 1);
+        assert_eq!(f.counters().poses_rejected, 4);
     }
 
     #[test]
@@ -535,12 +410,12 @@ mod tests {
         let mut f = Fusion::new(&config()).expect("valid");
         let e = f.measurement(&measurement(0, 1_000), 0);
         assert!(e.has(ef::MEASUREMENT_REFUSED) && !e.has(ef::HAS_STATE));
-        assert_eq!(f.counters.no_pose, 1);
+        assert_eq!(f.counters().no_pose, 1);
         // Far beyond the last pose (more than 10 ms of extrapolation): refused too.
         f.pose(&pose(0, 0));
         let e = f.measurement(&measurement(1, 50_000_000), 0);
         assert!(e.has(ef::MEASUREMENT_REFUSED));
-        assert_eq!(f.counters.no_pose, 2);
+        assert_eq!(f.counters().no_pose, 2);
     }
 
     #[test]
@@ -551,8 +426,8 @@ mod tests {
         f.pose(&pose(1, 20_000_000));
         f.measurement(&measurement(0, 10_000_000), 1_000);
         let e = f.measurement(&measurement(3, 20_000_000), 2_000);
-        assert_eq!(f.counters.measurements_missed, 2);
-        assert_eq!(f.counters.next_measurement_seq, 4);
+        assert_eq!(f.counters().measurements_missed, 2);
+        assert_eq!(f.counters().next_measurement_seq, 4);
         // Frames the front end missed are its own to count, not lost measurements: the next
         // measurement answers frame 9 but is the front end's measurement 4.
         f.measurement(
@@ -563,10 +438,10 @@ mod tests {
             },
             2_500,
         );
-        assert_eq!(f.counters.measurements_missed, 2);
+        assert_eq!(f.counters().measurements_missed, 2);
         // A restarted front end counts from 0 again: no gap across it.
         f.measurement(&measurement(0, 20_000_000), 3_000);
-        assert_eq!(f.counters.measurements_missed, 2);
+        assert_eq!(f.counters().measurements_missed, 2);
         assert!(e.has(ef::HAS_STATE));
         let c = f.coast(100_000_000).expect("a track coasts");
         assert_eq!(c.status, track_status::COASTING);

@@ -17,6 +17,7 @@ use emtrack_bus::event_loop::{EventLoop, Exit, Flow, Wake};
 use emtrack_bus::{
     BusConfig, Names, Qos, Receiver, Sampler, create_node, monotonic_ns, remove_run_files,
 };
+use emtrack_msgs::tracks::{SceneTruth, TrackList};
 use emtrack_msgs::{Estimate, Measurement, Status, Truth};
 use emtrack_supervisor::{Event, RunConfig, Supervisor, scheduling};
 
@@ -25,6 +26,7 @@ use crate::pursuit::PursuitLog;
 use crate::registry;
 use crate::score::{Scoreboard, status_name};
 use crate::summary::{Observed, Summary, summarize};
+use crate::tracks::TrackScoreboard;
 
 /// What the launcher samples without being woken (the 100 ms tick drains them; their
 /// 512-deep buffers hold 10 s at 50 Hz and 100 ms up to 5 kHz).
@@ -32,6 +34,8 @@ struct Samplers {
     measurements: Sampler<Measurement>,
     estimates: Sampler<Estimate>,
     truth: Sampler<Truth>,
+    /// A multi-target estimator's track lists and the scene's truth of every light.
+    multi: Option<(Sampler<TrackList>, Sampler<SceneTruth>)>,
 }
 
 /// Where the events go: human lines, or JSON lines on stdout.
@@ -63,6 +67,8 @@ struct Observer {
     prefix: String,
     /// The pursuit's truth, in a run with a vehicle process and a planner.
     pursuit: Option<PursuitLog>,
+    /// The scoring of every track, in a run whose estimator tracks several lights.
+    tracks: Option<TrackScoreboard>,
 }
 
 impl Observer {
@@ -86,6 +92,24 @@ impl Observer {
         ];
         for e in losses.into_iter().flatten() {
             tracing::warn!("the launcher's sampler failed: {e}");
+        }
+        if let (Some((lists, truths)), Some(tracks)) = (&s.multi, self.tracks.as_mut()) {
+            let pursuit = &mut self.pursuit;
+            // Truths first: a list is scored against its frame's truth.
+            let losses = [
+                truths
+                    .drain(|t| {
+                        tracks.truth(t);
+                        if let Some(p) = pursuit.as_mut() {
+                            p.scene_truth(t);
+                        }
+                    })
+                    .err(),
+                lists.drain(|l| tracks.tracks(l)).err(),
+            ];
+            for e in losses.into_iter().flatten() {
+                tracing::warn!("the launcher's track sampler failed: {e}");
+            }
         }
         for (process, after_s) in resumed {
             self.out.emit(&Event::Resumed {
@@ -329,6 +353,14 @@ fn supervise(
         measurements: Sampler::open(&node, &names.measurement(&run.sensor)?, Qos::STREAM)?,
         estimates: Sampler::open(&node, &names.estimate(&run.target)?, Qos::STREAM)?,
         truth: Sampler::open(&node, &names.truth(&run.sensor)?, Qos::STREAM)?,
+        multi: if is_multitarget(&config) {
+            Some((
+                Sampler::open(&node, &names.tracks(&run.target)?, Qos::TRACKS)?,
+                Sampler::open(&node, &names.scene_truth(&run.sensor)?, Qos::STREAM)?,
+            ))
+        } else {
+            None
+        },
     };
     let statuses: Vec<Receiver<Status>> = Supervisor::status_receivers(&config, bus, &node)?;
     let pursuit = pursuit_of(&config);
@@ -351,6 +383,7 @@ fn supervise(
         shm_bytes: 0,
         prefix: bus.iceoryx2_prefix.clone(),
         pursuit,
+        tracks: samplers.multi.is_some().then(TrackScoreboard::default),
     };
     sup.start()?;
     obs.events(&mut sup);
@@ -369,8 +402,9 @@ fn supervise(
         kills: &obs.kills,
         shm_bytes: obs.shm_bytes,
         pursuit: obs.pursuit.as_ref(),
+        tracks: obs.tracks.take(),
     };
-    Ok(summarize(&sup, &observed, started, bus))
+    Ok(summarize(&sup, observed, started, bus))
 }
 
 /// `--check`: what this launcher, with its capabilities and limits, would be refused of each
@@ -437,6 +471,12 @@ fn on_wake(
 
 /// A pursuit log when the run flies: it has a vehicle process and a planner (whose standoff it
 /// judges the approach by).
+/// Whether the run's estimator tracks several lights (its `[multitarget]` table).
+fn is_multitarget(config: &RunConfig) -> bool {
+    registry::process_of(config, registry::ESTIMATOR)
+        .is_some_and(|e| e.config.get("multitarget").is_some())
+}
+
 fn pursuit_of(config: &RunConfig) -> Option<PursuitLog> {
     registry::process_of(config, registry::VEHICLE)?;
     let planner = registry::process_of(config, registry::PLANNER)?;

@@ -27,6 +27,7 @@ pub mod registry;
 pub mod replay;
 pub mod score;
 pub mod summary;
+pub mod tracks;
 
 /// Prints `e` as one JSON line on stdout (`--events`): the run's events (`execute`) and its
 /// summary (`summary`) both, so it sits above the two and neither imports the other.

@@ -3,6 +3,7 @@
 //! how close it came, and both paths at 10 Hz so anyone can recompute the closest approach.
 
 use emtrack_msgs::Truth;
+use emtrack_msgs::tracks::SceneTruth;
 use serde::Serialize;
 
 /// How much farther than the standoff still counts as having reached it, m.
@@ -25,6 +26,9 @@ pub struct PursuitSummary {
     /// Of the estimates the planner answered, the fraction it answered with a flyable command
     /// (its own counts).
     pub commands_valid_fraction: Option<f64>,
+    /// In a scene with other lights, the smallest sensor distance to each of them (by name),
+    /// m: a vehicle that chased a lamp came close to it.
+    pub closest_to_others_m: Vec<(String, f64)>,
     /// `[stamp_ns, e, n, u]` of the emitter at 10 Hz.
     pub emitter_path: Vec<(u64, f64, f64, f64)>,
     /// `[stamp_ns, e, n, u]` of the sensor at 10 Hz.
@@ -41,6 +45,7 @@ pub struct PursuitLog {
     last_path_ns: Option<u64>,
     emitter_path: Vec<(u64, f64, f64, f64)>,
     sensor_path: Vec<(u64, f64, f64, f64)>,
+    closest_to_others: Vec<(String, f64)>,
 }
 
 impl PursuitLog {
@@ -54,6 +59,26 @@ impl PursuitLog {
             last_path_ns: None,
             emitter_path: Vec::new(),
             sensor_path: Vec::new(),
+            closest_to_others: Vec::new(),
+        }
+    }
+
+    /// Takes one frame's truth of every light: the closest approach to the lights not pursued.
+    pub fn scene_truth(&mut self, t: &SceneTruth) {
+        let s = t.sensor_position;
+        let others = t.lights().iter().filter(|l| l.pursued == 0);
+        for (i, l) in others.enumerate() {
+            let p = l.position;
+            if !p.iter().chain(&s).all(|v| v.is_finite()) {
+                continue;
+            }
+            let d = ((p[0] - s[0]).powi(2) + (p[1] - s[1]).powi(2) + (p[2] - s[2]).powi(2)).sqrt();
+            match self.closest_to_others.get_mut(i) {
+                Some((_, c)) => *c = c.min(d),
+                None => self
+                    .closest_to_others
+                    .push((emtrack_msgs::str_of(&l.name), d)),
+            }
         }
     }
 
@@ -91,6 +116,7 @@ impl PursuitLog {
             closest_approach_m: self.closest_m,
             commands_valid_fraction: (planner_estimates > 0)
                 .then(|| planner_valid as f64 / planner_estimates as f64),
+            closest_to_others_m: self.closest_to_others.clone(),
             emitter_path: self.emitter_path.clone(),
             sensor_path: self.sensor_path.clone(),
         }

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use emtrack_bus::BusConfig;
-use emtrack_msgs::counters::estimator::Estimator;
+use emtrack_msgs::counters::estimator::{Estimator, Tracks};
 use emtrack_msgs::counters::front_end::FrontEnd;
 use emtrack_msgs::counters::planner::Planner;
 use emtrack_supervisor::{ProcessReport, Supervisor, cpu_seconds, scheduling};
@@ -17,6 +17,7 @@ use crate::accounting::{Accounting, FramePath, Kill, reconcile};
 use crate::pursuit::{PursuitLog, PursuitSummary};
 use crate::registry;
 use crate::score::{ObserverLosses, Scoreboard, status_name};
+use crate::tracks::{MultiTargetSummary, TrackScoreboard};
 
 /// The summary `emtrack run` prints and writes.
 #[derive(Debug, Serialize)]
@@ -69,6 +70,9 @@ pub struct Summary {
     /// How the pursuit went, in a run with a vehicle process and a planner.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub pursuit: Option<PursuitSummary>,
+    /// Every track against every light, in a run whose estimator tracks several lights.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub multitarget: Option<MultiTargetSummary>,
     /// Whether every process runs with the scheduling it asked for (each process's
     /// `scheduling` has the details).
     pub scheduling: SchedulingSummary,
@@ -105,12 +109,13 @@ pub(crate) struct Observed<'a> {
     pub kills: &'a [Kill],
     pub shm_bytes: u64,
     pub pursuit: Option<&'a PursuitLog>,
+    pub tracks: Option<TrackScoreboard>,
 }
 
 /// The summary of a run that has ended.
 pub(crate) fn summarize(
     sup: &Supervisor,
-    obs: &Observed<'_>,
+    obs: Observed<'_>,
     started: Instant,
     bus: &BusConfig,
 ) -> Summary {
@@ -197,6 +202,24 @@ pub(crate) fn summarize(
             None => log.summary(0, 0),
         }
     });
+    let multitarget = obs.tracks.map(|board| {
+        let counts = Tracks::read(&estimator.counters).unwrap_or_else(|m| {
+            unhealthy.push(format!(
+                "the estimator `{}` tracks several lights but publishes {m}",
+                run.estimator
+            ));
+            Tracks::default()
+        });
+        let s = board.summary(counts);
+        if !s.every_candidate_fated {
+            unhealthy.push(format!(
+                "candidates not accounted for: the estimator was offered {} and counted a fate for {}",
+                s.counts.candidates,
+                s.counts.fated()
+            ));
+        }
+        s
+    });
     // The frame path's own figures; a counter missing there already made the accounting
     // unreconciled, naming it.
     let front = FrontEnd::read(&detector.counters).unwrap_or_default();
@@ -232,6 +255,7 @@ pub(crate) fn summarize(
         iceoryx2_files_removed: 0,
         counters,
         pursuit,
+        multitarget,
         scheduling,
     }
 }

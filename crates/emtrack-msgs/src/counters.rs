@@ -15,6 +15,10 @@ use std::collections::BTreeMap;
 /// The longest counter name a board slot holds, bytes.
 pub const NAME_BYTES: usize = 24;
 
+/// Counters one process's board holds (its own and `restarted`; a camera's source adds a few
+/// of its own, checked where they are listed).
+pub const BOARD_SLOTS: usize = 48;
+
 /// The counter every process's board carries beside its own: 1 when this incarnation is a
 /// restart (summed over a run's incarnations it counts the restarts).
 pub const RESTARTED: &str = "restarted";
@@ -212,6 +216,61 @@ pub mod estimator {
             commands_refused,
             /// Updates refused because the numbers failed (a covariance not positive definite).
             numerical_failures,
+        }
+    }
+
+    counters! {
+        /// The multi-target tracker's work (`[multitarget]`): candidate lists in, a fate for every
+        /// candidate, a cause for every track's end. Beside [`Estimator`] on the same board.
+        Tracks {
+            /// Candidate lists used (one per measurement, matched by `frame_seq`).
+            candidate_lists,
+            /// Lists refused whole (another version, NaN, a spot twice, a count beyond capacity).
+            lists_refused,
+            /// Measurements whose frame's candidate list never arrived: the tracks coasted.
+            lists_missing,
+            /// Candidates offered to the tracker.
+            candidates,
+            /// Of which: updated a track.
+            associated,
+            /// Started a tentative track.
+            initiated,
+            /// Extended spots (a glare, a window): clutter by their shape.
+            extended,
+            /// Unassigned but inside a track's gate: clutter beside a track.
+            beside_track,
+            /// Unassigned, outside every gate, the tracker full.
+            track_capacity,
+            /// Refused by the candidate checks.
+            invalid_candidates,
+            /// Part of a blinded frame.
+            blinded_candidates,
+            /// Tracks started.
+            tracks_started,
+            /// Tracks confirmed.
+            tracks_confirmed,
+            /// Tracks ended, tentative, not confirmed in time.
+            ended_not_confirmed,
+            /// Tracks ended by coasting too long.
+            ended_coasted,
+            /// Tracks ended diverged or numerically failed.
+            ended_failed,
+            /// Changes of the pursued track (chosen, released, commanded): each is an event.
+            selections,
+        }
+    }
+
+    impl Tracks {
+        /// Candidates that ended with some fate: equal to `candidates` when every candidate
+        /// is accounted for.
+        pub fn fated(&self) -> u64 {
+            self.associated
+                + self.initiated
+                + self.extended
+                + self.beside_track
+                + self.track_capacity
+                + self.invalid_candidates
+                + self.blinded_candidates
         }
     }
 }
@@ -474,7 +533,14 @@ mod tests {
                 ]
                 .concat(),
             ),
-            ("estimator", estimator::Estimator::NAMES.to_vec()),
+            (
+                "estimator",
+                [
+                    estimator::Estimator::NAMES.as_slice(),
+                    &estimator::Tracks::NAMES,
+                ]
+                .concat(),
+            ),
             ("planner", planner::Planner::NAMES.to_vec()),
             (
                 "vehicle",
@@ -492,6 +558,11 @@ mod tests {
             ("recorder", recorder::Recorder::NAMES.to_vec()),
         ];
         for (board, names) in boards {
+            assert!(
+                names.len() < BOARD_SLOTS,
+                "{board}: {} counters and `restarted` overflow a board",
+                names.len()
+            );
             let mut seen = std::collections::BTreeSet::new();
             for name in names.iter().copied().chain([RESTARTED]) {
                 assert!(name.len() <= NAME_BYTES, "{board}: `{name}` is too long");

@@ -28,6 +28,7 @@ pub mod counters;
 mod failures;
 pub mod remote;
 mod sequence;
+pub mod tracks;
 
 pub use failures::{Failures, SharedFailures};
 pub use sequence::SequenceGaps;
@@ -404,6 +405,9 @@ pub mod command_kind {
     /// New noise `[bearing_sigma, sqrt_strength_sigma, accel_sigma, power_sigma]` (applied with
     /// a reset).
     pub const SET_NOISE: u32 = 3;
+    /// Pursue track `values[0]` (a confirmed track's id) of a multi-target estimator, until it
+    /// ends.
+    pub const SELECT: u32 = 4;
 }
 
 /// A command to the estimator, on `<ns>/<target>/command` (from the gateway, after it

@@ -47,6 +47,24 @@ fn candidate_list() {
 }
 
 #[test]
+fn track_list_and_scene_truth() {
+    use emtrack_msgs::tracks::*;
+    assert_layout!(TrackEntry, size 504,
+        id @ 0, stage @ 4, motion @ 8, status @ 12, flags @ 16, candidate @ 20, started_ns @ 24,
+        confirmed_ns @ 32, last_hit_ns @ 40, hits @ 48, position @ 56, velocity @ 80,
+        sqrt_power @ 104, covariance @ 112);
+    assert_layout!(TrackList, size 32368,
+        version @ 0, count @ 4, seq @ 8, frame_seq @ 16, stamp_ns @ 24, frame_publish_ns @ 32,
+        publish_ns @ 40, tracker_epoch_ns @ 48, chosen @ 56, ended @ 60, source @ 64, tracks @ 112);
+    assert_layout!(LightTruth, size 88,
+        position @ 0, velocity @ 24, sqrt_power @ 48, in_view @ 56, drawn @ 60, pursued @ 64,
+        reserved @ 68, name @ 72);
+    assert_layout!(SceneTruth, size 1464,
+        version @ 0, count @ 4, frame_seq @ 8, stamp_ns @ 16, sensor_position @ 24,
+        glints @ 48, sun @ 52, lights @ 56);
+}
+
+#[test]
 fn estimate() {
     assert_layout!(Estimate, size 528,
         version @ 0, status @ 4, seq @ 8, stamp_ns @ 16, measurement_seq @ 24, position @ 32,
@@ -117,6 +135,10 @@ fn type_names_are_explicit_and_stable() {
             CounterBoardHeader::type_name(),
             emtrack_msgs::candidates::CandidateSpot::type_name(),
             emtrack_msgs::candidates::CandidateList::type_name(),
+            emtrack_msgs::tracks::TrackEntry::type_name(),
+            emtrack_msgs::tracks::TrackList::type_name(),
+            emtrack_msgs::tracks::LightTruth::type_name(),
+            emtrack_msgs::tracks::SceneTruth::type_name(),
         ]
     };
     assert_eq!(
@@ -136,6 +158,10 @@ fn type_names_are_explicit_and_stable() {
             "emtrack::CounterBoardHeader",
             "emtrack::CandidateSpot",
             "emtrack::CandidateList",
+            "emtrack::TrackEntry",
+            "emtrack::TrackList",
+            "emtrack::LightTruth",
+            "emtrack::SceneTruth",
         ]
     );
 }

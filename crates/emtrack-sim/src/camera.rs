@@ -5,6 +5,7 @@
 
 use serde::Deserialize;
 
+use crate::image_scene::ImageScene;
 use crate::render::ImageModel;
 use crate::{EmitterPath, ScriptConfig};
 
@@ -59,6 +60,9 @@ pub struct SimConfig {
     pub seed: u64,
     /// Fault injection.
     pub faults: Faults,
+    /// Lights beside the scenario's emitter: distractors, other emitters, glints, the sun,
+    /// missed detections (none by default).
+    pub scene: ImageScene,
 }
 
 impl Default for SimConfig {
@@ -77,6 +81,7 @@ impl Default for SimConfig {
             pointing_jitter_hz: script.pointing_jitter_hz,
             seed: 1,
             faults: Faults::default(),
+            scene: ImageScene::default(),
         }
     }
 }

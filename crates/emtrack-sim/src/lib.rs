@@ -16,6 +16,7 @@ pub mod camera;
 pub mod closed_loop;
 pub mod emitter;
 pub mod error;
+pub mod image_scene;
 pub mod montecarlo;
 pub mod render;
 pub mod scenario;

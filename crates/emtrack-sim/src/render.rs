@@ -86,6 +86,17 @@ pub struct Spot {
     pub amplitude: f64,
 }
 
+/// A glare in one frame: the sun or its reflection, hundreds of saturated pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Glare {
+    /// Column of its centre, pixels.
+    pub u: f64,
+    /// Row of its centre.
+    pub v: f64,
+    /// Radius of its saturated disc, pixels.
+    pub radius_px: f64,
+}
+
 /// Renders frames of one image size.
 #[derive(Debug)]
 pub struct Renderer {
@@ -138,6 +149,12 @@ impl Renderer {
     /// Writes one frame (`stride == width`) into the first `width × height` bytes of `out`,
     /// with the emitter at `spot` if visible. A buffer too small for a frame is left untouched.
     pub fn render(&mut self, out: &mut [u8], spot: Option<Spot>) {
+        self.render_scene(out, spot.as_slice(), &[]);
+    }
+
+    /// [`Renderer::render`] with every light of a scene: point spots, and glares (the sun or
+    /// its reflection) drawn over them.
+    pub fn render_scene(&mut self, out: &mut [u8], spots: &[Spot], glares: &[Glare]) {
         let n = self.width * self.height;
         let Some(out) = out.get_mut(..n) else {
             return;
@@ -146,11 +163,45 @@ impl Renderer {
         let offset = self.rng.random_range(0..n);
         out[..n - offset].copy_from_slice(&noise[offset..]);
         out[n - offset..].copy_from_slice(&noise[..offset]);
-        if let Some(s) = spot {
-            self.draw_spot(out, s);
+        for s in spots {
+            self.draw_spot(out, *s);
+        }
+        for g in glares {
+            self.draw_glare(out, *g);
         }
         if let Some(encoding) = &self.encoding {
             out.iter_mut().for_each(|v| *v = encoding[*v as usize]);
+        }
+    }
+
+    /// A disc saturated to 255 out to `radius_px`, then falling off as a Gaussian of σ =
+    /// `radius_px / 2` (the glare's halo), added to what is there.
+    fn draw_glare(&mut self, out: &mut [u8], g: Glare) {
+        if !(g.u.is_finite() && g.v.is_finite() && g.radius_px.is_finite() && g.radius_px > 0.0) {
+            return;
+        }
+        let halo = (g.radius_px / 2.0).max(1.0);
+        let reach = g.radius_px + 4.0 * halo;
+        let (w, h) = (self.width as f64, self.height as f64);
+        if g.u + reach < 0.0 || g.v + reach < 0.0 || g.u - reach > w || g.v - reach > h {
+            return;
+        }
+        let span = |c: f64, hi: usize| {
+            let lo = (c - reach).floor().max(0.0) as usize;
+            let up = ((c + reach).ceil().max(0.0) as usize).min(hi - 1);
+            lo..=up
+        };
+        for y in span(g.v, self.height) {
+            for x in span(g.u, self.width) {
+                let r = ((x as f64 - g.u).powi(2) + (y as f64 - g.v).powi(2)).sqrt();
+                let i = y * self.width + x;
+                out[i] = if r <= g.radius_px {
+                    255
+                } else {
+                    let over = (r - g.radius_px) / halo;
+                    gray(out[i] as f64 + 255.0 * (-0.5 * over * over).exp())
+                };
+            }
         }
     }
 
@@ -286,6 +337,46 @@ mod tests {
             }),
         );
         assert!(img[31 * 32] > 40);
+    }
+
+    #[test]
+    fn a_glare_saturates_hundreds_of_pixels_and_two_spots_are_both_drawn() {
+        let mut r = Renderer::new(ImageModel::default(), 200, 100, 5);
+        let mut img = vec![0u8; 200 * 100];
+        let spots = [
+            Spot {
+                u: 20.0,
+                v: 20.0,
+                amplitude: 150.0,
+            },
+            Spot {
+                u: 60.0,
+                v: 70.0,
+                amplitude: 90.0,
+            },
+        ];
+        let glare = Glare {
+            u: 150.0,
+            v: 50.0,
+            radius_px: 10.0,
+        };
+        r.render_scene(&mut img, &spots, &[glare]);
+        let saturated = img.iter().filter(|v| **v == 255).count();
+        // π 10² ≈ 314 pixels inside the disc, and the halo's first pixel out (its added 255 ·
+        // e^(−(0.5/5)²/2) over the background saturates): π 11² ≈ 380, and the two spots' peaks.
+        assert!((300..=460).contains(&saturated), "{saturated} saturated");
+        assert!(img[20 * 200 + 20] > 130 && img[70 * 200 + 60] > 80);
+        // Off the image, or nonsense: nothing drawn, no panic.
+        for g in [
+            Glare { u: -100.0, ..glare },
+            Glare {
+                radius_px: f64::NAN,
+                ..glare
+            },
+        ] {
+            r.render_scene(&mut img, &[], &[g]);
+            assert!(img.iter().all(|v| *v < 60), "{g:?}");
+        }
     }
 
     #[test]

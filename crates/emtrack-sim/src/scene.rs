@@ -84,11 +84,60 @@ pub struct Light {
     /// On and off, if it blinks.
     pub blink: Option<Blink>,
     /// It exists from this time, s.
+    #[serde(default)]
     pub appears_s: f64,
     /// … until this time, s.
+    #[serde(default = "forever")]
     pub leaves_s: f64,
     /// Whether it is the one to pursue (the others are distractors or other emitters).
+    #[serde(default)]
     pub pursued: bool,
+}
+
+impl Light {
+    /// What is wrong with its numbers, if anything.
+    pub(crate) fn problem(&self) -> Option<String> {
+        if !(self.sqrt_power.is_finite() && self.sqrt_power > 0.0 && self.appears_s < self.leaves_s)
+        {
+            return Some(format!(
+                "light `{}` needs sqrt_power > 0 and appears_s < leaves_s",
+                self.name
+            ));
+        }
+        match self.blink {
+            Some(b) if !(b.period_s > 0.0 && b.on_s > 0.0 && b.on_s <= b.period_s) => {
+                Some(format!(
+                    "light `{}`: blink {b:?} needs 0 < on_s ≤ period_s",
+                    self.name
+                ))
+            }
+            _ => None,
+        }
+    }
+}
+
+/// What is wrong with a detection probability and a glints table, if anything (the
+/// measurement-level and the image scenes check them alike).
+pub(crate) fn check_detection_and_glints(detection_probability: f64, g: &Glints) -> Option<String> {
+    if !(detection_probability > 0.0 && detection_probability <= 1.0) {
+        return Some(format!(
+            "detection_probability = {detection_probability} is not in (0, 1]"
+        ));
+    }
+    let valid = g.per_frame.is_finite()
+        && (0.0..=100.0).contains(&g.per_frame)
+        && 1 <= g.min_frames
+        && g.min_frames <= g.max_frames
+        && g.sqrt_strength[0] > 0.0
+        && g.sqrt_strength[0] < g.sqrt_strength[1]
+        && g.sqrt_strength[1].is_finite();
+    (!valid).then(|| {
+        format!("glints {g:?} need 0 ≤ per_frame ≤ 100, 1 ≤ min_frames ≤ max_frames, 0 < lo < hi")
+    })
+}
+
+fn forever() -> f64 {
+    f64::INFINITY
 }
 
 /// Short reflections.
@@ -360,24 +409,8 @@ impl SceneConfig {
         if self.duration_s / self.dt_s > 1e7 {
             return bad("more than 10⁷ frames".into());
         }
-        if !(self.detection_probability > 0.0 && self.detection_probability <= 1.0) {
-            return bad(format!(
-                "detection_probability = {} is not in (0, 1]",
-                self.detection_probability
-            ));
-        }
-        let g = &self.glints;
-        if !(g.per_frame.is_finite()
-            && (0.0..=100.0).contains(&g.per_frame)
-            && 1 <= g.min_frames
-            && g.min_frames <= g.max_frames
-            && g.sqrt_strength[0] > 0.0
-            && g.sqrt_strength[0] < g.sqrt_strength[1]
-            && g.sqrt_strength[1].is_finite())
-        {
-            return bad(format!(
-                "glints {g:?} need 0 ≤ per_frame ≤ 100, 1 ≤ min_frames ≤ max_frames, 0 < lo < hi"
-            ));
+        if let Some(why) = check_detection_and_glints(self.detection_probability, &self.glints) {
+            return bad(why);
         }
         for (name, v) in [
             ("occlusions_per_s", self.occlusions_per_s),
@@ -391,21 +424,8 @@ impl SceneConfig {
         if self.lights.iter().filter(|l| l.pursued).count() > 1 {
             return bad("more than one light is `pursued`".into());
         }
-        for l in &self.lights {
-            if !(l.sqrt_power.is_finite() && l.sqrt_power > 0.0 && l.appears_s < l.leaves_s) {
-                return bad(format!(
-                    "light `{}` needs sqrt_power > 0 and appears_s < leaves_s",
-                    l.name
-                ));
-            }
-            if let Some(b) = l.blink
-                && !(b.period_s > 0.0 && b.on_s > 0.0 && b.on_s <= b.period_s)
-            {
-                return bad(format!(
-                    "light `{}`: blink {b:?} needs 0 < on_s ≤ period_s",
-                    l.name
-                ));
-            }
+        if let Some(why) = self.lights.iter().find_map(Light::problem) {
+            return bad(why);
         }
         if let Some(s) = self.sun
             && !(Vec3::from(s.direction).norm() > 0.0 && s.radius_rad >= 0.0)

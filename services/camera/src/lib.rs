@@ -29,6 +29,7 @@ use emtrack_bus::{
     BusConfig, FrameSender, Qos, Receiver, Sender, StatusReporter, load_camera_info, monotonic_ns,
 };
 use emtrack_msgs::counters::camera::Camera as CameraCounters;
+use emtrack_msgs::tracks::SceneTruth;
 use emtrack_msgs::{
     EXPOSURE_AUTO, EstimatorInput, FrameHeader, SensorPose, Truth, VERSION, pixel_format,
 };
@@ -101,6 +102,11 @@ pub trait SourceOutput {
         draw: &mut dyn FnMut(&mut [u8]),
         truth: Option<Truth>,
     ) -> Result<()>;
+    /// Publishes the truth of every light of the next frame (simulation with `[sim.scene]`
+    /// only), with the seq that frame will have. Sources without a scene never call it.
+    fn scene_truth(&mut self, _truth: SceneTruth) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// A source of frames and poses, advanced by the camera's clock.
@@ -123,6 +129,10 @@ pub trait FrameSource {
     /// buffer it keeps instead of a new `Vec` per tick.
     fn counters(&self, out: &mut Vec<(&'static str, u64)>) {
         out.clear();
+    }
+    /// Whether it publishes the truth of several lights ([`SourceOutput::scene_truth`]).
+    fn has_scene(&self) -> bool {
+        false
     }
     /// Whether the camera publishes `<ns>/<sensor>/pose`, reads it, or neither.
     fn poses(&self) -> PoseRole {
@@ -150,6 +160,8 @@ pub struct Ports {
     /// None when the vehicle process owns the pose.
     poses: Option<Sender<SensorPose>>,
     truth: Sender<Truth>,
+    /// The truth of every light, for a source with a scene.
+    scene_truth: Option<Sender<SceneTruth>>,
     /// The vehicle's poses, for a source that reads them.
     vehicle_poses: Option<Receiver<SensorPose>>,
     /// What the estimator consumed, for a source it paces.
@@ -197,6 +209,15 @@ impl SourceOutput for Publish<'_> {
         self.counters.poses += 1;
         if let Some(poses) = &self.ports.poses {
             poses.send(pose)?;
+        }
+        Ok(())
+    }
+
+    fn scene_truth(&mut self, mut truth: SceneTruth) -> Result<()> {
+        if let Some(sender) = &self.ports.scene_truth {
+            truth.version = VERSION;
+            truth.frame_seq = self.counters.frames;
+            sender.send(truth)?;
         }
         Ok(())
     }
@@ -417,6 +438,15 @@ impl Service for Camera {
                 None
             },
             truth: Sender::open(node, &n.truth(&config.sensor)?, Qos::STREAM)?,
+            scene_truth: if source.has_scene() {
+                Some(Sender::open(
+                    node,
+                    &n.scene_truth(&config.sensor)?,
+                    Qos::STREAM,
+                )?)
+            } else {
+                None
+            },
             vehicle_poses: if source.poses() == PoseRole::Reads {
                 Some(Receiver::open(node, &n.pose(&config.sensor)?, Qos::POSE)?)
             } else {

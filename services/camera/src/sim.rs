@@ -25,9 +25,11 @@ use emtrack_core::geometry::{
     Pose, PoseHistory, PoseLookupLimits, StampedPose, Vec3, quaternion_from_wxyz,
     quaternion_to_wxyz,
 };
-use emtrack_msgs::{SensorPose, Truth, VERSION};
+use emtrack_msgs::tracks::{LightTruth, SceneTruth};
+use emtrack_msgs::{SensorPose, Truth, VERSION, fixed_str};
 use emtrack_sim::ScriptedSensor;
 use emtrack_sim::camera::{PoseFrom, SimConfig};
+use emtrack_sim::image_scene::{ImageSceneRun, SceneDraw, View};
 use emtrack_sim::render::{Renderer, Spot};
 use nalgebra::UnitQuaternion;
 
@@ -54,6 +56,8 @@ pub struct SimSource {
     vehicle: Option<VehiclePoses>,
     /// The emitter's beam axis (toward where the sensor started).
     axis: Option<Vec3>,
+    /// `[sim.scene]`: the other lights, and what the last frame drew of them.
+    scene: Option<(ImageSceneRun, SceneDraw)>,
 }
 
 /// The vehicle's poses as the camera sees them.
@@ -107,7 +111,14 @@ impl SimSource {
             let (s0, _) = script.scenario().sensor(0.0);
             (s0 - script.emitter(0.0).0).normalize()
         });
+        let scene = if config.scene.is_empty() {
+            None
+        } else {
+            let run = ImageSceneRun::new(config.scene.clone(), config.seed)?;
+            Some((run, SceneDraw::default()))
+        };
         Ok(Self {
+            scene,
             renderer: Renderer::new(
                 config.image,
                 camera.width as usize,
@@ -206,9 +217,26 @@ impl SimSource {
             sensor_position: sensor.into(),
         };
         let renderer = &mut self.renderer;
+        let Some((run, draw)) = self.scene.as_mut() else {
+            return out.frame(
+                header,
+                &mut |pixels| renderer.render(pixels, spot),
+                Some(truth),
+            );
+        };
+        let view = View {
+            t,
+            sensor,
+            attitude,
+            camera: &self.camera,
+            image: &self.config.image,
+        };
+        run.frame(&view, spot, draw);
+        out.scene_truth(scene_truth(&self.config, &truth, draw))?;
+        let draw = &*draw;
         out.frame(
             header,
-            &mut |pixels| renderer.render(pixels, spot),
+            &mut |pixels| renderer.render_scene(pixels, &draw.spots, &draw.glares),
             Some(truth),
         )
     }
@@ -255,6 +283,53 @@ impl SimSource {
             }
         }
     }
+}
+
+/// The truth of every light `draw` holds, the scenario's emitter (`truth`) first.
+fn scene_truth(config: &SimConfig, truth: &Truth, draw: &SceneDraw) -> SceneTruth {
+    let mut t = SceneTruth {
+        version: VERSION,
+        stamp_ns: truth.stamp_ns,
+        sensor_position: truth.sensor_position,
+        glints: draw.glints,
+        sun: u32::from(draw.sun),
+        ..bytemuck::Zeroable::zeroed()
+    };
+    let c = config.image.sqrt_flux_power();
+    let emitter = LightTruth {
+        position: truth.emitter_position,
+        velocity: truth.emitter_velocity,
+        sqrt_power: c,
+        in_view: u32::from(draw.emitter_in_view),
+        drawn: u32::from(draw.emitter_drawn),
+        pursued: 1,
+        reserved: 0,
+        name: fixed_str("emitter"),
+    };
+    let others = config
+        .scene
+        .lights
+        .iter()
+        .zip(&draw.lights)
+        .map(|(l, d)| LightTruth {
+            position: d.position.into(),
+            velocity: d.velocity.into(),
+            sqrt_power: c * d.relative_sqrt_power,
+            in_view: u32::from(d.in_view),
+            drawn: u32::from(d.drawn),
+            pursued: 0,
+            reserved: 0,
+            name: fixed_str(&l.name),
+        });
+    for (slot, light) in t
+        .lights
+        .iter_mut()
+        .zip(std::iter::once(emitter).chain(others))
+    {
+        *slot = light;
+        t.count += 1;
+    }
+    t
 }
 
 /// A schedule `next` that fell more than 200 ms behind `now_ns` (the process was stopped, the
@@ -313,6 +388,10 @@ impl FrameSource for SimSource {
             out.push(("vehicle_poses_rejected", v.rejected));
             out.push(("frames_without_pose", v.without_pose));
         }
+    }
+
+    fn has_scene(&self) -> bool {
+        self.scene.is_some()
     }
 
     fn poses(&self) -> PoseRole {

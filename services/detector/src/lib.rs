@@ -120,15 +120,17 @@ impl Detector {
             // Counted before it is sent: a kill in between is a loss the launcher attributes
             // to the kill.
             status.record(self.detector.counters.list());
-            match ports.measurements.send(m) {
-                Ok(0) => self.detector.counters.front_end.measurements_unread += 1,
-                Ok(_) => {}
-                Err(e) => unsent = Some(e),
-            }
+            // The candidates before the measurement: a multi-target estimator woken by the
+            // measurement finds its frame's list already there.
             if let (Some(list), Some(sender)) = (list, &ports.candidates)
                 && let Err(e) = sender.send(list)
             {
                 unsent = Some(e);
+            }
+            match ports.measurements.send(m) {
+                Ok(0) => self.detector.counters.front_end.measurements_unread += 1,
+                Ok(_) => {}
+                Err(e) => unsent = Some(e),
             }
         });
         status.record(self.detector.counters.list());

@@ -3,6 +3,12 @@
 //! `Estimate` per measurement) and publishes each estimate on `<ns>/<target>/estimate`, with
 //! what it was made from on `<ns>/<target>/estimator_input`.
 //!
+//! With `[multitarget]` it tracks every light instead of one: it reads each frame's candidate
+//! list (`<ns>/<sensor>/candidates`) beside the measurement, runs the multi-target stage
+//! ([`MultiFusion`]: gating, optimal assignment, M-of-N, deletion, a chosen track), publishes
+//! every track on `<ns>/<target>/tracks`, and the chosen one as the single estimate, so every
+//! consumer of one target follows the track the vehicle pursues.
+//!
 //! When measurements stop (the detector died, the camera stalled), the measurement input's
 //! deadline fires and the track coasts: a predicted estimate with status `coasting` every
 //! `coast_period_ms`, until the tracker declares it lost. Operator commands (forwarded by the
@@ -18,7 +24,9 @@ use emtrack_bus::event_loop::{Flow, Wake};
 use emtrack_bus::service::{Context, Service, Sources};
 use emtrack_bus::{BusConfig, Qos, Receiver, Sampler, Sender, StatusReporter, monotonic_ns};
 use emtrack_core::tracker::TrackerConfig;
-use emtrack_fusion::{Fusion, FusionConfig};
+use emtrack_fusion::{Fusion, FusionConfig, MultiFusion, MultiOutput, MultiTargetSection};
+use emtrack_msgs::candidates::CandidateList;
+use emtrack_msgs::tracks::TrackList;
 use emtrack_msgs::{CommandAck, Estimate, EstimatorInput, Measurement, SensorPose, TrackerCommand};
 use serde::Deserialize;
 
@@ -50,6 +58,9 @@ pub struct EstimatorConfig {
     /// Without measurements, publish a coasting estimate this often, ms.
     #[serde(default = "default_coast")]
     pub coast_period_ms: u64,
+    /// Track every light of the detector's candidate lists (the detector needs its
+    /// `[candidates]`); one light, the measurement's, without.
+    pub multitarget: Option<MultiTargetSection>,
 }
 
 // The fusion stage's own defaults: one definition, in `emtrack-fusion`.
@@ -89,6 +100,8 @@ pub struct Ports {
     commands: Receiver<TrackerCommand>,
     acks: Sender<CommandAck>,
     coast_period: Duration,
+    /// `[multitarget]`: the candidate lists in, every track out.
+    multi: Option<(Receiver<CandidateList>, Sender<TrackList>)>,
 }
 
 /// The estimator's loop sources.
@@ -100,35 +113,101 @@ pub enum Key {
     Commands,
 }
 
+/// What the estimator runs: one target, or every light.
+enum Stage {
+    Single(Fusion),
+    Multi(MultiFusion),
+}
+
 /// The estimator process.
 pub struct Estimator {
-    fusion: Fusion,
+    stage: Stage,
     /// No measurement for a coasting period: coasting, reported degraded.
     silent: bool,
 }
 
 impl Estimator {
+    fn counters_list(&self) -> Vec<(&'static str, u64)> {
+        match &self.stage {
+            Stage::Single(f) => f.counters().list().to_vec(),
+            Stage::Multi(f) => {
+                let (e, t) = f.counters();
+                e.list().into_iter().chain(t.list()).collect()
+            }
+        }
+    }
+
+    fn measurements_so_far(&self) -> u64 {
+        match &self.stage {
+            Stage::Single(f) => f.counters().measurements,
+            Stage::Multi(f) => f.counters().0.measurements,
+        }
+    }
+
+    fn received_on_deadline(&mut self, n: u64) -> u64 {
+        match &mut self.stage {
+            Stage::Single(f) => {
+                f.received_on_deadline(n);
+                f.counters().received_on_deadline
+            }
+            Stage::Multi(f) => {
+                f.received_on_deadline(n);
+                f.counters().0.received_on_deadline
+            }
+        }
+    }
+
     /// Publishes `e` (counted before it is sent: a kill in between is a loss the launcher
-    /// attributes to the kill), then what it was made from.
+    /// attributes to the kill), then what it was made from; with `tracks`, every track first.
     fn send(
         &mut self,
         ports: &Ports,
         status: &StatusReporter,
         mut e: Estimate,
         m: Option<&Measurement>,
+        tracks: Option<TrackList>,
     ) -> emtrack_bus::Result<()> {
-        status.record(self.fusion.counters().list());
-        e.publish_ns = monotonic_ns();
-        if ports.estimates.send(e)? == 0 {
-            self.fusion.unread();
+        status.record(self.counters_list());
+        let now = monotonic_ns();
+        if let (Some(mut list), Some((_, sender))) = (tracks, &ports.multi) {
+            list.publish_ns = now;
+            sender.send(list)?;
         }
-        ports.inputs.send(self.fusion.input(&e, m))?;
+        e.publish_ns = now;
+        let unread = ports.estimates.send(e)? == 0;
+        let input = match &mut self.stage {
+            Stage::Single(f) => {
+                if unread {
+                    f.unread();
+                }
+                f.input(&e, m)
+            }
+            Stage::Multi(f) => {
+                if unread {
+                    f.unread();
+                }
+                f.input(&e, m)
+            }
+        };
+        ports.inputs.send(input)?;
         Ok(())
     }
 
     fn drain_poses(&mut self, ports: &Ports) {
-        if let Err(e) = ports.poses.drain(|p| self.fusion.pose(p)) {
+        let drained = match &mut self.stage {
+            Stage::Single(f) => ports.poses.drain(|p| f.pose(p)),
+            Stage::Multi(f) => ports.poses.drain(|p| f.pose(p)),
+        };
+        if let Err(e) = drained {
             tracing::warn!("reading poses: {e}");
+        }
+    }
+
+    fn drain_candidates(&mut self, ports: &Ports) {
+        if let (Stage::Multi(f), Some((lists, _))) = (&mut self.stage, &ports.multi)
+            && let Err(e) = lists.drain(|l| f.candidates(l))
+        {
+            tracing::warn!("reading candidate lists: {e}");
         }
     }
 
@@ -143,13 +222,36 @@ impl Estimator {
             // `EstimatorInput` says (a replay that publishes those poses and then the frame
             // reproduces it, even when the next frame's measurement arrives during this drain).
             self.drain_poses(ports);
-            let mut e = self.fusion.measurement(m, now);
+            // The frame's candidate list was published before its measurement.
+            self.drain_candidates(ports);
+            let (mut e, tracks) = match &mut self.stage {
+                Stage::Single(f) => (f.measurement(m, now), None),
+                Stage::Multi(f) => {
+                    let MultiOutput { estimate, tracks } = f.measurement(m, now);
+                    (estimate, Some(tracks))
+                }
+            };
             e.frame_publish_ns = m.frame_publish_ns;
-            if let Err(err) = self.send(ports, status, e, Some(m)) {
+            if let Err(err) = self.send(ports, status, e, Some(m), tracks) {
                 unsent = Some(err);
             }
         });
         unsent.map_or(drained, Err)
+    }
+
+    fn coast(&mut self, ports: &Ports, status: &StatusReporter) -> emtrack_bus::Result<()> {
+        let now = monotonic_ns();
+        let (estimate, tracks) = match &mut self.stage {
+            Stage::Single(f) => (f.coast(now), None),
+            Stage::Multi(f) => match f.coast(now) {
+                Some(MultiOutput { estimate, tracks }) => (Some(estimate), Some(tracks)),
+                None => (None, None),
+            },
+        };
+        match estimate {
+            Some(e) => self.send(ports, status, e, None, tracks),
+            None => Ok(()),
+        }
     }
 }
 
@@ -168,6 +270,10 @@ impl Service for Estimator {
     /// The tracker accepts the configuration.
     fn check(config: &Self::Config, _dir: &Path) -> Result<()> {
         Fusion::new(&config.fusion())?;
+        if let Some(section) = &config.multitarget {
+            MultiFusion::new(&config.fusion(), section, "check", 0)
+                .map_err(|e| anyhow::anyhow!("[multitarget] {e}"))?;
+        }
         Ok(())
     }
 
@@ -181,14 +287,41 @@ impl Service for Estimator {
             commands: Receiver::open(node, &n.command(&config.target)?, Qos::LATEST)?,
             acks: Sender::open(node, &n.command_ack(&config.target)?, Qos::LATEST)?,
             coast_period: Duration::from_millis(config.coast_period_ms),
+            multi: match config.multitarget {
+                Some(_) => Some((
+                    Receiver::open(node, &n.candidates(&config.sensor)?, Qos::STREAM)?,
+                    Sender::open(node, &n.tracks(&config.target)?, Qos::TRACKS)?,
+                )),
+                None => None,
+            },
         };
         // Started before its front end (the first incarnation): measurements from 0 on were ours.
-        let fusion = Fusion::new(&config.fusion())?.counting_from_measurement_zero(cx.restart == 0);
-        tracing::info!(filter = %config.tracker.filter, sensor = %config.sensor, target = %config.target, "estimator up");
+        let first = cx.restart == 0;
+        let stage = match &config.multitarget {
+            None => {
+                Stage::Single(Fusion::new(&config.fusion())?.counting_from_measurement_zero(first))
+            }
+            Some(section) => {
+                let source = format!("{}/{}", config.bus.namespace, config.sensor);
+                let epoch_ns = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_nanos() as u64);
+                let multi = MultiFusion::new(&config.fusion(), section, &source, epoch_ns)
+                    .map_err(|e| anyhow::anyhow!("[multitarget] {e}"))?;
+                Stage::Multi(multi.counting_from_measurement_zero(first))
+            }
+        };
+        tracing::info!(
+            filter = %config.tracker.filter,
+            sensor = %config.sensor,
+            target = %config.target,
+            multitarget = config.multitarget.is_some(),
+            "estimator up"
+        );
         Ok((
             ports,
             Self {
-                fusion,
+                stage,
                 silent: false,
             },
         ))
@@ -210,9 +343,13 @@ impl Service for Estimator {
     fn wake(&mut self, ports: &Ports, wake: Wake<Key>, status: &StatusReporter) -> Result<Flow> {
         match wake {
             Wake::Input(Key::Commands) => {
-                let fusion = &mut self.fusion;
+                let stage = &mut self.stage;
                 let drained = ports.commands.drain(|c| {
-                    if let Err(e) = ports.acks.send(fusion.command(c)) {
+                    let ack = match stage {
+                        Stage::Single(f) => f.command(c),
+                        Stage::Multi(f) => f.command(c),
+                    };
+                    if let Err(e) = ports.acks.send(ack) {
                         tracing::warn!(id = c.id, "command answer not sent: {e}");
                     }
                 });
@@ -229,22 +366,19 @@ impl Service for Estimator {
                 // lost wake-up costs latency, not measurements (and is counted).
                 let n = self.answer(ports, status)? as u64;
                 if n > 0 {
-                    self.fusion.received_on_deadline(n);
-                    if self.fusion.counters().received_on_deadline == n {
+                    if self.received_on_deadline(n) == n {
                         tracing::warn!(n, "measurements waiting without a notification");
                     }
                     return Ok(Flow::Continue);
                 }
                 // Before the first measurement there is no track to coast, and the estimator
                 // starts before the camera: that silence is the run starting, not a warning.
-                if !self.silent && self.fusion.counters().measurements > 0 {
+                if !self.silent && self.measurements_so_far() > 0 {
                     let ms = ports.coast_period.as_millis() as u64;
                     tracing::warn!(ms, "no measurement: coasting");
                 }
                 self.silent = true;
-                if let Some(e) = self.fusion.coast(monotonic_ns()) {
-                    self.send(ports, status, e, None)?;
-                }
+                self.coast(ports, status)?;
             }
             Wake::Tick(_) | Wake::ChildExited(_) => {}
         }
@@ -252,7 +386,7 @@ impl Service for Estimator {
     }
 
     fn counters(&self) -> Vec<(&'static str, u64)> {
-        self.fusion.counters().list().to_vec()
+        self.counters_list()
     }
 
     fn degraded(&self) -> bool {

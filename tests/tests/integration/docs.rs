@@ -160,7 +160,9 @@ fn the_services_table_and_the_checklist_give_the_codes_qos() {
         Some(match service.rsplit('/').next()? {
             "frame" => frame_qos(),
             "pose" => Qos::POSE,
-            "truth" | "measurement" | "candidates" | "estimate" | "estimator_input" => Qos::STREAM,
+            "truth" | "scene_truth" | "measurement" | "candidates" | "estimate"
+            | "estimator_input" => Qos::STREAM,
+            "tracks" => Qos::TRACKS,
             "patch" => Qos::PATCH,
             "cmd_vel" | "command" | "command_ack" | "status" => Qos::LATEST,
             _ => return None,

@@ -10,6 +10,7 @@ mod candidates;
 mod docs;
 mod house;
 mod mavlink;
+mod multitarget;
 mod pipeline;
 mod pursuit;
 mod recorder;

@@ -1,0 +1,107 @@
+//! More than one light in the image pipeline: the camera draws the scene's other lights
+//! (`[sim.scene]`), the detector lists every candidate, the estimator tracks every light
+//! (`[multitarget]`) and publishes the chosen track as `target0`. Each run is scored by the
+//! launcher against the simulator's truth of every light (`multitarget` in the summary); the
+//! fate of every candidate is the estimator's own count.
+
+use std::time::Duration;
+
+use emtrack_tests::summary::{number as f, reconciled};
+use emtrack_tests::{Pipeline, isolated_config, pipeline_slot};
+use serde_json::Value;
+
+/// Runs `config/<file>` for `duration_s` and returns its summary, checked healthy, every frame
+/// and every candidate accounted for.
+fn run(file: &str, duration_s: f64) -> Value {
+    let _slot = pipeline_slot();
+    let (config, iso) = isolated_config(file);
+    let mut run = Pipeline::start(&config, &iso, duration_s);
+    run.ready();
+    let s = run.finish_ok(Duration::from_secs(60 + duration_s as u64));
+    assert_eq!(s["healthy"], true, "{file}: {s:#}");
+    let lost = reconciled(&s);
+    assert!(
+        lost.is_empty(),
+        "{file}: a clean run loses nothing: {lost:?}"
+    );
+    let m = &s["multitarget"];
+    assert_eq!(m["every_candidate_fated"], true, "{file}: {m:#}");
+    let counts = &m["counts"];
+    assert!(counts["candidates"].as_u64() > counts["candidate_lists"].as_u64());
+    for key in ["lists_missed", "lists_inconsistent", "lists_without_truth"] {
+        assert_eq!(m[key], 0, "{file}: {key}: {m:#}");
+    }
+    s
+}
+
+fn light<'a>(m: &'a Value, name: &str) -> &'a Value {
+    m["lights"]
+        .as_array()
+        .and_then(|l| l.iter().find(|l| l["name"] == name))
+        .unwrap_or_else(|| panic!("no light `{name}`: {m:#}"))
+}
+
+/// The clutter scene: a lamp nine times as powerful as the emitter (brighter in every frame,
+/// so today's brightest-spot front end would report it), glints, missed detections. The chosen
+/// track is the emitter's in every frame it is chosen, never swapped, and its error small.
+#[test]
+fn in_clutter_the_emitter_is_the_chosen_track_and_the_lamp_never_is() {
+    let s = run("clutter.toml", 30.0);
+    let m = &s["multitarget"];
+    let chosen = f(m, "chosen_is_pursued");
+    assert!(
+        chosen >= 0.99,
+        "chosen track is the emitter in {chosen} of frames: {m:#}"
+    );
+    assert!(m["chosen_frames"].as_u64() > Some(1000), "{m:#}");
+    let score = &m["score"];
+    assert_eq!(score["swaps"], 0, "{m:#}");
+    assert_eq!(score["false_tracks"], 0, "{m:#}");
+    let emitter = f(light(m, "emitter"), "final_error_m");
+    assert!(emitter <= 0.3, "emitter's final error {emitter} m");
+    // The chosen track is what every consumer of `target0` gets.
+    assert!(
+        (f(&s, "final_position_error_m") - emitter).abs() < 0.05,
+        "{s:#}"
+    );
+    // The glints start tentative tracks that are never confirmed.
+    let counts = &m["counts"];
+    assert!(
+        counts["ended_not_confirmed"].as_u64() > Some(1000),
+        "{counts:#}"
+    );
+}
+
+/// Two emitters: both confirmed, each keeping its id, both errors small.
+#[test]
+fn two_emitters_are_two_confirmed_tracks_with_ids_of_their_own() {
+    let s = run("two-emitters.toml", 30.0);
+    let m = &s["multitarget"];
+    let score = &m["score"];
+    assert_eq!(score["swaps"], 0, "{m:#}");
+    assert_eq!(score["false_tracks"], 0, "{m:#}");
+    for name in ["emitter", "second"] {
+        let e = f(light(m, name), "final_error_m");
+        assert!(e <= 0.3, "{name}: final error {e} m: {m:#}");
+    }
+}
+
+/// The sun's glare beside the emitter: reported as an extended candidate (clutter by its shape,
+/// which never starts or updates a track) in every frame, and the emitter tracked beside it.
+/// (A second track on the emitter where the radial flight passes 1 m from it is a known
+/// weakness, docs/multitarget.md: not asserted away here.)
+#[test]
+fn beside_the_suns_glare_the_emitter_is_tracked_and_the_glare_is_an_extended_candidate() {
+    let s = run("sun.toml", 20.0);
+    let m = &s["multitarget"];
+    let counts = &m["counts"];
+    let frames = counts["candidate_lists"].as_u64().unwrap_or(0);
+    let extended = counts["extended"].as_u64().unwrap_or(0);
+    assert!(
+        extended >= frames * 95 / 100 && frames > 900,
+        "{extended} extended in {frames} frames"
+    );
+    let emitter = f(light(m, "emitter"), "final_error_m");
+    assert!(emitter <= 0.2, "emitter's final error {emitter} m: {m:#}");
+    assert!(f(&s, "final_position_error_m") <= 0.2, "{s:#}");
+}
