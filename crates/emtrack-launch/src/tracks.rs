@@ -17,11 +17,18 @@ use serde::Serialize;
 /// Scene truths kept for matching (frames: 10 s at 50 Hz).
 const KEPT: usize = 512;
 
+/// Track lists kept waiting for their truth: the launcher drains the truths and then the lists,
+/// and a frame's truth and list can both arrive between the two drains.
+const WAITING: usize = 64;
+
 /// The scoring of a multi-target run.
 #[derive(Debug)]
 pub struct TrackScoreboard {
     truth: HashMap<u64, SceneTruth>,
     order: VecDeque<u64>,
+    /// Lists whose truth has not come yet, oldest first.
+    waiting: VecDeque<TrackList>,
+    newest_truth: Option<u64>,
     scorer: Option<Scorer>,
     names: Vec<String>,
     list_gaps: SequenceGaps,
@@ -43,6 +50,8 @@ impl Default for TrackScoreboard {
         Self {
             truth: HashMap::new(),
             order: VecDeque::new(),
+            waiting: VecDeque::new(),
+            newest_truth: None,
             scorer: None,
             names: Vec::new(),
             list_gaps: SequenceGaps::new(true),
@@ -120,9 +129,14 @@ impl TrackScoreboard {
                 self.truth.remove(&old);
             }
         }
+        self.newest_truth = Some(
+            self.newest_truth
+                .map_or(t.frame_seq, |n| n.max(t.frame_seq)),
+        );
+        self.score_waiting(false);
     }
 
-    /// Scores one track list against its frame's truth.
+    /// Takes one track list: scored against its frame's truth once that has come.
     pub fn tracks(&mut self, list: &TrackList) {
         self.list_gaps.see(list.seq);
         self.lists += 1;
@@ -130,6 +144,36 @@ impl TrackScoreboard {
             self.inconsistent += 1;
             return;
         }
+        if self.waiting.len() == WAITING {
+            self.waiting.pop_front();
+            self.unmatched += 1;
+        }
+        self.waiting.push_back(*list);
+        self.score_waiting(false);
+    }
+
+    /// Scores the waiting lists, oldest first, whose truth has come; a list whose truth can no
+    /// longer come (a later frame's came, or `all` at the end) is counted without truth.
+    fn score_waiting(&mut self, all: bool) {
+        while let Some(front) = self.waiting.front() {
+            let frame = front.frame_seq;
+            let ready = self.truth.contains_key(&frame);
+            let hopeless = all || self.newest_truth.is_some_and(|n| n > frame);
+            if !(ready || hopeless) {
+                break;
+            }
+            let Some(list) = self.waiting.pop_front() else {
+                break;
+            };
+            if ready {
+                self.score(&list);
+            } else {
+                self.unmatched += 1;
+            }
+        }
+    }
+
+    fn score(&mut self, list: &TrackList) {
         let Some(truth) = self.truth.get(&list.frame_seq) else {
             self.unmatched += 1;
             return;
@@ -178,7 +222,8 @@ impl TrackScoreboard {
     }
 
     /// The summary, with the estimator's counts.
-    pub fn summary(self, counts: Tracks) -> MultiTargetSummary {
+    pub fn summary(mut self, counts: Tracks) -> MultiTargetSummary {
+        self.score_waiting(true);
         let score = self.scorer.map(Scorer::finish);
         let lights = self
             .names
@@ -291,6 +336,16 @@ mod tests {
         assert!((s.lights[1].final_error_m.expect("tracked") - 0.3).abs() < 1e-9);
         assert_eq!(s.lights[1].name, "lamp");
         assert_eq!(s.confirmed_ids, vec![1, 2]);
+    }
+
+    #[test]
+    fn a_list_drained_before_its_truth_is_scored_when_the_truth_comes() {
+        let mut b = TrackScoreboard::default();
+        b.tracks(&list(0, &[(1, [0.0, 10.0, 0.0])], 1));
+        b.truth(&truth(0, &[[0.0, 10.0, 0.0]]));
+        let s = b.summary(Tracks::default());
+        assert_eq!((s.lists_scored, s.lists_without_truth), (1, 0));
+        assert_eq!(s.chosen_is_pursued, Some(1.0));
     }
 
     #[test]

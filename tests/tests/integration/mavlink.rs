@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use emtrack_tests::summary::number as f;
 use emtrack_tests::{
-    Event, Isolation, Pipeline, TempDir, isolated_config, pipeline_slot, process, repo_dir,
+    Event, Isolation, Pipeline, TempDir, alone, isolated_config, pipeline_slot, process, repo_dir,
 };
 use serde_json::Value;
 
@@ -75,7 +75,9 @@ fn report(dir: &TempDir) -> Value {
 /// recovered within 1 ms, and emtrack sent no command but the stream requests.
 #[test]
 fn the_pursuit_closes_in_through_mavlink_against_a_px4_style_autopilot() {
-    let _slot = pipeline_slot();
+    // Alone: it asserts that no frame went without a pose (a zero a pipeline starved by a
+    // neighbour misses).
+    let _slot = alone();
     let dir = TempDir::new("mavlink-px4");
     let (config, isolation) = mavlink_config(&dir, |_, _| {});
     let ahead_s = process(&mut config.clone(), "autopilot")["config"]["clock_ahead_s"]
