@@ -139,8 +139,12 @@ impl ObservabilityWindow {
     }
 
     /// Records a frame that was fused: its stamp, the sensor position, and whether its strength
-    /// was used. Frames older than the window are dropped.
+    /// was used. Frames older than the window are dropped; a window of 0 keeps none (the figure
+    /// is off: 0).
     pub fn push(&mut self, stamp_ns: u64, sensor: Vec3, strength_used: bool) {
+        if self.window_ns == 0 {
+            return;
+        }
         self.frames.push_back((stamp_ns, sensor, strength_used));
         while let Some(&(old, _, _)) = self.frames.front() {
             if stamp_ns.saturating_sub(old) > self.window_ns {
@@ -170,6 +174,9 @@ impl ObservabilityWindow {
     /// at `now_ns` (`c` marginalized out when strengths were used), each frame's taken at the
     /// emitter's position then under `x`'s velocity. 0 for an empty window.
     pub fn figure(&self, x: &State, now_ns: u64, sensor_now: &Vec3, noise: &NoiseModel) -> f64 {
+        if self.frames.is_empty() {
+            return 0.0;
+        }
         let mut j = Matrix4::<f64>::zeros();
         let idx = [POS, POS + 1, POS + 2, POW];
         let velocity = x.fixed_rows::<3>(VEL).into_owned();

@@ -378,12 +378,10 @@ impl Tracker {
         }
         self.last_stamp_ns = Some(stamp);
 
+        self.predict_to(stamp)?;
         let Some(filter) = self.filter.as_mut() else {
             return self.start(obs, self.config.init);
         };
-        if stamp > filter.stamp_ns() {
-            filter.predict(stamp)?;
-        }
         let update = match obs {
             Observation::Detected(m) => Some(filter.update(m)?),
             Observation::Missed { .. } => {
@@ -504,11 +502,8 @@ impl Tracker {
         let sensor = obs.sensor_position();
         let pos_sigma = (p[(0, 0)] + p[(1, 1)] + p[(2, 2)]).sqrt();
         let range = (x.fixed_rows::<3>(0) - sensor).norm();
-        let observability = if self.config.observability_window_ns == 0 {
-            0.0
-        } else {
-            self.window.figure(&x, stamp, &sensor, &self.config.noise)
-        };
+        // 0 with the figure off (`observability_window_ns = 0`: an empty window).
+        let observability = self.window.figure(&x, stamp, &sensor, &self.config.noise);
         let lost = stamp.saturating_sub(self.last_fused_ns) > self.config.max_coast_ns
             || pos_sigma.is_nan()
             || pos_sigma > self.config.max_position_sigma_m;

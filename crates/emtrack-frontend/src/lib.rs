@@ -371,9 +371,6 @@ impl FrameDetector {
     }
 }
 
-/// The unit bearing of pixel `(u, v)` of frame `seq` through `camera`, or `None`: counted in
-/// `failures` (`bearing_failures`), the first one logged. A free function so that the caller
-/// lends two of its fields at once.
 /// What the single measurement and a candidate spot both say of a detection: its bearing (when
 /// it stands out and the camera model gives one), whether its strength may be used, whether
 /// it saturated. Each message spells these in its own flag bits.
@@ -414,6 +411,9 @@ impl Sighting {
     }
 }
 
+/// The unit bearing of pixel `(u, v)` of frame `seq` through `camera`, or `None`: counted in
+/// `failures` (`bearing_failures`), the first one logged. A free function so that the caller
+/// lends two of its fields at once.
 fn bearing_of(
     camera: &CameraModel,
     failures: &mut u64,

@@ -38,6 +38,8 @@ pub(crate) struct Inputs {
     pub counters: Counters,
     /// Measurements of another version: logged once, counted in `invalid`.
     versions: Failures,
+    /// Measurements (or frames) the tracker refused: logged once, counted in `invalid`.
+    refusals: Failures,
 }
 
 impl Inputs {
@@ -54,6 +56,7 @@ impl Inputs {
             estimate_seq: 0,
             counters: Counters::default(),
             versions: Failures::default(),
+            refusals: Failures::default(),
         }
     }
 
@@ -131,6 +134,17 @@ impl Inputs {
         self.poses.latest().map(|p| p.pose.position)
     }
 
+    /// Counts what the tracker refused (`seq`: the measurement's frame), logging the first.
+    pub fn tracker_refused(&mut self, seq: u64, e: &dyn std::fmt::Display) {
+        self.counters.invalid += 1;
+        if self.refusals.count() {
+            tracing::warn!(
+                seq,
+                "refused by the tracker: {e}; further refusals are counted (`invalid`)"
+            );
+        }
+    }
+
     /// A new estimate, numbered and counted: no state, no update.
     pub fn estimate(&mut self, status: u32, stamp_ns: u64, measurement_seq: u64) -> Estimate {
         let e = Estimate {
@@ -139,18 +153,8 @@ impl Inputs {
             seq: self.estimate_seq,
             stamp_ns,
             measurement_seq,
-            position: [0.0; 3],
-            velocity: [0.0; 3],
-            sqrt_power: 0.0,
-            covariance: [0.0; 49],
-            nis: 0.0,
-            observability: 0.0,
-            nis_dof: 0,
             update: update_kind::NONE,
-            flags: 0,
-            filter: 0,
-            publish_ns: 0,
-            frame_publish_ns: 0,
+            ..bytemuck::Zeroable::zeroed()
         };
         self.estimate_seq += 1;
         self.counters.estimates += 1;

@@ -14,8 +14,10 @@
 
 mod inputs;
 mod multi;
+mod stage;
 
 pub use multi::{MultiFusion, MultiOutput, MultiTargetSection};
+pub use stage::{Answer, Stage};
 
 use crate::inputs::{Inputs, Refused, state_fields};
 
@@ -24,9 +26,8 @@ use emtrack_core::geometry::Vec3;
 use emtrack_core::tracker::{Observation, TrackOutput, TrackStatus, Tracker, TrackerConfig};
 use emtrack_msgs::counters::estimator::Estimator as Counters;
 use emtrack_msgs::{
-    CommandAck, Estimate, EstimatorInput, Failures, Measurement, SensorPose, TrackerCommand,
-    VERSION, command_kind, estimate_flags as ef, measurement_flags as mf, track_status,
-    update_kind,
+    CommandAck, Estimate, EstimatorInput, Measurement, SensorPose, TrackerCommand, VERSION,
+    command_kind, estimate_flags as ef, measurement_flags as mf, track_status, update_kind,
 };
 use serde::Deserialize;
 
@@ -66,8 +67,6 @@ pub struct Fusion {
     /// `(stamp, received)` of the last measurement used: what coasting continues from.
     last_measurement: Option<(u64, u64)>,
     last_output: Option<TrackOutput>,
-    /// Measurements the tracker refused: logged once, counted in `invalid`.
-    refusals: Failures,
 }
 
 pub(crate) fn status_code(s: TrackStatus) -> u32 {
@@ -98,7 +97,6 @@ impl Fusion {
             inputs: Inputs::new(config),
             last_measurement: None,
             last_output: None,
-            refusals: Failures::default(),
         })
     }
 
@@ -168,13 +166,7 @@ impl Fusion {
                 self.estimate(&out, measurement_seq, 0)
             }
             Err(e) => {
-                self.inputs.counters.invalid += 1;
-                if self.refusals.count() {
-                    tracing::warn!(
-                        seq = measurement_seq,
-                        "measurement refused: {e}; further refusals are counted (`invalid`)"
-                    );
-                }
+                self.inputs.tracker_refused(measurement_seq, &e);
                 self.refused(measurement_seq, observation.stamp_ns())
             }
         }

@@ -25,8 +25,7 @@ use emtrack_msgs::{
 };
 use emtrack_multitarget::select::{SelectConfig, SelectPolicy, SelectionEvent, Selector};
 use emtrack_multitarget::{
-    Candidate, EndCause, Frame, Motion, MultiTargetConfig, MultiTargetTracker, Stage, TrackId,
-    TrackReport,
+    Candidate, Frame, Motion, MultiTargetConfig, MultiTargetTracker, Stage, TrackId, TrackReport,
 };
 use serde::Deserialize;
 
@@ -91,7 +90,7 @@ impl MultiTargetSection {
             confirm_window: self.confirm_window,
             tentative_max_coast_s: self.tentative_max_coast_s,
             confirmed_max_coast_s: self.confirmed_max_coast_s,
-            max_tracks: self.max_tracks.min(TRACK_CAPACITY),
+            max_tracks: self.max_tracks,
             moving_speed_mps: self.moving_speed_mps,
         }
     }
@@ -129,7 +128,6 @@ pub struct MultiFusion {
     list_seq: u64,
     epoch_ns: u64,
     source: [u8; 48],
-    refusals: Failures,
 }
 
 impl MultiFusion {
@@ -141,14 +139,14 @@ impl MultiFusion {
         source: &str,
         epoch_ns: u64,
     ) -> Result<Self, String> {
-        let tracker =
-            MultiTargetTracker::new(section.tracker(fusion.tracker)).map_err(|e| e.to_string())?;
         if section.max_tracks > TRACK_CAPACITY {
             return Err(format!(
                 "[multitarget] max_tracks = {} is beyond the tracks message's {TRACK_CAPACITY}",
                 section.max_tracks
             ));
         }
+        let tracker =
+            MultiTargetTracker::new(section.tracker(fusion.tracker)).map_err(|e| e.to_string())?;
         let selector = Selector::new(section.selector()).map_err(|e| e.to_string())?;
         Ok(Self {
             inputs: Inputs::new(fusion),
@@ -163,7 +161,6 @@ impl MultiFusion {
             list_seq: 0,
             epoch_ns,
             source: fixed_str(source),
-            refusals: Failures::default(),
         })
     }
 
@@ -214,26 +211,26 @@ impl MultiFusion {
     pub fn measurement(&mut self, m: &Measurement, received_ns: u64) -> MultiOutput {
         let pose = match self.inputs.accept(m) {
             Ok(pose) => pose,
-            Err(_) => return self.unchanged(m.frame_seq, m.stamp_ns, ef::MEASUREMENT_REFUSED),
+            Err(_) => return self.output(m.frame_seq, m.stamp_ns, ef::MEASUREMENT_REFUSED),
         };
         self.last_measurement = Some((m.stamp_ns, received_ns));
         let list = self.take_list(m.frame_seq);
         if list.is_none() {
             self.counters.lists_missing += 1;
         }
-        let usable = !m.has(mf::FRAME_REJECTED);
-        let blinded = list.is_some_and(|l| l.flags & list_flags::BLINDED != 0);
+        let blinded = list
+            .as_ref()
+            .is_some_and(|l| l.flags & list_flags::BLINDED != 0);
         self.candidates.clear();
-        if let Some(l) = list.filter(|_| usable) {
+        if let Some(l) = list.as_ref().filter(|_| !m.has(mf::FRAME_REJECTED)) {
             self.counters.candidate_lists += 1;
-            self.fill_candidates(&l, &pose, m.stamp_ns);
+            self.fill_candidates(l, &pose, m.stamp_ns);
         }
-        let frame_seq = list.map_or(m.frame_seq, |l| l.frame_seq);
         self.step(
             m.stamp_ns,
             pose.position,
             blinded,
-            frame_seq,
+            m.frame_seq,
             m.frame_publish_ns,
         )
     }
@@ -296,14 +293,8 @@ impl MultiFusion {
                 out.ended.len() as u32
             }
             Err(e) => {
-                self.inputs.counters.invalid += 1;
-                if self.refusals.count() {
-                    tracing::warn!(
-                        frame_seq,
-                        "frame refused by the tracker: {e}; further refusals are counted (`invalid`)"
-                    );
-                }
-                return self.unchanged(frame_seq, stamp_ns, ef::MEASUREMENT_REFUSED);
+                self.inputs.tracker_refused(frame_seq, &e);
+                return self.output(frame_seq, stamp_ns, ef::MEASUREMENT_REFUSED);
             }
         };
         self.take_counts();
@@ -319,11 +310,6 @@ impl MultiFusion {
     fn selected(&mut self, event: SelectionEvent) {
         self.counters.selections += 1;
         tracing::info!(event = ?event, "pursued track changed");
-    }
-
-    /// The tracks as they stand, answering a measurement that changed nothing.
-    fn unchanged(&mut self, frame_seq: u64, stamp_ns: u64, flags: u32) -> MultiOutput {
-        self.output(frame_seq, stamp_ns, flags)
     }
 
     fn take_counts(&mut self) {
@@ -378,7 +364,7 @@ impl MultiFusion {
             frame_seq,
             stamp_ns,
             tracker_epoch_ns: self.epoch_ns,
-            chosen: chosen.map_or(0, |id| id.0),
+            chosen: report.map_or(0, |t| t.id.0),
             source: self.source,
             ..bytemuck::Zeroable::zeroed()
         };
@@ -386,9 +372,6 @@ impl MultiFusion {
         for (slot, t) in list.tracks.iter_mut().zip(&self.reports) {
             *slot = entry(t, chosen == Some(t.id));
             list.count += 1;
-        }
-        if report.is_none() {
-            list.chosen = 0;
         }
         MultiOutput {
             estimate: e,
@@ -442,16 +425,6 @@ impl MultiFusion {
     /// Counts an estimate published while no consumer was subscribed.
     pub fn unread(&mut self) {
         self.inputs.counters.estimates_unread += 1;
-    }
-
-    /// Why tracks ended so far, by cause (for a run's summary).
-    pub fn ended(&self) -> [(EndCause, u64); 3] {
-        let t = self.tracker.counters();
-        [
-            (EndCause::NotConfirmed, t.ended_not_confirmed),
-            (EndCause::Coasted, t.ended_coasted),
-            (EndCause::Diverged, t.ended_diverged + t.ended_numerical),
-        ]
     }
 }
 

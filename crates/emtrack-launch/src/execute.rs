@@ -469,14 +469,14 @@ fn on_wake(
     flow
 }
 
-/// A pursuit log when the run flies: it has a vehicle process and a planner (whose standoff it
-/// judges the approach by).
 /// Whether the run's estimator tracks several lights (its `[multitarget]` table).
 fn is_multitarget(config: &RunConfig) -> bool {
     registry::process_of(config, registry::ESTIMATOR)
         .is_some_and(|e| e.config.get("multitarget").is_some())
 }
 
+/// A pursuit log when the run flies: it has a vehicle process and a planner (whose standoff it
+/// judges the approach by).
 fn pursuit_of(config: &RunConfig) -> Option<PursuitLog> {
     registry::process_of(config, registry::VEHICLE)?;
     let planner = registry::process_of(config, registry::PLANNER)?;

@@ -35,6 +35,14 @@ pub struct PursuitSummary {
     pub sensor_path: Vec<(u64, f64, f64, f64)>,
 }
 
+/// The distance between two points, if both are finite, m.
+fn distance(a: &[f64; 3], b: &[f64; 3]) -> Option<f64> {
+    a.iter()
+        .chain(b)
+        .all(|v| v.is_finite())
+        .then(|| (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt())
+}
+
 /// Collects the truth of a pursuit.
 #[derive(Debug, Clone)]
 pub struct PursuitLog {
@@ -68,11 +76,9 @@ impl PursuitLog {
         let s = t.sensor_position;
         let others = t.lights().iter().filter(|l| l.pursued == 0);
         for (i, l) in others.enumerate() {
-            let p = l.position;
-            if !p.iter().chain(&s).all(|v| v.is_finite()) {
+            let Some(d) = distance(&l.position, &s) else {
                 continue;
-            }
-            let d = ((p[0] - s[0]).powi(2) + (p[1] - s[1]).powi(2) + (p[2] - s[2]).powi(2)).sqrt();
+            };
             match self.closest_to_others.get_mut(i) {
                 Some((_, c)) => *c = c.min(d),
                 None => self
@@ -85,10 +91,9 @@ impl PursuitLog {
     /// Takes one frame's truth.
     pub fn truth(&mut self, t: &Truth) {
         let (e, s) = (t.emitter_position, t.sensor_position);
-        if !e.iter().chain(&s).all(|v| v.is_finite()) {
+        let Some(d) = distance(&e, &s) else {
             return;
-        }
-        let d = ((e[0] - s[0]).powi(2) + (e[1] - s[1]).powi(2) + (e[2] - s[2]).powi(2)).sqrt();
+        };
         self.first_ns.get_or_insert(t.stamp_ns);
         self.closest_m = Some(self.closest_m.map_or(d, |c| c.min(d)));
         if self.reached_ns.is_none() && d <= self.standoff_m + STANDOFF_TOLERANCE_M {

@@ -29,8 +29,7 @@ pub struct ObserverLosses {
 /// The launcher's scoring of a run: what its samplers saw of the measurements, estimates and
 /// truth, the errors against the truth, and the resumption after restarts.
 pub struct Scoreboard {
-    truth: HashMap<u64, Truth>,
-    truth_order: VecDeque<u64>,
+    truth: FrameWindow<Truth>,
     /// What each of the launcher's samplers missed (it subscribes before anything starts).
     truth_gaps: SequenceGaps,
     measurement_gaps: SequenceGaps,
@@ -63,8 +62,7 @@ pub struct Scoreboard {
 impl Default for Scoreboard {
     fn default() -> Self {
         Self {
-            truth: HashMap::new(),
-            truth_order: VecDeque::new(),
+            truth: FrameWindow::new(TRUTH_KEPT),
             truth_gaps: SequenceGaps::new(true),
             measurement_gaps: SequenceGaps::new(true),
             estimate_gaps: SequenceGaps::new(true),
@@ -83,6 +81,49 @@ impl Default for Scoreboard {
     }
 }
 
+/// The last `capacity` items of a stream keyed by frame `seq` (truths kept until what answers
+/// their frame comes), and the newest seq seen.
+#[derive(Debug)]
+pub(crate) struct FrameWindow<T> {
+    items: HashMap<u64, T>,
+    order: VecDeque<u64>,
+    capacity: usize,
+    newest: Option<u64>,
+}
+
+impl<T> FrameWindow<T> {
+    pub(crate) fn new(capacity: usize) -> Self {
+        Self {
+            items: HashMap::new(),
+            order: VecDeque::new(),
+            capacity,
+            newest: None,
+        }
+    }
+
+    /// Keeps `item` of frame `seq`, forgetting the oldest beyond the capacity.
+    pub(crate) fn insert(&mut self, seq: u64, item: T) {
+        if self.items.insert(seq, item).is_none() {
+            self.order.push_back(seq);
+        }
+        while self.order.len() > self.capacity {
+            if let Some(old) = self.order.pop_front() {
+                self.items.remove(&old);
+            }
+        }
+        self.newest = Some(self.newest.map_or(seq, |n| n.max(seq)));
+    }
+
+    pub(crate) fn get(&self, seq: u64) -> Option<&T> {
+        self.items.get(&seq)
+    }
+
+    /// The highest seq inserted so far.
+    pub(crate) fn newest(&self) -> Option<u64> {
+        self.newest
+    }
+}
+
 /// The word of a track status code.
 pub fn status_name(code: u32) -> &'static str {
     match code {
@@ -98,14 +139,7 @@ impl Scoreboard {
     /// Takes a frame's truth.
     pub fn truth(&mut self, t: &Truth) {
         self.truth_gaps.see(t.frame_seq);
-        if self.truth.insert(t.frame_seq, *t).is_none() {
-            self.truth_order.push_back(t.frame_seq);
-        }
-        while self.truth_order.len() > TRUTH_KEPT {
-            if let Some(old) = self.truth_order.pop_front() {
-                self.truth.remove(&old);
-            }
-        }
+        self.truth.insert(t.frame_seq, *t);
     }
 
     /// Takes a measurement.
@@ -146,7 +180,7 @@ impl Scoreboard {
             return resumed;
         }
         self.estimates_with_state += 1;
-        if let Some(t) = self.truth.get(&e.measurement_seq) {
+        if let Some(t) = self.truth.get(e.measurement_seq) {
             let err = (0..3)
                 .map(|i| (e.position[i] - t.emitter_position[i]).powi(2))
                 .sum::<f64>()

@@ -4,7 +4,7 @@
 //! For scoring only: no process sees the truth. The counts of what the tracker did (a fate for
 //! every candidate) are the estimator's own, read from its board by the summary.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
 
 use emtrack_core::geometry::Vec3;
 use emtrack_msgs::SequenceGaps;
@@ -12,6 +12,8 @@ use emtrack_msgs::counters::estimator::Tracks;
 use emtrack_msgs::tracks::{SceneTruth, TrackList, track_stage};
 use emtrack_multitarget::TrackId;
 use emtrack_multitarget::metrics::{GospaConfig, Score, Scorer};
+
+use crate::score::FrameWindow;
 use serde::Serialize;
 
 /// Scene truths kept for matching (frames: 10 s at 50 Hz).
@@ -24,11 +26,9 @@ const WAITING: usize = 64;
 /// The scoring of a multi-target run.
 #[derive(Debug)]
 pub struct TrackScoreboard {
-    truth: HashMap<u64, SceneTruth>,
-    order: VecDeque<u64>,
+    truth: FrameWindow<SceneTruth>,
     /// Lists whose truth has not come yet, oldest first.
     waiting: VecDeque<TrackList>,
-    newest_truth: Option<u64>,
     scorer: Option<Scorer>,
     names: Vec<String>,
     list_gaps: SequenceGaps,
@@ -48,10 +48,8 @@ pub struct TrackScoreboard {
 impl Default for TrackScoreboard {
     fn default() -> Self {
         Self {
-            truth: HashMap::new(),
-            order: VecDeque::new(),
+            truth: FrameWindow::new(KEPT),
             waiting: VecDeque::new(),
-            newest_truth: None,
             scorer: None,
             names: Vec::new(),
             list_gaps: SequenceGaps::new(true),
@@ -121,18 +119,7 @@ impl TrackScoreboard {
                 .map(|l| emtrack_msgs::str_of(&l.name))
                 .collect();
         }
-        if self.truth.insert(t.frame_seq, *t).is_none() {
-            self.order.push_back(t.frame_seq);
-        }
-        while self.order.len() > KEPT {
-            if let Some(old) = self.order.pop_front() {
-                self.truth.remove(&old);
-            }
-        }
-        self.newest_truth = Some(
-            self.newest_truth
-                .map_or(t.frame_seq, |n| n.max(t.frame_seq)),
-        );
+        self.truth.insert(t.frame_seq, *t);
         self.score_waiting(false);
     }
 
@@ -142,6 +129,13 @@ impl TrackScoreboard {
         self.lists += 1;
         if !list.is_consistent() {
             self.inconsistent += 1;
+            return;
+        }
+        // Its truth came already (the usual case): scored at once, never copied.
+        if self.waiting.is_empty()
+            && let Some(truth) = self.truth.get(list.frame_seq).copied()
+        {
+            self.score(list, &truth);
             return;
         }
         if self.waiting.len() == WAITING {
@@ -157,27 +151,22 @@ impl TrackScoreboard {
     fn score_waiting(&mut self, all: bool) {
         while let Some(front) = self.waiting.front() {
             let frame = front.frame_seq;
-            let ready = self.truth.contains_key(&frame);
-            let hopeless = all || self.newest_truth.is_some_and(|n| n > frame);
-            if !(ready || hopeless) {
+            let truth = self.truth.get(frame).copied();
+            let hopeless = all || self.truth.newest().is_some_and(|n| n > frame);
+            if truth.is_none() && !hopeless {
                 break;
             }
             let Some(list) = self.waiting.pop_front() else {
                 break;
             };
-            if ready {
-                self.score(&list);
-            } else {
-                self.unmatched += 1;
+            match truth {
+                Some(truth) => self.score(&list, &truth),
+                None => self.unmatched += 1,
             }
         }
     }
 
-    fn score(&mut self, list: &TrackList) {
-        let Some(truth) = self.truth.get(&list.frame_seq) else {
-            self.unmatched += 1;
-            return;
-        };
+    fn score(&mut self, list: &TrackList, truth: &SceneTruth) {
         let lights = truth.lights();
         if self.scorer.is_none() {
             self.scorer = Scorer::new(lights.len(), GospaConfig::default()).ok();

@@ -409,7 +409,7 @@ impl MultiTargetTracker {
             self.costs[i * columns + j].map(|c| c - best)
         });
         self.update(frame, &chosen);
-        self.initiate(frame, columns, &chosen);
+        self.initiate(frame, rows, columns);
         self.report();
         Ok(StepOutput {
             fates: &self.fates,
@@ -607,11 +607,11 @@ impl MultiTargetTracker {
         }
     }
 
-    /// Starts a track from each open candidate no track took and no track's gate holds.
-    fn initiate(&mut self, frame: &Frame<'_>, columns: usize, chosen: &[Option<usize>]) {
-        let rows = self.costs.len().checked_div(columns).unwrap_or(0);
+    /// Starts a track from each open candidate no track's gate holds (a candidate a track
+    /// took is in that track's gate: it has a cost in `rows` rows of `self.costs`).
+    fn initiate(&mut self, frame: &Frame<'_>, rows: usize, columns: usize) {
         for j in 0..columns {
-            if !self.open(j) || chosen.contains(&Some(j)) {
+            if !self.open(j) {
                 continue;
             }
             if (0..rows).any(|i| self.costs[i * columns + j].is_some()) {

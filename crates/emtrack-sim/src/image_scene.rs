@@ -105,8 +105,6 @@ pub struct DrawnLight {
     pub position: Vec3,
     /// Velocity, world, m/s.
     pub velocity: Vec3,
-    /// Its `sqrt_power` relative to the emitter's.
-    pub relative_sqrt_power: f64,
     /// It exists and projects into the image.
     pub in_view: bool,
     /// Drawn in this frame (in the image, on, not missed).
@@ -126,9 +124,7 @@ pub struct SceneDraw {
     pub glints: u32,
     /// Whether the sun's glare is in the image.
     pub sun: bool,
-    /// Whether the emitter was in the image, and whether it was drawn (not missed).
-    pub emitter_in_view: bool,
-    /// See `emitter_in_view`.
+    /// Whether the emitter (in the image) was drawn, not missed.
     pub emitter_drawn: bool,
 }
 
@@ -146,6 +142,24 @@ pub struct ImageSceneRun {
     scene: ImageScene,
     rng: ChaCha8Rng,
     glints: Vec<PixelGlint>,
+    /// How many glints start in a frame (none without glints).
+    glint_births: Option<Poisson<f64>>,
+    /// The sun's centre and a direction on its rim, world (at infinity: fixed for the run).
+    sun: Option<(Vec3, Vec3)>,
+}
+
+/// The pixel a world direction `d` (from the camera) lands on, when it is in the image;
+/// `to_optical` rotates world vectors into the camera's optical frame.
+pub fn pixel(
+    camera: &CameraModel,
+    to_optical: &UnitQuaternion<f64>,
+    d: &Vec3,
+) -> Option<(f64, f64)> {
+    camera
+        .project(&(to_optical * d))
+        .ok()
+        .filter(|px| camera.contains(px.x, px.y))
+        .map(|px| (px.x, px.y))
 }
 
 /// Where the camera is for one frame.
@@ -166,20 +180,28 @@ pub struct View<'a> {
 impl ImageSceneRun {
     /// A run of `scene` under `seed`; fails on a scene that does not validate.
     pub fn new(scene: ImageScene, seed: u64) -> Result<Self> {
+        let scene = scene.validated()?;
+        let per_frame = scene.glints.per_frame;
+        let glint_births = (per_frame > 0.0)
+            .then(|| Poisson::new(per_frame).ok())
+            .flatten();
+        let sun = scene.sun.map(|sun| {
+            let axis = Vec3::from(sun.direction).normalize();
+            let off = emtrack_core::geometry::tangent_basis(&axis)
+                .column(0)
+                .into_owned();
+            (
+                axis,
+                axis * sun.radius_rad.cos() + off * sun.radius_rad.sin(),
+            )
+        });
         Ok(Self {
-            scene: scene.validated()?,
+            scene,
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x5CE7E),
             glints: Vec::new(),
+            glint_births,
+            sun,
         })
-    }
-
-    fn project(view: &View<'_>, world_direction: &Vec3) -> Option<(f64, f64)> {
-        let optical = view.attitude.inverse() * world_direction;
-        view.camera
-            .project(&optical)
-            .ok()
-            .filter(|px| view.camera.contains(px.x, px.y))
-            .map(|px| (px.x, px.y))
     }
 
     /// Draws one frame into `out` (cleared first): `emitter` is the scenario's emitter spot
@@ -191,41 +213,39 @@ impl ImageSceneRun {
         out.glints = 0;
         out.sun = false;
         let p = self.scene.detection_probability;
-        out.emitter_in_view = emitter.is_some();
+        let to_optical = view.attitude.inverse();
         out.emitter_drawn = emitter.is_some() && self.rng.random_bool(p);
         if out.emitter_drawn {
             out.spots.extend(emitter);
         }
         for light in &self.scene.lights {
             let (position, velocity) = light.path.at(view.t);
-            let exists = light.appears_s <= view.t && view.t < light.leaves_s;
-            let on = light
-                .blink
-                .is_none_or(|b| view.t.rem_euclid(b.period_s) < b.on_s);
             let d = position - view.sensor;
             let seen = self.rng.random_bool(p);
-            let pixel = exists.then(|| Self::project(view, &d)).flatten();
-            let spot = pixel.filter(|_| on && seen).map(|(u, v)| Spot {
-                u,
-                v,
-                amplitude: view.image.peak_above_background(d.norm(), 0.0)
-                    * light.sqrt_power.powi(2),
-            });
+            let at = light
+                .exists_at(view.t)
+                .then(|| pixel(view.camera, &to_optical, &d))
+                .flatten();
+            let spot = at
+                .filter(|_| light.lit_at(view.t) && seen)
+                .map(|(u, v)| Spot {
+                    u,
+                    v,
+                    amplitude: view.image.peak_above_background(d.norm(), 0.0)
+                        * light.sqrt_power.powi(2),
+                });
             out.spots.extend(spot);
             out.lights.push(DrawnLight {
                 position,
                 velocity,
-                relative_sqrt_power: light.sqrt_power,
-                in_view: pixel.is_some(),
+                in_view: at.is_some(),
                 drawn: spot.is_some(),
             });
         }
         let g = self.scene.glints;
-        let new = if g.per_frame > 0.0 {
-            Poisson::new(g.per_frame).map_or(0, |d| d.sample(&mut self.rng) as usize)
-        } else {
-            0
-        };
+        let new = self
+            .glint_births
+            .map_or(0, |d| d.sample(&mut self.rng) as usize);
         let (w, h) = (f64::from(view.camera.width), f64::from(view.camera.height));
         for _ in 0..new {
             let s: f64 = self
@@ -249,24 +269,18 @@ impl ImageSceneRun {
             glint.frames_left -= 1;
             glint.frames_left > 0
         });
-        if let Some(sun) = self.scene.sun {
-            let axis = Vec3::from(sun.direction).normalize();
-            if let Some((u, v)) = Self::project(view, &axis) {
-                // Its radius in pixels: where a direction `radius_rad` off its centre lands.
-                let off = emtrack_core::geometry::tangent_basis(&axis)
-                    .column(0)
-                    .into_owned();
-                let edge = axis * sun.radius_rad.cos() + off * sun.radius_rad.sin();
-                let optical = view.attitude.inverse() * edge;
-                let radius_px = view
-                    .camera
-                    .project(&optical)
-                    .map_or(sun.radius_rad * w, |px| {
-                        ((px.x - u).powi(2) + (px.y - v).powi(2)).sqrt()
-                    });
-                out.glares.push(Glare { u, v, radius_px });
-                out.sun = true;
-            }
+        if let (Some((axis, edge)), Some(sun)) = (self.sun, self.scene.sun)
+            && let Some((u, v)) = pixel(view.camera, &to_optical, &axis)
+        {
+            // Its radius in pixels: where a direction `radius_rad` off its centre lands.
+            let radius_px = view
+                .camera
+                .project(&(to_optical * edge))
+                .map_or(sun.radius_rad * w, |px| {
+                    ((px.x - u).powi(2) + (px.y - v).powi(2)).sqrt()
+                });
+            out.glares.push(Glare { u, v, radius_px });
+            out.sun = true;
         }
     }
 }

@@ -95,6 +95,16 @@ pub struct Light {
 }
 
 impl Light {
+    /// Whether it exists at `t` s (between `appears_s` and `leaves_s`).
+    pub fn exists_at(&self, t: f64) -> bool {
+        self.appears_s <= t && t < self.leaves_s
+    }
+
+    /// Whether it is switched on at `t` s (always, without a blink).
+    pub fn lit_at(&self, t: f64) -> bool {
+        self.blink.is_none_or(|b| t.rem_euclid(b.period_s) < b.on_s)
+    }
+
     /// What is wrong with its numbers, if anything.
     pub(crate) fn problem(&self) -> Option<String> {
         if !(self.sqrt_power.is_finite() && self.sqrt_power > 0.0 && self.appears_s < self.leaves_s)
@@ -387,6 +397,12 @@ impl SceneConfig {
 
     /// Checks every number, naming the first that is wrong.
     pub fn validated(self) -> Result<Self> {
+        self.check()?;
+        Ok(self)
+    }
+
+    /// [`SceneConfig::validated`] without taking the scene.
+    pub fn check(&self) -> Result<()> {
         let bad = |what: String| Err(Error::Config(format!("scene `{}`: {what}", self.name)));
         if !(1e-3..=1.5).contains(&self.half_fov_rad) {
             return bad(format!(
@@ -432,7 +448,7 @@ impl SceneConfig {
         {
             return bad(format!("sun {s:?} needs a direction and a radius ≥ 0"));
         }
-        Ok(self)
+        Ok(())
     }
 
     /// Frames in a run.
@@ -478,7 +494,7 @@ impl<'a> SceneRun<'a> {
     /// Run `run` of `scene` under `seed` (ChaCha8, stream `run`). Fails on a scene that does not
     /// validate.
     pub fn new(scene: &'a SceneConfig, seed: u64, run: usize) -> Result<Self> {
-        scene.clone().validated()?;
+        scene.check()?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(run as u64);
         let spells = scene.occlusions_per_s * scene.duration_s;
@@ -578,12 +594,9 @@ impl<'a> SceneRun<'a> {
             let (p, _) = light.path.at(t);
             let d = p - sensor;
             let direction = d.normalize();
-            let exists = light.appears_s <= t && t < light.leaves_s;
-            let in_view = exists && direction.dot(&axis) > cos_fov;
+            let in_view = light.exists_at(t) && direction.dot(&axis) > cos_fov;
             truth.push(in_view.then_some(p));
-            let on = light
-                .blink
-                .is_none_or(|b| (t.rem_euclid(b.period_s)) < b.on_s);
+            let on = light.lit_at(t);
             let occluded = self.occlusions[i]
                 .iter()
                 .any(|(a, b)| (*a..*b).contains(&t));

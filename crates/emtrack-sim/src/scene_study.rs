@@ -67,7 +67,7 @@ impl SceneStudyConfig {
 }
 
 /// One run through one front end.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct RunFigures {
     /// GOSPA and the identity figures.
     pub score: Score,
@@ -171,16 +171,7 @@ impl RunScorer {
         Ok(Self {
             scorer: Scorer::new(lights, gospa)?,
             pursued,
-            figures: RunFigures {
-                score: Score::default(),
-                frames_after_choice: 0,
-                frames_chosen_is_pursued: 0,
-                frames_pursued_in_view: 0,
-                selection_changes: 0,
-                time_to_choice_s: None,
-                all_tracked: false,
-                final_error_m: None,
-            },
+            figures: RunFigures::default(),
             last_chosen: None,
         })
     }
@@ -303,17 +294,15 @@ fn run_once(
         // scored without a track.
         let status = single.process(&obs).map(|o| o.status).ok();
         let id = TrackId(single.counters().initializations as u32);
-        let track: Vec<_> = single
+        let track = single
             .belief()
             .filter(|_| matches!(status, Some(TrackStatus::Tracking | TrackStatus::Coasting)))
-            .map(|(x, _, _)| (id, x.fixed_rows::<3>(0).into_owned()))
-            .into_iter()
-            .collect();
+            .map(|(x, _, _)| (id, x.fixed_rows::<3>(0).into_owned()));
         brightest.frame(
             &f,
             Scored {
-                chosen: track.first().map(|t| t.0),
-                tracks: &track,
+                chosen: track.map(|t| t.0),
+                tracks: track.as_slice(),
             },
         )?;
         if let Some(records) = records.as_deref_mut() {
@@ -376,13 +365,9 @@ pub fn study(cfg: &SceneStudyConfig, progress: &(dyn Fn() + Sync)) -> Result<Sce
     if cfg.runs == 0 {
         return Err(crate::Error::Config("runs must be at least 1".into()));
     }
-    let scene = cfg.scene.clone().validated()?;
-    let cfg = SceneStudyConfig {
-        scene,
-        ..cfg.clone()
-    };
+    cfg.scene.check()?;
     let outcomes = parallel(cfg.runs, cfg.threads, progress, |run| {
-        run_once(&cfg, run, None)
+        run_once(cfg, run, None)
     })?;
     let lights = cfg.scene.lights.len();
     let mut counters = Counters::default();

@@ -29,7 +29,7 @@ use emtrack_msgs::tracks::{LightTruth, SceneTruth};
 use emtrack_msgs::{SensorPose, Truth, VERSION, fixed_str};
 use emtrack_sim::ScriptedSensor;
 use emtrack_sim::camera::{PoseFrom, SimConfig};
-use emtrack_sim::image_scene::{ImageSceneRun, SceneDraw, View};
+use emtrack_sim::image_scene::{ImageSceneRun, SceneDraw, View, pixel};
 use emtrack_sim::render::{Renderer, Spot};
 use nalgebra::UnitQuaternion;
 
@@ -174,22 +174,16 @@ impl SimSource {
             .get_or_insert_with(|| (sensor - emitter).try_normalize(1e-9).unwrap_or(Vec3::z()));
         let d = emitter - sensor;
         let range = d.norm();
-        let optical = attitude.inverse() * d;
-        let spot = self
-            .camera
-            .project(&optical)
-            .ok()
-            .filter(|px| self.camera.contains(px.x, px.y))
-            .map(|px| Spot {
-                u: px.x,
-                v: px.y,
-                // The emitter's axis is taken to face the sensor's start: off-axis angle is the
-                // angle between the line of sight and the initial one.
-                amplitude: self
-                    .config
-                    .image
-                    .peak_above_background(range, off_axis(&d, &axis)),
-            });
+        let spot = pixel(&self.camera, &attitude.inverse(), &d).map(|(u, v)| Spot {
+            u,
+            v,
+            // The emitter's axis is taken to face the sensor's start: off-axis angle is the
+            // angle between the line of sight and the initial one.
+            amplitude: self
+                .config
+                .image
+                .peak_above_background(range, off_axis(&d, &axis)),
+        });
         let mut header = mono8_header(
             self.camera.width,
             self.camera.height,
@@ -232,7 +226,7 @@ impl SimSource {
             image: &self.config.image,
         };
         run.frame(&view, spot, draw);
-        out.scene_truth(scene_truth(&self.config, &truth, draw))?;
+        out.scene_truth(scene_truth(&self.config, &truth, spot.is_some(), draw))?;
         let draw = &*draw;
         out.frame(
             header,
@@ -285,8 +279,14 @@ impl SimSource {
     }
 }
 
-/// The truth of every light `draw` holds, the scenario's emitter (`truth`) first.
-fn scene_truth(config: &SimConfig, truth: &Truth, draw: &SceneDraw) -> SceneTruth {
+/// The truth of every light `draw` holds, the scenario's emitter (`truth`, in the image when
+/// `emitter_in_view`) first.
+fn scene_truth(
+    config: &SimConfig,
+    truth: &Truth,
+    emitter_in_view: bool,
+    draw: &SceneDraw,
+) -> SceneTruth {
     let mut t = SceneTruth {
         version: VERSION,
         stamp_ns: truth.stamp_ns,
@@ -295,12 +295,12 @@ fn scene_truth(config: &SimConfig, truth: &Truth, draw: &SceneDraw) -> SceneTrut
         sun: u32::from(draw.sun),
         ..bytemuck::Zeroable::zeroed()
     };
-    let c = config.image.sqrt_flux_power();
+    let c = truth.sqrt_power;
     let emitter = LightTruth {
         position: truth.emitter_position,
         velocity: truth.emitter_velocity,
         sqrt_power: c,
-        in_view: u32::from(draw.emitter_in_view),
+        in_view: u32::from(emitter_in_view),
         drawn: u32::from(draw.emitter_drawn),
         pursued: 1,
         reserved: 0,
@@ -314,7 +314,7 @@ fn scene_truth(config: &SimConfig, truth: &Truth, draw: &SceneDraw) -> SceneTrut
         .map(|(l, d)| LightTruth {
             position: d.position.into(),
             velocity: d.velocity.into(),
-            sqrt_power: c * d.relative_sqrt_power,
+            sqrt_power: c * l.sqrt_power,
             in_view: u32::from(d.in_view),
             drawn: u32::from(d.drawn),
             pursued: 0,

@@ -24,7 +24,7 @@ use emtrack_bus::event_loop::{Flow, Wake};
 use emtrack_bus::service::{Context, Service, Sources};
 use emtrack_bus::{BusConfig, Qos, Receiver, Sampler, Sender, StatusReporter, monotonic_ns};
 use emtrack_core::tracker::TrackerConfig;
-use emtrack_fusion::{Fusion, FusionConfig, MultiFusion, MultiOutput, MultiTargetSection};
+use emtrack_fusion::{Answer, Fusion, FusionConfig, MultiFusion, MultiTargetSection, Stage};
 use emtrack_msgs::candidates::CandidateList;
 use emtrack_msgs::tracks::TrackList;
 use emtrack_msgs::{CommandAck, Estimate, EstimatorInput, Measurement, SensorPose, TrackerCommand};
@@ -100,8 +100,9 @@ pub struct Ports {
     commands: Receiver<TrackerCommand>,
     acks: Sender<CommandAck>,
     coast_period: Duration,
-    /// `[multitarget]`: the candidate lists in, every track out.
-    multi: Option<(Receiver<CandidateList>, Sender<TrackList>)>,
+    /// `[multitarget]`: the candidate lists in (sampled when a measurement wakes the loop, as
+    /// the poses are), every track out.
+    multi: Option<(Sampler<CandidateList>, Sender<TrackList>)>,
 }
 
 /// The estimator's loop sources.
@@ -113,99 +114,56 @@ pub enum Key {
     Commands,
 }
 
-/// What the estimator runs: one target, or every light.
-enum Stage {
-    Single(Fusion),
-    Multi(MultiFusion),
-}
-
 /// The estimator process.
 pub struct Estimator {
-    stage: Stage,
+    /// One target, or every light (`[multitarget]`).
+    stage: Box<dyn Stage>,
     /// No measurement for a coasting period: coasting, reported degraded.
     silent: bool,
 }
 
 impl Estimator {
-    fn counters_list(&self) -> Vec<(&'static str, u64)> {
-        match &self.stage {
-            Stage::Single(f) => f.counters().list().to_vec(),
-            Stage::Multi(f) => {
-                let (e, t) = f.counters();
-                e.list().into_iter().chain(t.list()).collect()
-            }
-        }
-    }
-
-    fn measurements_so_far(&self) -> u64 {
-        match &self.stage {
-            Stage::Single(f) => f.counters().measurements,
-            Stage::Multi(f) => f.counters().0.measurements,
-        }
-    }
-
-    fn received_on_deadline(&mut self, n: u64) -> u64 {
-        match &mut self.stage {
-            Stage::Single(f) => {
-                f.received_on_deadline(n);
-                f.counters().received_on_deadline
-            }
-            Stage::Multi(f) => {
-                f.received_on_deadline(n);
-                f.counters().0.received_on_deadline
-            }
-        }
-    }
-
     /// Publishes `e` (counted before it is sent: a kill in between is a loss the launcher
     /// attributes to the kill), then what it was made from; with `tracks`, every track first.
     fn send(
         &mut self,
         ports: &Ports,
         status: &StatusReporter,
-        mut e: Estimate,
+        (mut e, tracks): Answer,
         m: Option<&Measurement>,
-        tracks: Option<TrackList>,
     ) -> emtrack_bus::Result<()> {
-        status.record(self.counters_list());
+        let tracked = self.stage.track_counters();
+        status.record(
+            self.stage
+                .counters()
+                .list()
+                .into_iter()
+                .chain(tracked.iter().flat_map(|t| t.list())),
+        );
         let now = monotonic_ns();
         if let (Some(mut list), Some((_, sender))) = (tracks, &ports.multi) {
             list.publish_ns = now;
             sender.send(list)?;
         }
         e.publish_ns = now;
-        let unread = ports.estimates.send(e)? == 0;
-        let input = match &mut self.stage {
-            Stage::Single(f) => {
-                if unread {
-                    f.unread();
-                }
-                f.input(&e, m)
-            }
-            Stage::Multi(f) => {
-                if unread {
-                    f.unread();
-                }
-                f.input(&e, m)
-            }
-        };
-        ports.inputs.send(input)?;
+        if ports.estimates.send(e)? == 0 {
+            self.stage.unread();
+        }
+        ports.inputs.send(self.stage.input(&e, m))?;
         Ok(())
     }
 
     fn drain_poses(&mut self, ports: &Ports) {
-        let drained = match &mut self.stage {
-            Stage::Single(f) => ports.poses.drain(|p| f.pose(p)),
-            Stage::Multi(f) => ports.poses.drain(|p| f.pose(p)),
-        };
-        if let Err(e) = drained {
+        let stage = &mut self.stage;
+        if let Err(e) = ports.poses.drain(|p| stage.pose(p)) {
             tracing::warn!("reading poses: {e}");
         }
     }
 
     fn drain_candidates(&mut self, ports: &Ports) {
-        if let (Stage::Multi(f), Some((lists, _))) = (&mut self.stage, &ports.multi)
-            && let Err(e) = lists.drain(|l| f.candidates(l))
+        let stage = &mut self.stage;
+        if let Some((lists, _)) = &ports.multi
+            && let Err(e) = lists.drain(|l| stage.candidates(l))
         {
             tracing::warn!("reading candidate lists: {e}");
         }
@@ -224,34 +182,13 @@ impl Estimator {
             self.drain_poses(ports);
             // The frame's candidate list was published before its measurement.
             self.drain_candidates(ports);
-            let (mut e, tracks) = match &mut self.stage {
-                Stage::Single(f) => (f.measurement(m, now), None),
-                Stage::Multi(f) => {
-                    let MultiOutput { estimate, tracks } = f.measurement(m, now);
-                    (estimate, Some(tracks))
-                }
-            };
+            let (mut e, tracks) = self.stage.measurement(m, now);
             e.frame_publish_ns = m.frame_publish_ns;
-            if let Err(err) = self.send(ports, status, e, Some(m), tracks) {
+            if let Err(err) = self.send(ports, status, (e, tracks), Some(m)) {
                 unsent = Some(err);
             }
         });
         unsent.map_or(drained, Err)
-    }
-
-    fn coast(&mut self, ports: &Ports, status: &StatusReporter) -> emtrack_bus::Result<()> {
-        let now = monotonic_ns();
-        let (estimate, tracks) = match &mut self.stage {
-            Stage::Single(f) => (f.coast(now), None),
-            Stage::Multi(f) => match f.coast(now) {
-                Some(MultiOutput { estimate, tracks }) => (Some(estimate), Some(tracks)),
-                None => (None, None),
-            },
-        };
-        match estimate {
-            Some(e) => self.send(ports, status, e, None, tracks),
-            None => Ok(()),
-        }
     }
 }
 
@@ -289,7 +226,7 @@ impl Service for Estimator {
             coast_period: Duration::from_millis(config.coast_period_ms),
             multi: match config.multitarget {
                 Some(_) => Some((
-                    Receiver::open(node, &n.candidates(&config.sensor)?, Qos::STREAM)?,
+                    Sampler::open(node, &n.candidates(&config.sensor)?, Qos::STREAM)?,
                     Sender::open(node, &n.tracks(&config.target)?, Qos::TRACKS)?,
                 )),
                 None => None,
@@ -297,10 +234,8 @@ impl Service for Estimator {
         };
         // Started before its front end (the first incarnation): measurements from 0 on were ours.
         let first = cx.restart == 0;
-        let stage = match &config.multitarget {
-            None => {
-                Stage::Single(Fusion::new(&config.fusion())?.counting_from_measurement_zero(first))
-            }
+        let stage: Box<dyn Stage> = match &config.multitarget {
+            None => Box::new(Fusion::new(&config.fusion())?.counting_from_measurement_zero(first)),
             Some(section) => {
                 let source = format!("{}/{}", config.bus.namespace, config.sensor);
                 let epoch_ns = std::time::SystemTime::now()
@@ -308,7 +243,7 @@ impl Service for Estimator {
                     .map_or(0, |d| d.as_nanos() as u64);
                 let multi = MultiFusion::new(&config.fusion(), section, &source, epoch_ns)
                     .map_err(|e| anyhow::anyhow!("[multitarget] {e}"))?;
-                Stage::Multi(multi.counting_from_measurement_zero(first))
+                Box::new(multi.counting_from_measurement_zero(first))
             }
         };
         tracing::info!(
@@ -345,10 +280,7 @@ impl Service for Estimator {
             Wake::Input(Key::Commands) => {
                 let stage = &mut self.stage;
                 let drained = ports.commands.drain(|c| {
-                    let ack = match stage {
-                        Stage::Single(f) => f.command(c),
-                        Stage::Multi(f) => f.command(c),
-                    };
+                    let ack = stage.command(c);
                     if let Err(e) = ports.acks.send(ack) {
                         tracing::warn!(id = c.id, "command answer not sent: {e}");
                     }
@@ -366,19 +298,22 @@ impl Service for Estimator {
                 // lost wake-up costs latency, not measurements (and is counted).
                 let n = self.answer(ports, status)? as u64;
                 if n > 0 {
-                    if self.received_on_deadline(n) == n {
+                    self.stage.received_on_deadline(n);
+                    if self.stage.counters().received_on_deadline == n {
                         tracing::warn!(n, "measurements waiting without a notification");
                     }
                     return Ok(Flow::Continue);
                 }
                 // Before the first measurement there is no track to coast, and the estimator
                 // starts before the camera: that silence is the run starting, not a warning.
-                if !self.silent && self.measurements_so_far() > 0 {
+                if !self.silent && self.stage.counters().measurements > 0 {
                     let ms = ports.coast_period.as_millis() as u64;
                     tracing::warn!(ms, "no measurement: coasting");
                 }
                 self.silent = true;
-                self.coast(ports, status)?;
+                if let Some(answer) = self.stage.coast(monotonic_ns()) {
+                    self.send(ports, status, answer, None)?;
+                }
             }
             Wake::Tick(_) | Wake::ChildExited(_) => {}
         }
@@ -386,7 +321,11 @@ impl Service for Estimator {
     }
 
     fn counters(&self) -> Vec<(&'static str, u64)> {
-        self.counters_list()
+        let tracked = self.stage.track_counters();
+        let own = self.stage.counters().list();
+        own.into_iter()
+            .chain(tracked.iter().flat_map(|t| t.list()))
+            .collect()
     }
 
     fn degraded(&self) -> bool {

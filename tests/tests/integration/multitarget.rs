@@ -6,7 +6,7 @@
 
 use std::time::Duration;
 
-use emtrack_tests::summary::{number as f, reconciled};
+use emtrack_tests::summary::{count as u, number as f, reconciled};
 use emtrack_tests::{Pipeline, isolated_config, pipeline_slot};
 use serde_json::Value;
 
@@ -27,7 +27,10 @@ fn run(file: &str, duration_s: f64) -> Value {
     let m = &s["multitarget"];
     assert_eq!(m["every_candidate_fated"], true, "{file}: {m:#}");
     let counts = &m["counts"];
-    assert!(counts["candidates"].as_u64() > counts["candidate_lists"].as_u64());
+    assert!(
+        u(counts, "candidates") > u(counts, "candidate_lists"),
+        "{counts:#}"
+    );
     for key in ["lists_missed", "lists_inconsistent", "lists_without_truth"] {
         assert_eq!(m[key], 0, "{file}: {key}: {m:#}");
     }
@@ -53,7 +56,7 @@ fn in_clutter_the_emitter_is_the_chosen_track_and_the_lamp_never_is() {
         chosen >= 0.99,
         "chosen track is the emitter in {chosen} of frames: {m:#}"
     );
-    assert!(m["chosen_frames"].as_u64() > Some(1000), "{m:#}");
+    assert!(u(m, "chosen_frames") > 1000, "{m:#}");
     let score = &m["score"];
     assert_eq!(score["swaps"], 0, "{m:#}");
     assert_eq!(score["false_tracks"], 0, "{m:#}");
@@ -66,10 +69,7 @@ fn in_clutter_the_emitter_is_the_chosen_track_and_the_lamp_never_is() {
     );
     // The glints start tentative tracks that are never confirmed.
     let counts = &m["counts"];
-    assert!(
-        counts["ended_not_confirmed"].as_u64() > Some(1000),
-        "{counts:#}"
-    );
+    assert!(u(counts, "ended_not_confirmed") > 1000, "{counts:#}");
 }
 
 /// Two emitters: both confirmed, each keeping its id, both errors small.
@@ -95,8 +95,8 @@ fn beside_the_suns_glare_the_emitter_is_tracked_and_the_glare_is_an_extended_can
     let s = run("sun.toml", 20.0);
     let m = &s["multitarget"];
     let counts = &m["counts"];
-    let frames = counts["candidate_lists"].as_u64().unwrap_or(0);
-    let extended = counts["extended"].as_u64().unwrap_or(0);
+    let frames = u(counts, "candidate_lists");
+    let extended = u(counts, "extended");
     assert!(
         extended >= frames * 95 / 100 && frames > 900,
         "{extended} extended in {frames} frames"

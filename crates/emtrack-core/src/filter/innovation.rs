@@ -31,7 +31,6 @@ use crate::geometry::Vec3;
 #[derive(Debug, Clone, Copy)]
 pub struct PredictedMeasurement {
     noise: NoiseModel,
-    sensor: Vec3,
     line_of_sight: Vec3,
     basis: Matrix3x2<f64>,
     /// `c / r`, when the track estimates `c`.
@@ -76,7 +75,6 @@ impl PredictedMeasurement {
         let hph = h * covariance * h.transpose();
         Ok(Self {
             noise: noise.validated()?,
-            sensor: *sensor,
             line_of_sight: los.g,
             basis: los.basis,
             sqrt_strength: with_strength.then_some(state[POW] / los.r),
@@ -102,11 +100,6 @@ impl PredictedMeasurement {
         );
         let lambda_max = 0.5 * (a + d) + (0.25 * (a - d).powi(2) + b * b).sqrt();
         (gate.bearing * lambda_max).sqrt()
-    }
-
-    /// The predicted `sqrt(strength)`, `c / r` (`None` without `c`).
-    pub fn sqrt_strength(&self) -> Option<f64> {
-        self.sqrt_strength
     }
 
     /// The innovation covariance with the strength σ `sigma_n`.
@@ -170,11 +163,6 @@ impl PredictedMeasurement {
             nis_dof,
             cost,
         })
-    }
-
-    /// The sensor position the prediction was made from.
-    pub fn sensor(&self) -> Vec3 {
-        self.sensor
     }
 }
 
