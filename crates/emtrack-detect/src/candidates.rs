@@ -195,6 +195,11 @@ pub struct Candidates {
     pub list: Vec<Candidate>,
     /// Components found beyond `max_candidates`: not measured, counted.
     pub beyond_capacity: u32,
+    /// Components whose peak lies in the photometry window of a brighter candidate: the same
+    /// spot broken into pieces by noise (a faint one), or a light that touches a brighter one.
+    /// Their light is in that candidate's photometry; listed, they would be measured on the
+    /// same pixels again (the same centroid twice). Counted, not listed.
+    pub merged: u32,
     /// Runs above the threshold found once `max_components` were labelled: counted.
     pub runs_unlabelled: u32,
     /// Pixels above the threshold that the mask left out.
@@ -258,6 +263,8 @@ pub struct CandidateDetector {
     above: Vec<Run>,
     current: Vec<Run>,
     roots: Vec<u32>,
+    /// Photometry windows `(x, y, radius)` of the candidates listed so far in this frame.
+    windows: Vec<(usize, usize, usize)>,
 }
 
 impl CandidateDetector {
@@ -272,6 +279,19 @@ impl CandidateDetector {
     /// The search's settings.
     pub fn config(&self) -> &CandidateConfig {
         &self.config
+    }
+
+    /// The areas of every component of the last frame, sorted: the labelling, before the
+    /// capacity and the merging choose what is listed.
+    #[cfg(test)]
+    fn component_areas(&self) -> Vec<u32> {
+        let mut areas: Vec<u32> = self
+            .roots
+            .iter()
+            .map(|l| self.blobs[*l as usize].area)
+            .collect();
+        areas.sort_unstable();
+        areas
     }
 
     /// Every candidate of `frame` into `out` (its list cleared first), with the photometry of
@@ -296,7 +316,12 @@ impl CandidateDetector {
             ));
         }
         out.list.clear();
-        (out.beyond_capacity, out.runs_unlabelled, out.masked_pixels) = (0, 0, 0);
+        (
+            out.beyond_capacity,
+            out.merged,
+            out.runs_unlabelled,
+            out.masked_pixels,
+        ) = (0, 0, 0, 0);
         let (background, sigma) = grid_background(frame, self.config.background_step);
         (out.background, out.background_sigma) = (background, sigma);
         let level = background
@@ -497,17 +522,29 @@ impl CandidateDetector {
             (std::cmp::Reverse(b.peak), b.peak_at.1, b.peak_at.0)
         };
         self.roots.sort_unstable_by_key(key);
-        let keep = self.roots.len().min(self.config.max_candidates);
-        out.beyond_capacity = (self.roots.len() - keep) as u32;
-        for &l in &self.roots[..keep] {
+        self.windows.clear();
+        for &l in &self.roots {
             let b = &blobs[l as usize];
             let (x0, y0, x1, y1) = b.bbox;
             let (px, py) = b.peak_at;
+            if self
+                .windows
+                .iter()
+                .any(|&(x, y, r)| px.abs_diff(x) <= r && py.abs_diff(y) <= r)
+            {
+                out.merged += 1;
+                continue;
+            }
+            if out.list.len() == self.config.max_candidates {
+                out.beyond_capacity += 1;
+                continue;
+            }
             // The window around the peak holds the whole component, its border ring just
             // outside it (the background is measured there), and is never smaller than the
             // configured one: a spot that fits gets exactly `detect`'s photometry.
             let reach = (px - x0).max(x1 - px).max(py - y0).max(y1 - py);
             let radius = detector.window_radius.max(reach + 1).min(MAX_WINDOW_RADIUS);
+            self.windows.push((px, py, radius));
             let detection = measure(frame, (px, py, frame.row(py)[px]), radius, detector);
             let [sw, sx, sy, sxx, syy, sxy] = b.sums;
             let (u, v) = (sx / sw, sy / sw);

@@ -169,6 +169,7 @@ impl FrameDetector {
         list.masked_pixels = found.masked_pixels;
         list.beyond_capacity = found.beyond_capacity + found.runs_unlabelled;
         self.counters.detector.candidates_overflow += u64::from(list.beyond_capacity);
+        self.counters.detector.candidates_merged += u64::from(found.merged);
         if found.blinded {
             list.flags |= list_flags::BLINDED;
             self.counters.detector.blinded_frames += 1;

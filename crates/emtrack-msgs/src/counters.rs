@@ -163,6 +163,9 @@ pub mod detector {
             candidates_overflow,
             /// Frames where no spot could stand out of the background (`blinded`).
             blinded_frames,
+            /// Components inside a brighter candidate's photometry window (one spot broken by
+            /// noise, or touching lights), summed over the lists: counted, not listed twice.
+            candidates_merged,
         }
     }
 }

@@ -340,17 +340,38 @@ proptest! {
         let img: Vec<u8> = (0..w * h).map(|_| if rng.uniform() < p { 200 } else { 0 }).collect();
         let frame = Frame::new(&img, w, h, w).expect("valid");
         let mut out = Candidates::default();
-        CandidateDetector::new(CandidateConfig { max_candidates: MAX_CANDIDATES, max_point_area: 64, background_step: 1, max_components: 1 << 16, mask: Vec::new() })
-            .expect("valid")
+        let mut detector = CandidateDetector::new(CandidateConfig { max_candidates: MAX_CANDIDATES, max_point_area: 64, background_step: 1, max_components: 1 << 16, mask: Vec::new() })
+            .expect("valid");
+        detector
             .find(&frame, &DetectorConfig::default(), None, &mut out)
             .expect("found");
         // Background 0 and σ 0.5: the threshold is 12 gray, every lit pixel is above it.
         let want = flood_fill_areas(&img, w, h, 12);
-        prop_assert_eq!(out.list.len() + out.beyond_capacity as usize, want.len());
-        if out.beyond_capacity == 0 {
-            let mut got: Vec<u32> = out.list.iter().map(|c| c.shape.area).collect();
-            got.sort_unstable();
-            prop_assert_eq!(got, want);
-        }
+        // Every component is listed, beyond the capacity, or merged into a listed one.
+        prop_assert_eq!(
+            out.list.len() + (out.beyond_capacity + out.merged) as usize,
+            want.len()
+        );
+        prop_assert_eq!(detector.component_areas(), want);
     }
+}
+
+/// A faint spot whose pixels above the threshold are two, two pixels apart (noise broke it): one
+/// candidate, the other piece counted `merged`. Listed twice, both would be measured on the same
+/// window pixels and report the same centroid (what a consumer refuses as a duplicate).
+#[test]
+fn pieces_of_one_spot_inside_a_brighter_ones_window_are_merged_not_listed_twice() {
+    let mut img = vec![10u8; W * H];
+    img[179 * W + 172] = 26;
+    img[179 * W + 174] = 25;
+    // A second spot far away stays a candidate of its own.
+    img[300 * W + 500] = 40;
+    let found = find(&img, CandidateConfig::default(), None);
+    assert_eq!(found.list.len(), 2, "{found:?}");
+    assert_eq!(found.merged, 1);
+    assert_eq!(found.list[0].detection.argmax, (500, 300));
+    assert_eq!(found.list[1].detection.argmax, (172, 179));
+    // Both pieces' light is in the one candidate's photometry.
+    let flux = found.list[1].detection.flux;
+    assert!((flux - 31.0).abs() < 1e-9, "flux {flux}");
 }
