@@ -11,8 +11,10 @@
 use std::collections::VecDeque;
 
 use emtrack_core::filter::Measurement as CoreMeasurement;
+use emtrack_core::filter::NoiseModel;
 use emtrack_core::geometry::{Pose, Vec3};
-use emtrack_core::tracker::TrackerConfig;
+use emtrack_core::observability::{NOT_OBSERVABLE_BELOW, ObservabilityWindow};
+use emtrack_core::tracker::{TrackStatus, TrackerConfig};
 use emtrack_msgs::candidates::{CandidateList, list_flags, spot_flags};
 use emtrack_msgs::counters::estimator::{Estimator as Counters, Tracks};
 use emtrack_msgs::tracks::{
@@ -125,6 +127,16 @@ pub struct MultiFusion {
     counters: Tracks,
     /// `(stamp, received)` of the last measurement: what coasting continues from.
     last_measurement: Option<(u64, u64)>,
+    /// While nothing is chosen: the track approached along its bearing (`Selector::acquisition`).
+    approached: Option<TrackId>,
+    /// The live observability figure of the estimate's track (chosen or approached) alone: the
+    /// frames that updated it since it became the estimate's, over the estimator's window. It
+    /// is what sets `OBSERVABLE`, as for one target (the tracks themselves keep no window: the
+    /// figure costs about 5 µs a track a frame).
+    window: (Option<TrackId>, ObservabilityWindow),
+    noise: NoiseModel,
+    /// The figure of the last frame.
+    observability: f64,
     list_seq: u64,
     epoch_ns: u64,
     source: [u8; 48],
@@ -158,6 +170,13 @@ impl MultiFusion {
             reports: Vec::new(),
             counters: Tracks::default(),
             last_measurement: None,
+            approached: None,
+            window: (
+                None,
+                ObservabilityWindow::new(fusion.tracker.observability_window_ns),
+            ),
+            noise: fusion.tracker.noise,
+            observability: 0.0,
             list_seq: 0,
             epoch_ns,
             source: fixed_str(source),
@@ -301,10 +320,32 @@ impl MultiFusion {
         if let Some(event) = self.selector.update(stamp_ns, &sensor, &self.reports) {
             self.selected(event);
         }
+        self.approached = self.selector.acquisition(stamp_ns, &sensor, &self.reports);
+        self.observe(stamp_ns, &sensor);
         let mut out = self.output(frame_seq, stamp_ns, 0);
         out.tracks.ended = ended;
         out.tracks.frame_publish_ns = frame_publish_ns;
         out
+    }
+
+    /// Adds this frame to the estimate's track's window (a new track starts it afresh), and
+    /// keeps the figure.
+    fn observe(&mut self, stamp_ns: u64, sensor: &Vec3) {
+        let id = self.selector.chosen().or(self.approached);
+        let (tracked, window) = &mut self.window;
+        if *tracked != id {
+            window.clear();
+            *tracked = id;
+        }
+        let track = id.and_then(|id| self.reports.iter().find(|t| t.id == id));
+        let Some(t) = track else {
+            self.observability = 0.0;
+            return;
+        };
+        if let Some(c) = t.candidate.and_then(|i| self.candidates.get(i)) {
+            window.push(stamp_ns, *sensor, c.measurement.strength.is_some());
+        }
+        self.observability = window.figure(&t.state, stamp_ns, sensor, &self.noise);
     }
 
     fn selected(&mut self, event: SelectionEvent) {
@@ -338,16 +379,27 @@ impl MultiFusion {
         self.inputs.counters.numerical_failures = t.ended_numerical;
     }
 
+    /// The estimate of the chosen track (or, while nothing is chosen, of the track approached
+    /// along its bearing: `initializing` and never observable, so a planner approaches it and
+    /// intercepts nothing), and the list of every track.
     fn output(&mut self, frame_seq: u64, stamp_ns: u64, flags: u32) -> MultiOutput {
         let chosen = self.selector.chosen();
-        let report = chosen.and_then(|id| self.reports.iter().find(|t| t.id == id));
-        let status = report.map_or(track_status::LOST, |t| status_code(t.status));
+        let find = |id: TrackId| self.reports.iter().find(|t| t.id == id);
+        let report = chosen.and_then(find);
+        let approached = self.approached.filter(|_| report.is_none()).and_then(find);
+        let status = match (report, approached) {
+            (Some(t), _) => status_code(t.status),
+            (None, Some(t)) if t.status == TrackStatus::Tracking => track_status::INITIALIZING,
+            (None, Some(t)) => status_code(t.status),
+            (None, None) => track_status::LOST,
+        };
         let mut e = self.inputs.estimate(status, stamp_ns, frame_seq);
         e.flags = flags;
         e.filter = self.filter;
-        if let Some(t) = report {
+        if let Some(t) = report.or(approached) {
             e.flags |= ef::HAS_STATE | ef::INITIALIZED;
-            if t.converged {
+            e.observability = self.observability;
+            if report.is_some() && self.observability >= NOT_OBSERVABLE_BELOW {
                 e.flags |= ef::OBSERVABLE;
             }
             (e.position, e.velocity, e.sqrt_power, e.covariance) =
@@ -369,8 +421,9 @@ impl MultiFusion {
             ..bytemuck::Zeroable::zeroed()
         };
         self.list_seq += 1;
+        let approached = approached.map(|t| t.id);
         for (slot, t) in list.tracks.iter_mut().zip(&self.reports) {
-            *slot = entry(t, chosen == Some(t.id));
+            *slot = entry(t, chosen == Some(t.id), approached == Some(t.id));
             list.count += 1;
         }
         MultiOutput {
@@ -428,7 +481,7 @@ impl MultiFusion {
     }
 }
 
-fn entry(t: &TrackReport, chosen: bool) -> TrackEntry {
+fn entry(t: &TrackReport, chosen: bool, approached: bool) -> TrackEntry {
     let mut e = TrackEntry {
         id: t.id.0,
         stage: match t.stage {
@@ -452,6 +505,7 @@ fn entry(t: &TrackReport, chosen: bool) -> TrackEntry {
     for (bit, on) in [
         (track_flags::CONVERGED, t.converged),
         (track_flags::CHOSEN, chosen),
+        (track_flags::APPROACHED, approached),
         (track_flags::UPDATED, t.candidate.is_some()),
     ] {
         if on {
@@ -591,6 +645,38 @@ mod tests {
         assert_eq!(tracks.candidates, 800);
         assert_eq!(tracks.fated(), tracks.candidates);
         assert_eq!((tracks.tracks_confirmed, tracks.selections), (2, 1));
+    }
+
+    #[test]
+    fn before_a_track_can_be_chosen_the_brightest_confirmed_one_is_approached_never_intercepted() {
+        let mut f = MultiFusion::new(&config(), &section(), "emtrack/cam0", 0).expect("valid");
+        let mut approached = 0;
+        for k in 0..400 {
+            let out = feed(&mut f, k);
+            let marked: Vec<&TrackEntry> = out
+                .tracks
+                .tracks()
+                .iter()
+                .filter(|t| t.flags & track_flags::APPROACHED != 0)
+                .collect();
+            if out.tracks.chosen != 0 {
+                assert!(marked.is_empty(), "frame {k}: chosen and approached");
+                continue;
+            }
+            let e = out.estimate;
+            match marked.as_slice() {
+                [] => assert!(!e.has(ef::HAS_STATE), "frame {k}: {e:?}"),
+                [t] => {
+                    approached += 1;
+                    assert_eq!(t.stage, track_stage::CONFIRMED);
+                    assert_eq!(e.position, t.position);
+                    assert!(e.has(ef::HAS_STATE) && !e.has(ef::OBSERVABLE), "frame {k}");
+                    assert_ne!(e.status, track_status::TRACKING, "frame {k}");
+                }
+                more => panic!("frame {k}: {} approached", more.len()),
+            }
+        }
+        assert!(approached > 0, "no frame between confirmation and choice");
     }
 
     #[test]

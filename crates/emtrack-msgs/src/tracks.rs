@@ -49,6 +49,9 @@ pub mod track_flags {
     pub const CHOSEN: u32 = 1 << 1;
     /// This frame brought it a candidate (`candidate` says which).
     pub const UPDATED: u32 = 1 << 2;
+    /// Nothing is chosen, and this track is approached along its bearing (the brightest
+    /// confirmed one): the single estimate is its, `initializing` and not observable.
+    pub const APPROACHED: u32 = 1 << 3;
 }
 
 /// One track after a frame.

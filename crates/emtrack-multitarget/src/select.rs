@@ -143,10 +143,7 @@ impl Selector {
             self.released_ns = Some(stamp_ns);
             return Some(SelectionEvent::Released { id, why });
         }
-        if self
-            .released_ns
-            .is_some_and(|t| stamp_ns.saturating_sub(t) < self.reselect_ns)
-        {
+        if self.holding(stamp_ns) {
             return None;
         }
         let id = self.pick(sensor, tracks)?;
@@ -172,9 +169,37 @@ impl Selector {
         Ok(SelectionEvent::Commanded { from, to: id })
     }
 
+    /// Whether a release's hold runs at `stamp_ns` (nothing is chosen until it ends).
+    fn holding(&self, stamp_ns: u64) -> bool {
+        self.released_ns
+            .is_some_and(|t| stamp_ns.saturating_sub(t) < self.reselect_ns)
+    }
+
+    /// While nothing is chosen and no hold runs: the track a vehicle may approach along its
+    /// bearing until one can be chosen, the brightest confirmed track whether or not it
+    /// converged. Convergence needs the sensor to move along the line of sight, and a vehicle
+    /// that holds until a track converges may wait for ever; approached, no track is
+    /// intercepted (its estimate says it is not observable) and the choice is still made by
+    /// the policy among converged tracks.
+    pub fn acquisition(
+        &self,
+        stamp_ns: u64,
+        sensor: &Vec3,
+        tracks: &[TrackReport],
+    ) -> Option<TrackId> {
+        if self.chosen.is_some() || self.holding(stamp_ns) {
+            return None;
+        }
+        tracks
+            .iter()
+            .filter(|t| t.stage == Stage::Confirmed)
+            .max_by(|a, b| brightness(a, sensor).total_cmp(&brightness(b, sensor)))
+            .map(|t| t.id)
+    }
+
     fn pick(&self, sensor: &Vec3, tracks: &[TrackReport]) -> Option<TrackId> {
-        let range = |t: &TrackReport| (t.position() - sensor).norm().max(1e-6);
-        let brightness = |t: &TrackReport| t.state[POW] / range(t);
+        let range = |t: &TrackReport| range(t, sensor);
+        let brightness = |t: &TrackReport| brightness(t, sensor);
         let confirmed = tracks
             .iter()
             .filter(|t| t.stage == Stage::Confirmed && t.converged);
@@ -191,13 +216,29 @@ impl Selector {
     }
 }
 
+/// A track's distance from the sensor (at least 1 µm).
+fn range(t: &TrackReport, sensor: &Vec3) -> f64 {
+    (t.position() - sensor).norm().max(1e-6)
+}
+
+/// A track's predicted `sqrt(strength)` at the sensor, `c / r`.
+fn brightness(t: &TrackReport, sensor: &Vec3) -> f64 {
+    t.state[POW] / range(t, sensor)
+}
+
 #[cfg(test)]
-mod tests {
+mod tests_support {
     use super::*;
     use emtrack_core::filter::{Covariance, State};
     use emtrack_core::tracker::TrackStatus;
 
-    fn track(id: u32, position: [f64; 3], c: f64, motion: Motion, stage: Stage) -> TrackReport {
+    pub(super) fn track(
+        id: u32,
+        position: [f64; 3],
+        c: f64,
+        motion: Motion,
+        stage: Stage,
+    ) -> TrackReport {
         TrackReport {
             id: TrackId(id),
             stage,
@@ -221,6 +262,12 @@ mod tests {
             candidate: None,
         }
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tests_support::track;
+    use super::*;
 
     #[test]
     fn each_policy_chooses_its_track_and_keeps_it() {
@@ -332,5 +379,50 @@ mod tests {
         s.command(TrackId(2), &tracks).expect("confirmed");
         assert_eq!(s.update(4, &sensor, &tracks), None);
         assert_eq!(s.chosen(), Some(TrackId(2)));
+    }
+}
+
+#[cfg(test)]
+mod acquisition_tests {
+    use super::tests_support::track;
+    use super::*;
+
+    #[test]
+    fn with_nothing_to_choose_the_brightest_confirmed_track_is_approached_but_not_during_a_hold() {
+        let sensor = Vec3::zeros();
+        let mut s = Selector::new(SelectConfig::default()).expect("valid");
+        let mut lamp = track(
+            1,
+            [0.0, 20.0, 0.0],
+            9.0,
+            Motion::Undecided,
+            Stage::Confirmed,
+        );
+        let mut emitter = track(2, [0.0, 5.0, 0.0], 1.0, Motion::Undecided, Stage::Confirmed);
+        let young = track(3, [0.0, 2.0, 0.0], 9.0, Motion::Moving, Stage::Tentative);
+        lamp.converged = false;
+        emitter.converged = false;
+        let tracks = [lamp, emitter, young];
+        // Nothing converged: nothing chosen, the brightest confirmed one approached.
+        assert_eq!(s.update(0, &sensor, &tracks), None);
+        assert_eq!(s.acquisition(0, &sensor, &tracks), Some(TrackId(1)));
+        // Once a track is chosen there is nothing to acquire.
+        let mut converged = tracks;
+        converged[1].converged = true;
+        converged[1].motion = Motion::Moving;
+        assert_eq!(
+            s.update(1, &sensor, &converged),
+            Some(SelectionEvent::Chosen { id: TrackId(2) })
+        );
+        assert_eq!(s.acquisition(1, &sensor, &converged), None);
+        // Its end starts the hold: nothing approached until it is over.
+        let ms = 1_000_000;
+        assert!(s.update(10 * ms, &sensor, &tracks[..1]).is_some());
+        assert_eq!(s.acquisition(10 * ms, &sensor, &tracks[..1]), None);
+        assert_eq!(
+            s.acquisition(1011 * ms, &sensor, &tracks[..1]),
+            Some(TrackId(1))
+        );
+        assert_eq!(s.acquisition(1011 * ms, &sensor, &tracks[2..]), None);
     }
 }

@@ -34,6 +34,8 @@ fn run(file: &str, duration_s: f64) -> Value {
     for key in ["lists_missed", "lists_inconsistent", "lists_without_truth"] {
         assert_eq!(m[key], 0, "{file}: {key}: {m:#}");
     }
+    // The detector never lists a spot twice (a consumer refuses such a list whole).
+    assert_eq!(counts["lists_refused"], 0, "{file}: {counts:#}");
     s
 }
 
@@ -104,4 +106,29 @@ fn beside_the_suns_glare_the_emitter_is_tracked_and_the_glare_is_an_extended_can
     let emitter = f(light(m, "emitter"), "final_error_m");
     assert!(emitter <= 0.2, "emitter's final error {emitter} m: {m:#}");
     assert!(f(&s, "final_position_error_m") <= 0.2, "{s:#}");
+}
+
+/// The closed-loop pursuit in clutter: whatever track it ends up chasing, the vehicle never
+/// comes within the standoff of the lamp (brighter than the emitter at the start), and the
+/// pipeline stays healthy with every candidate fated. Until a track can be chosen, the brightest
+/// confirmed one is approached along its bearing and never intercepted (without that the
+/// vehicle would hold for ever: no track converges while the sensor stands still). Whether it
+/// reaches the emitter's standoff is not asserted: in 1 of 6 runs here a young track on the lamp's
+/// line of sight, its range about 14 m short, read as moving and was chosen (docs/multitarget.md).
+#[test]
+fn the_pursuit_in_clutter_never_comes_within_the_standoff_of_the_lamp() {
+    let s = run("pursuit-clutter.toml", 40.0);
+    let p = &s["pursuit"];
+    let standoff = f(p, "standoff_m");
+    let lamp = p["closest_to_others_m"]
+        .as_array()
+        .and_then(|o| o.iter().find(|l| l[0] == "lamp"))
+        .and_then(|l| l[1].as_f64())
+        .unwrap_or_else(|| panic!("no closest approach to the lamp: {p:#}"));
+    assert!(
+        lamp > standoff,
+        "came within {lamp} m of the lamp (standoff {standoff} m)"
+    );
+    // It flew: the planner answered with flyable commands (an approach, or an intercept).
+    assert!(f(p, "commands_valid_fraction") > 0.3, "{p:#}");
 }
