@@ -34,6 +34,8 @@ pub struct TrackScoreboard {
     list_gaps: SequenceGaps,
     truth_gaps: SequenceGaps,
     lists: u64,
+    /// Lists published while measurements had stopped: they answer no frame.
+    coasted: u64,
     inconsistent: u64,
     unmatched: u64,
     /// Frames with a chosen track, and of which the chosen track was assigned to the pursued
@@ -55,6 +57,7 @@ impl Default for TrackScoreboard {
             list_gaps: SequenceGaps::new(true),
             truth_gaps: SequenceGaps::new(true),
             lists: 0,
+            coasted: 0,
             inconsistent: 0,
             unmatched: 0,
             chosen: (0, 0),
@@ -93,6 +96,9 @@ pub struct MultiTargetSummary {
     pub lists_inconsistent: u64,
     /// See `lists_missed`.
     pub lists_without_truth: u64,
+    /// Lists published while measurements had stopped (coasts): not scored, they answer no
+    /// frame.
+    pub lists_coasted: u64,
     /// Truths it missed.
     pub truth_missed: u64,
     /// GOSPA (α = 2, c = 2 m, p = 1) over the scored frames and its parts, swaps, breaks,
@@ -129,6 +135,12 @@ impl TrackScoreboard {
         self.lists += 1;
         if !list.is_consistent() {
             self.inconsistent += 1;
+            return;
+        }
+        // A coast (measurements stopped: a stalled detector) answers no frame: no truth to
+        // score it against.
+        if list.frame_seq == u64::MAX {
+            self.coasted += 1;
             return;
         }
         // Its truth came already (the usual case): scored at once, never copied.
@@ -230,10 +242,11 @@ impl TrackScoreboard {
         MultiTargetSummary {
             every_candidate_fated: counts.candidates == counts.fated(),
             counts,
-            lists_scored: self.lists - self.inconsistent - self.unmatched,
+            lists_scored: self.lists - self.coasted - self.inconsistent - self.unmatched,
             lists_missed: self.list_gaps.missed(),
             lists_inconsistent: self.inconsistent,
             lists_without_truth: self.unmatched,
+            lists_coasted: self.coasted,
             truth_missed: self.truth_gaps.missed(),
             score,
             lights,
@@ -325,6 +338,26 @@ mod tests {
         assert!((s.lights[1].final_error_m.expect("tracked") - 0.3).abs() < 1e-9);
         assert_eq!(s.lights[1].name, "lamp");
         assert_eq!(s.confirmed_ids, vec![1, 2]);
+    }
+
+    #[test]
+    fn a_coast_is_counted_and_never_scored() {
+        let mut b = TrackScoreboard::default();
+        b.truth(&truth(0, &[[0.0, 10.0, 0.0]]));
+        b.tracks(&list(0, &[(1, [0.0, 10.0, 0.0])], 1));
+        let mut coast = list(1, &[(1, [0.0, 10.0, 0.0])], 1);
+        coast.frame_seq = u64::MAX;
+        b.tracks(&coast);
+        let s = b.summary(Tracks::default());
+        assert_eq!(
+            (
+                s.lists_scored,
+                s.lists_coasted,
+                s.lists_without_truth,
+                s.lists_missed
+            ),
+            (1, 1, 0, 0)
+        );
     }
 
     #[test]
